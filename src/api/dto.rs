@@ -1,0 +1,142 @@
+//! The wire schema of `../shared/API.md`: serde types only, no logic. Request types are decoded
+//! from JSON or `application/x-bincode` (see `codec`), so they avoid serde features bincode cannot
+//! represent (`flatten`, untagged enums, `skip_serializing_if`).
+
+use serde::{Deserialize, Serialize};
+
+/// `{"position": [x, y, z], "orientation": [qx, qy, qz, qw]}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseDto {
+    pub position: [f64; 3],
+    pub orientation: [f64; 4],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraDto {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+    #[serde(default)]
+    pub distortion: Option<[f64; 5]>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CreateMap {
+    pub name: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MapDto {
+    pub id: String,
+    pub name: String,
+    pub created_at: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MapList {
+    pub maps: Vec<MapDto>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CreateSession {
+    pub robot: String,
+    #[serde(default)]
+    pub label: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SessionDto {
+    pub id: String,
+    pub map: String,
+    pub robot: String,
+    pub label: Option<String>,
+    pub state: String,
+    pub in_map_frame: bool,
+    /// `T_map←session` when `in_map_frame`.
+    pub map_from_session: Option<PoseDto>,
+    pub keyframes: u64,
+    pub created_at: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SessionList {
+    pub sessions: Vec<SessionDto>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct KeyframeUpload {
+    pub client_id: String,
+    pub timestamp: f64,
+    pub pose: PoseDto,
+    pub camera: CameraDto,
+    /// `[[x, y, octave, angle_deg], ...]`.
+    pub keypoints: Vec<[f64; 4]>,
+    /// Standard base64 of `32 × n` bytes.
+    pub descriptors: String,
+    #[serde(default)]
+    pub landmarks: Option<Vec<Option<u64>>>,
+    #[serde(default)]
+    pub depth: Option<Vec<Option<f64>>>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct PointDto {
+    pub id: u64,
+    pub position: [f64; 3],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct KeyframeBatch {
+    pub keyframes: Vec<KeyframeUpload>,
+    #[serde(default)]
+    pub points: Vec<PointDto>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct BatchResult {
+    pub accepted: Vec<String>,
+    pub duplicates: Vec<String>,
+    pub culled: Vec<String>,
+    pub novel_experiences: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StoredPointDto {
+    /// The server's map point id (what `landmarks` refers to).
+    pub id: u32,
+    /// The client's session-local landmark id, when the client gave one.
+    pub local_id: Option<u64>,
+    /// In the frame of the keyframe's session.
+    pub position: [f64; 3],
+    pub observers: u32,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct KeyframeDto {
+    pub id: String,
+    pub session: String,
+    pub client_id: String,
+    pub timestamp: f64,
+    pub pose: PoseDto,
+    pub map_pose: Option<PoseDto>,
+    pub camera: CameraDto,
+    pub keypoints: Vec<[f64; 4]>,
+    pub descriptors: String,
+    /// Per keypoint the server's map point id, or null.
+    pub landmarks: Vec<Option<u32>>,
+    pub points: Vec<StoredPointDto>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ErrorBody {
+    pub error: ErrorDetail,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ErrorDetail {
+    pub code: String,
+    pub message: String,
+}

@@ -1,0 +1,136 @@
+//! The HTTP adapter: routes of `../shared/API.md`, thin handlers that parse, validate, call the
+//! domain and map errors. State lives in one place, [`AppState`].
+
+pub mod dto;
+pub mod error;
+pub mod extract;
+mod handlers;
+pub mod validate;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::{HeaderName, Request, StatusCode};
+use axum::routing::{get, post};
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+
+use crate::store::MapStore;
+pub use error::{ApiError, ApiResult};
+
+/// Server settings the handlers need.
+#[derive(Debug, Clone)]
+pub struct ApiConfig {
+    /// Largest accepted request body in bytes (413 beyond).
+    pub body_limit: usize,
+    /// Most keyframes in one upload batch.
+    pub max_batch: usize,
+}
+
+impl Default for ApiConfig {
+    fn default() -> Self {
+        ApiConfig {
+            body_limit: 16 * 1024 * 1024,
+            max_batch: 1000,
+        }
+    }
+}
+
+#[derive(Clone)]
+pub struct AppState {
+    pub store: Arc<dyn MapStore>,
+    pub config: Arc<ApiConfig>,
+}
+
+/// The checked-in OpenAPI description, served verbatim at `/openapi.yaml`.
+pub const OPENAPI_YAML: &str = include_str!("../../openapi/openapi.yaml");
+
+/// Every route the server answers, as `(method, path)` in OpenAPI path syntax. The router is built
+/// from the same handlers; a test checks this list against `openapi/openapi.yaml` both ways.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/healthz"),
+    ("get", "/readyz"),
+    ("get", "/openapi.yaml"),
+    ("post", "/v1/maps"),
+    ("get", "/v1/maps"),
+    ("get", "/v1/maps/{map}"),
+    ("delete", "/v1/maps/{map}"),
+    ("get", "/v1/maps/{map}/stats"),
+    ("post", "/v1/maps/{map}/sessions"),
+    ("get", "/v1/maps/{map}/sessions"),
+    ("get", "/v1/maps/{map}/sessions/{session}"),
+    ("post", "/v1/maps/{map}/sessions/{session}/close"),
+    ("post", "/v1/maps/{map}/sessions/{session}/keyframes"),
+    ("get", "/v1/maps/{map}/sessions/{session}/trajectory"),
+    ("get", "/v1/maps/{map}/keyframes/{keyframe}"),
+];
+
+const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
+
+pub fn router(state: AppState) -> Router {
+    use handlers::*;
+    let api = Router::new()
+        .route("/maps", post(create_map).get(list_maps))
+        .route("/maps/{map}", get(get_map).delete(delete_map))
+        .route("/maps/{map}/stats", get(map_stats))
+        .route(
+            "/maps/{map}/sessions",
+            post(create_session).get(list_sessions),
+        )
+        .route("/maps/{map}/sessions/{session}", get(get_session))
+        .route("/maps/{map}/sessions/{session}/close", post(close_session))
+        .route(
+            "/maps/{map}/sessions/{session}/keyframes",
+            post(upload_keyframes),
+        )
+        .route("/maps/{map}/sessions/{session}/trajectory", get(trajectory))
+        .route("/maps/{map}/keyframes/{keyframe}", get(get_keyframe));
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/openapi.yaml", get(openapi))
+        .nest("/v1", api)
+        .fallback(route_not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .with_state(state)
+        // Bodies are read (and limited) by `extract::WireBody`, which answers 413 with a code.
+        .layer(DefaultBodyLimit::disable())
+        .layer(CatchPanicLayer::custom(|_| {
+            axum::response::IntoResponse::into_response(ApiError::internal(
+                "the server hit an internal error",
+            ))
+        }))
+        .layer(PropagateRequestIdLayer::new(REQUEST_ID))
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(|req: &Request<_>| {
+                    let id = req
+                        .headers()
+                        .get(&REQUEST_ID)
+                        .and_then(|v| v.to_str().ok())
+                        .unwrap_or("-");
+                    tracing::info_span!("request", id, method = %req.method(), uri = %req.uri())
+                })
+                .on_response(
+                    |res: &axum::response::Response, latency: Duration, _span: &tracing::Span| {
+                        tracing::info!(status = res.status().as_u16(), ?latency, "served");
+                    },
+                ),
+        )
+        .layer(SetRequestIdLayer::new(REQUEST_ID, MakeRequestUuid))
+}
+
+async fn route_not_found() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "route_not_found", "no such route")
+}
+
+async fn method_not_allowed() -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        "this route does not take that method",
+    )
+}

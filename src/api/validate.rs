@@ -1,0 +1,264 @@
+//! Wire → domain: every check the API promises (`../shared/API.md`), so the store and the pipeline
+//! only ever see finite numbers, unit quaternions, positive focal lengths and consistent lengths.
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+
+use super::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PoseDto};
+use super::error::ApiError;
+use crate::features::{Descriptor, Keypoint};
+use crate::geometry::{Camera, Pose, se3};
+use crate::model::{NewBatch, NewKeyframe, PointSource};
+
+/// How far a quaternion's norm may be from 1 before it is rejected rather than normalised.
+pub const QUATERNION_TOLERANCE: f64 = 1e-3;
+pub const MAX_CLIENT_ID_BYTES: usize = 128;
+pub const MAX_KEYPOINTS: usize = 100_000;
+
+fn finite(values: &[f64], what: &str) -> Result<(), ApiError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(ApiError::invalid(
+            "non_finite_number",
+            format!("{what} contains NaN or infinity"),
+        ))
+    }
+}
+
+pub fn pose(p: &PoseDto, what: &str) -> Result<Pose, ApiError> {
+    finite(&p.position, &format!("{what}.position"))?;
+    finite(&p.orientation, &format!("{what}.orientation"))?;
+    let norm = p.orientation.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > QUATERNION_TOLERANCE {
+        return Err(ApiError::invalid(
+            "invalid_quaternion",
+            format!(
+                "{what}.orientation has norm {norm:.6}; a unit quaternion [qx, qy, qz, qw] is \
+                 required (within {QUATERNION_TOLERANCE})"
+            ),
+        ));
+    }
+    Ok(se3::from_position_quaternion(p.position, p.orientation))
+}
+
+pub fn camera(c: &CameraDto) -> Result<Camera, ApiError> {
+    finite(&[c.fx, c.fy, c.cx, c.cy], "camera")?;
+    if let Some(d) = &c.distortion {
+        finite(d, "camera.distortion")?;
+    }
+    if c.fx <= 0.0 || c.fy <= 0.0 {
+        return Err(ApiError::invalid(
+            "invalid_camera",
+            format!(
+                "focal lengths must be positive (fx = {}, fy = {})",
+                c.fx, c.fy
+            ),
+        ));
+    }
+    if c.width == 0 || c.height == 0 {
+        return Err(ApiError::invalid(
+            "invalid_camera",
+            "image width and height must be positive",
+        ));
+    }
+    Ok(Camera {
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        width: c.width,
+        height: c.height,
+        distortion: c.distortion,
+    })
+}
+
+/// Keypoints `[x, y, octave, angle]` inside the image, octave an integer 0–255, angle −1 or
+/// within [0, 360].
+pub fn keypoints(raw: &[[f64; 4]], cam: &Camera, what: &str) -> Result<Vec<Keypoint>, ApiError> {
+    if raw.len() > MAX_KEYPOINTS {
+        return Err(ApiError::invalid(
+            "too_many_keypoints",
+            format!(
+                "{what} has {} keypoints (at most {MAX_KEYPOINTS})",
+                raw.len()
+            ),
+        ));
+    }
+    raw.iter()
+        .enumerate()
+        .map(|(i, k)| {
+            finite(k, &format!("{what}.keypoints[{i}]"))?;
+            let [x, y, octave, angle] = *k;
+            if !cam.contains(x, y) {
+                return Err(ApiError::invalid(
+                    "keypoint_outside_image",
+                    format!(
+                        "{what}.keypoints[{i}] = ({x}, {y}) lies outside the {}×{} image",
+                        cam.width, cam.height
+                    ),
+                ));
+            }
+            if octave.fract() != 0.0 || !(0.0..=255.0).contains(&octave) {
+                return Err(ApiError::invalid(
+                    "invalid_keypoint",
+                    format!("{what}.keypoints[{i}] octave {octave} is not an integer 0–255"),
+                ));
+            }
+            if angle != -1.0 && !(0.0..=360.0).contains(&angle) {
+                return Err(ApiError::invalid(
+                    "invalid_keypoint",
+                    format!("{what}.keypoints[{i}] angle {angle} is not −1 or within [0, 360]"),
+                ));
+            }
+            Ok(Keypoint {
+                x: x as f32,
+                y: y as f32,
+                octave: octave as u8,
+                angle: angle as f32,
+            })
+        })
+        .collect()
+}
+
+/// Standard base64 of exactly `32 × n` bytes.
+pub fn descriptors(b64: &str, n: usize, what: &str) -> Result<Vec<Descriptor>, ApiError> {
+    let bytes = BASE64.decode(b64.as_bytes()).map_err(|e| {
+        ApiError::bad_request(
+            "invalid_base64",
+            format!("{what}.descriptors is not base64: {e}"),
+        )
+    })?;
+    if bytes.len() != n * Descriptor::BYTES {
+        return Err(ApiError::invalid(
+            "descriptor_length_mismatch",
+            format!(
+                "{what}.descriptors has {} bytes; {n} keypoints need {}",
+                bytes.len(),
+                n * Descriptor::BYTES
+            ),
+        ));
+    }
+    Descriptor::vec_from_bytes(&bytes)
+        .ok_or_else(|| ApiError::internal("descriptor bytes of checked length did not split"))
+}
+
+fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
+    let what = format!("keyframes[{index}]");
+    if k.client_id.is_empty() || k.client_id.len() > MAX_CLIENT_ID_BYTES {
+        return Err(ApiError::invalid(
+            "invalid_client_id",
+            format!("{what}.client_id must be 1–{MAX_CLIENT_ID_BYTES} bytes"),
+        ));
+    }
+    finite(&[k.timestamp], &format!("{what}.timestamp"))?;
+    let pose = pose(&k.pose, &format!("{what}.pose"))?;
+    let camera = camera(&k.camera)?;
+    let keypoints = keypoints(&k.keypoints, &camera, &what)?;
+    let n = keypoints.len();
+    let descriptors = descriptors(&k.descriptors, n, &what)?;
+    if let Some(l) = &k.landmarks {
+        if l.len() != n {
+            return Err(ApiError::invalid(
+                "landmarks_length_mismatch",
+                format!("{what}.landmarks has {} entries for {n} keypoints", l.len()),
+            ));
+        }
+        if let Some(bad) = l.iter().flatten().find(|&&id| id > i64::MAX as u64) {
+            return Err(ApiError::invalid(
+                "invalid_landmark",
+                format!("{what}.landmarks has id {bad} beyond 2^63 − 1"),
+            ));
+        }
+    }
+    if let Some(d) = &k.depth {
+        if d.len() != n {
+            return Err(ApiError::invalid(
+                "depth_length_mismatch",
+                format!("{what}.depth has {} entries for {n} keypoints", d.len()),
+            ));
+        }
+        for (i, z) in d.iter().enumerate() {
+            if let Some(z) = z {
+                finite(&[*z], &format!("{what}.depth[{i}]"))?;
+                if *z <= 0.0 {
+                    return Err(ApiError::invalid(
+                        "invalid_depth",
+                        format!("{what}.depth[{i}] = {z} must be positive"),
+                    ));
+                }
+            }
+        }
+    }
+    // A keypoint's point: its landmark if given, else a point made from its depth, else none.
+    let points = (0..n)
+        .map(|i| {
+            if let Some(id) = k.landmarks.as_ref().and_then(|l| l[i]) {
+                return PointSource::Landmark(id);
+            }
+            match k.depth.as_ref().and_then(|d| d[i]) {
+                Some(z) => {
+                    let kp = keypoints[i];
+                    let p_cam = camera.back_project(kp.x as f64, kp.y as f64, z);
+                    PointSource::Depth(pose * p_cam)
+                }
+                None => PointSource::None,
+            }
+        })
+        .collect();
+    Ok(NewKeyframe {
+        client_id: k.client_id.clone(),
+        timestamp: k.timestamp,
+        pose,
+        camera,
+        keypoints,
+        descriptors,
+        points,
+    })
+}
+
+pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiError> {
+    if b.keyframes.len() > max_keyframes {
+        return Err(ApiError::invalid(
+            "batch_too_large",
+            format!(
+                "{} keyframes in one batch (at most {max_keyframes})",
+                b.keyframes.len()
+            ),
+        ));
+    }
+    let mut seen = std::collections::HashSet::new();
+    for k in &b.keyframes {
+        if !seen.insert(k.client_id.as_str()) {
+            return Err(ApiError::invalid(
+                "duplicate_client_id",
+                format!("client_id {:?} appears twice in one batch", k.client_id),
+            ));
+        }
+    }
+    let keyframes = b
+        .keyframes
+        .iter()
+        .enumerate()
+        .map(|(i, k)| keyframe(k, i))
+        .collect::<Result<_, _>>()?;
+    let mut ids = std::collections::HashSet::new();
+    let mut points = Vec::with_capacity(b.points.len());
+    for (i, p) in b.points.iter().enumerate() {
+        finite(&p.position, &format!("points[{i}].position"))?;
+        if p.id > i64::MAX as u64 {
+            return Err(ApiError::invalid(
+                "invalid_landmark",
+                format!("points[{i}].id too large"),
+            ));
+        }
+        if !ids.insert(p.id) {
+            return Err(ApiError::invalid(
+                "duplicate_point",
+                format!("point {} appears twice in `points`", p.id),
+            ));
+        }
+        points.push((p.id, p.position));
+    }
+    Ok(NewBatch { keyframes, points })
+}

@@ -1,0 +1,198 @@
+//! A small HTTP client for the lifemap API, used by `lifemap upload`, the demo, the benches and
+//! the integration tests (so they exercise the real wire formats).
+
+use std::collections::HashSet;
+
+use anyhow::{Context, bail};
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
+
+use crate::api::dto::{
+    BatchResult, KeyframeBatch, KeyframeDto, KeyframeUpload, MapDto, PointDto, SessionDto,
+};
+use crate::codec;
+
+/// The wire format of large request bodies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WireFormat {
+    Json,
+    Bincode,
+}
+
+impl std::str::FromStr for WireFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "json" => Ok(WireFormat::Json),
+            "bincode" => Ok(WireFormat::Bincode),
+            _ => Err(format!("unknown wire format {s:?} (json or bincode)")),
+        }
+    }
+}
+
+/// A session file as `lifemap sim` writes it (the upload schema plus metadata; ground truth and
+/// other fields are ignored here).
+#[derive(Debug, Clone, Deserialize)]
+pub struct SessionFile {
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    pub robot: Option<String>,
+    #[serde(default)]
+    pub label: Option<String>,
+    pub keyframes: Vec<KeyframeUpload>,
+    #[serde(default)]
+    pub points: Vec<PointDto>,
+}
+
+impl SessionFile {
+    /// Split into upload batches of `size` keyframes; each batch carries the positions of the
+    /// landmarks its keyframes observe that no earlier batch carried.
+    pub fn batches(&self, size: usize) -> Vec<KeyframeBatch> {
+        let size = size.max(1);
+        let positions: std::collections::HashMap<u64, PointDto> =
+            self.points.iter().map(|p| (p.id, *p)).collect();
+        let mut sent = HashSet::new();
+        self.keyframes
+            .chunks(size)
+            .map(|chunk| {
+                let mut points = Vec::new();
+                for kf in chunk {
+                    for id in kf.landmarks.iter().flatten().flatten() {
+                        if sent.insert(*id)
+                            && let Some(p) = positions.get(id)
+                        {
+                            points.push(*p);
+                        }
+                    }
+                }
+                KeyframeBatch {
+                    keyframes: chunk.to_vec(),
+                    points,
+                }
+            })
+            .collect()
+    }
+}
+
+#[derive(Clone)]
+pub struct Client {
+    base: String,
+    http: reqwest::Client,
+}
+
+impl Client {
+    pub fn new(base: &str) -> Client {
+        Client {
+            base: base.trim_end_matches('/').to_owned(),
+            http: reqwest::Client::new(),
+        }
+    }
+
+    pub fn http(&self) -> &reqwest::Client {
+        &self.http
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    async fn parse<T: DeserializeOwned>(res: reqwest::Response) -> anyhow::Result<T> {
+        let status = res.status();
+        let text = res.text().await?;
+        if !status.is_success() {
+            bail!("HTTP {status}: {text}");
+        }
+        serde_json::from_str(&text).with_context(|| format!("unexpected response: {text}"))
+    }
+
+    pub async fn create_map(&self, name: &str) -> anyhow::Result<MapDto> {
+        let res = self
+            .http
+            .post(self.url("/v1/maps"))
+            .json(&serde_json::json!({ "name": name }))
+            .send()
+            .await?;
+        Self::parse(res).await
+    }
+
+    pub async fn create_session(
+        &self,
+        map: &str,
+        robot: &str,
+        label: Option<&str>,
+    ) -> anyhow::Result<SessionDto> {
+        let res = self
+            .http
+            .post(self.url(&format!("/v1/maps/{map}/sessions")))
+            .json(&serde_json::json!({ "robot": robot, "label": label }))
+            .send()
+            .await?;
+        Self::parse(res).await
+    }
+
+    pub async fn get_session(&self, map: &str, session: &str) -> anyhow::Result<SessionDto> {
+        let res = self
+            .http
+            .get(self.url(&format!("/v1/maps/{map}/sessions/{session}")))
+            .send()
+            .await?;
+        Self::parse(res).await
+    }
+
+    pub async fn upload(
+        &self,
+        map: &str,
+        session: &str,
+        batch: &KeyframeBatch,
+        format: WireFormat,
+    ) -> anyhow::Result<BatchResult> {
+        let req = self
+            .http
+            .post(self.url(&format!("/v1/maps/{map}/sessions/{session}/keyframes")));
+        let req = match format {
+            WireFormat::Json => req.json(batch),
+            WireFormat::Bincode => req
+                .header(reqwest::header::CONTENT_TYPE, crate::api::extract::BINCODE)
+                .body(codec::encode_bincode(batch)?),
+        };
+        Self::parse(req.send().await?).await
+    }
+
+    pub async fn get_keyframe(&self, map: &str, id: &str) -> anyhow::Result<KeyframeDto> {
+        let res = self
+            .http
+            .get(self.url(&format!("/v1/maps/{map}/keyframes/{id}")))
+            .send()
+            .await?;
+        Self::parse(res).await
+    }
+
+    pub async fn get_json(&self, path: &str) -> anyhow::Result<serde_json::Value> {
+        Self::parse(self.http.get(self.url(path)).send().await?).await
+    }
+
+    /// Create a session and upload a whole session file in batches; returns the session id and
+    /// the number of keyframes accepted.
+    pub async fn upload_session(
+        &self,
+        map: &str,
+        file: &SessionFile,
+        batch_size: usize,
+        format: WireFormat,
+    ) -> anyhow::Result<(String, usize)> {
+        let robot = file.robot.as_deref().unwrap_or("robot");
+        let session = self
+            .create_session(map, robot, file.label.as_deref())
+            .await?;
+        let mut accepted = 0;
+        for batch in file.batches(batch_size) {
+            accepted += self
+                .upload(map, &session.id, &batch, format)
+                .await?
+                .accepted
+                .len();
+        }
+        Ok((session.id, accepted))
+    }
+}

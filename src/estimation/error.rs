@@ -1,0 +1,17 @@
+//! Errors of the estimation stage. Everything that comes from input is reported, never panicked on.
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum EstimationError {
+    #[error("{points} points but {pixels} pixels: correspondences must pair up")]
+    LengthMismatch { points: usize, pixels: usize },
+    #[error("need at least {need} correspondences, got {got}")]
+    TooFewCorrespondences { got: usize, need: usize },
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    #[error("no model found: every minimal sample was degenerate or produced no consensus")]
+    NoModel,
+    #[error("malformed JSON: {0}")]
+    Json(#[from] serde_json::Error),
+}

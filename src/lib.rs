@@ -1,0 +1,17 @@
+//! lifemap: a shared, persistent visual map service for robot fleets. See `ARCHITECTURE.md`.
+
+pub mod api;
+pub mod client;
+pub mod codec;
+pub mod estimation;
+pub mod features;
+pub mod geometry;
+pub mod graph;
+pub mod matching;
+pub mod model;
+pub mod orb;
+pub mod retrieval;
+pub mod server;
+pub mod sim;
+pub mod store;
+pub mod vocab;

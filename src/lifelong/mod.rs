@@ -1,0 +1,47 @@
+//! Lifelong map bounds: keyframe culling, places and the experience novelty gate, map-size
+//! statistics, and the patrol-growth harness. Pure logic over small trait views of the map, so
+//! the SQLite adapter and the in-memory reference ([`InMemoryMap`]) run the same decisions.
+//!
+//! - [`plan_cull`]: ORB-SLAM's redundancy rule (≥ 90 % of a keyframe's points seen by ≥ 3 other
+//!   keyframes), one keyframe at a time over incrementally maintained counts, never removing the
+//!   last witness of a place; returns a [`CullPlan`] for one transaction.
+//! - [`PlaceGrid`] / [`PlaceKey`]: 2 m floor cells × 8 heading bins of the camera's optical axis.
+//! - [`NoveltyGate`]: Churchill & Newman's experience rule; a verified revisit is not stored.
+//! - [`stats`]: histograms, break-even size, growth curve, per-region success rates.
+//! - [`patrol`] / [`harness`]: a ~200 m patrol loop from the simulator and the growth harness.
+
+pub mod cull;
+pub mod error;
+pub mod experiences;
+pub mod harness;
+pub mod memory;
+pub mod novelty;
+pub mod patrol;
+pub mod place;
+pub mod points;
+pub mod policy;
+pub mod redundancy;
+pub mod stats;
+pub mod view;
+
+#[cfg(test)]
+mod tests;
+
+pub use cull::{CullDecision, CullPlan, KeepReason, KeyframeVerdict, plan_cull};
+pub use error::LifelongError;
+pub use experiences::ExperienceBook;
+pub use harness::{
+    GrowthOptions, GrowthReport, HarnessError, InsertOutcome, LapReport, LifelongMap, MapSize,
+    PatrolKeyframe, ReferenceLifelongMap, run_growth,
+};
+pub use memory::InMemoryMap;
+pub use novelty::{
+    Experience, ExperienceId, ExperienceVerifier, NoveltyDecision, NoveltyGate, NoveltyPolicy,
+    Verification,
+};
+pub use patrol::{PatrolConfig, PatrolLap, PatrolLoop};
+pub use place::{PlaceGrid, PlaceKey};
+pub use points::{NO_POINT, ObserverCounts, PointSet};
+pub use policy::CullPolicy;
+pub use redundancy::{Redundancy, measure_redundancy, redundancy};
+pub use view::{CullView, KeyframePoints, WitnessKey, Witnesses};

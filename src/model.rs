@@ -1,0 +1,172 @@
+//! The map's domain types: what the pipeline and the store exchange. Validated on the way in
+//! (`api::validate`), so everything here is already finite, unit and in range.
+
+use nalgebra::Point3;
+
+use crate::features::{Descriptor, Keypoint};
+use crate::geometry::{Camera, Pose};
+
+macro_rules! id_type {
+    ($(#[$m:meta])* $name:ident) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub struct $name(pub i64);
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "{}", self.0)
+            }
+        }
+
+        impl std::str::FromStr for $name {
+            type Err = std::num::ParseIntError;
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                s.parse::<i64>().map($name)
+            }
+        }
+    };
+}
+
+id_type!(
+    /// A map: the unit of sharding; every stored row's key starts with it.
+    MapId
+);
+id_type!(
+    /// A mapping session, unique within its map.
+    SessionId
+);
+id_type!(
+    /// A keyframe, unique within its map.
+    KeyframeId
+);
+
+/// A 3-D map point id, unique within its map. `u32` because observations are stored as 4 bytes
+/// per keypoint; 0 is reserved for "observes nothing".
+pub type PointId = u32;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapInfo {
+    pub id: MapId,
+    pub name: String,
+    pub created_at: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SessionState {
+    Open,
+    Closed,
+    Merged,
+}
+
+impl SessionState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SessionState::Open => "open",
+            SessionState::Closed => "closed",
+            SessionState::Merged => "merged",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<SessionState> {
+        match s {
+            "open" => Some(SessionState::Open),
+            "closed" => Some(SessionState::Closed),
+            "merged" => Some(SessionState::Merged),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionInfo {
+    pub id: SessionId,
+    pub map: MapId,
+    pub robot: String,
+    pub label: Option<String>,
+    pub state: SessionState,
+    /// `T_map←session` when the session lives in the map frame (the first session of a map does
+    /// from the start; others once merged or anchored).
+    pub map_from_session: Option<Pose>,
+    /// Stored (not culled) keyframes.
+    pub keyframes: u64,
+    pub created_at: f64,
+}
+
+/// Where a keypoint's 3-D point comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PointSource {
+    /// Used for retrieval only.
+    None,
+    /// The client's session-local landmark id (positions come in the batch's `points`).
+    Landmark(u64),
+    /// Made by the server from depth: the point in the session frame.
+    Depth(Point3<f64>),
+}
+
+/// A validated keyframe ready to store.
+#[derive(Debug, Clone)]
+pub struct NewKeyframe {
+    pub client_id: String,
+    pub timestamp: f64,
+    /// `T_session←camera`.
+    pub pose: Pose,
+    pub camera: Camera,
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<Descriptor>,
+    /// One per keypoint.
+    pub points: Vec<PointSource>,
+}
+
+/// A validated upload batch: stored in one transaction or not at all.
+#[derive(Debug, Clone, Default)]
+pub struct NewBatch {
+    pub keyframes: Vec<NewKeyframe>,
+    /// Landmark positions in the session frame, by the client's local id.
+    pub points: Vec<(u64, [f64; 3])>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BatchOutcome {
+    pub accepted: Vec<KeyframeId>,
+    pub duplicates: Vec<String>,
+    pub culled: Vec<KeyframeId>,
+    pub novel_experiences: u64,
+}
+
+/// A map point as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredPoint {
+    pub id: PointId,
+    pub local_id: Option<u64>,
+    /// In the frame of the point's session.
+    pub position: [f64; 3],
+    pub observers: u32,
+}
+
+/// A keyframe as stored, with the points it observes.
+#[derive(Debug, Clone)]
+pub struct StoredKeyframe {
+    pub id: KeyframeId,
+    pub session: SessionId,
+    pub client_id: String,
+    pub timestamp: f64,
+    pub pose: Pose,
+    /// `T_map←camera` when the session is in the map frame.
+    pub map_pose: Option<Pose>,
+    pub camera: Camera,
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<Descriptor>,
+    pub observations: Vec<Option<PointId>>,
+    pub points: Vec<StoredPoint>,
+}
+
+/// Row counts and sizes of one map, for the demo, dashboards and tests.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MapCounts {
+    pub sessions: u64,
+    pub keyframes: u64,
+    pub map_points: u64,
+    pub observations: u64,
+    pub postings: u64,
+    pub bytes_keyframes: u64,
+}

@@ -1,0 +1,88 @@
+//! The map store: one interface, so a second backend (PostgreSQL, for fleets that outgrow one
+//! node) can be added without touching the pipeline. The SQLite backend is `sqlite::SqliteStore`.
+//!
+//! Invariants every backend keeps:
+//! - every write is one transaction: a rejected request stores nothing;
+//! - `map_points.observers` equals the number of distinct stored keyframes observing the point;
+//! - ids are allocated per map inside the writing transaction.
+
+pub mod sqlite;
+
+use async_trait::async_trait;
+
+use crate::geometry::Pose;
+use crate::model::{
+    BatchOutcome, KeyframeId, MapCounts, MapId, MapInfo, NewBatch, SessionId, SessionInfo,
+    StoredKeyframe,
+};
+
+pub use sqlite::SqliteStore;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The addressed entity does not exist (`what` is e.g. "map", "session").
+    #[error("{what} not found")]
+    NotFound { what: &'static str },
+    /// The request conflicts with stored state (duplicate name, closed session).
+    #[error("{message}")]
+    Conflict { code: &'static str, message: String },
+    /// The request is well-formed but refers to something that cannot be resolved.
+    #[error("{message}")]
+    Invalid { code: &'static str, message: String },
+    #[error("storage backend: {0}")]
+    Backend(String),
+}
+
+impl From<sqlx::Error> for StoreError {
+    fn from(e: sqlx::Error) -> Self {
+        StoreError::Backend(e.to_string())
+    }
+}
+
+impl From<crate::codec::CodecError> for StoreError {
+    fn from(e: crate::codec::CodecError) -> Self {
+        StoreError::Backend(e.to_string())
+    }
+}
+
+pub type StoreResult<T> = Result<T, StoreError>;
+
+/// A keyframe pose on a session's trajectory.
+#[derive(Debug, Clone)]
+pub struct TrajectoryPose {
+    pub keyframe: KeyframeId,
+    pub timestamp: f64,
+    /// `T_session←camera`.
+    pub pose: Pose,
+}
+
+#[async_trait]
+pub trait MapStore: Send + Sync + 'static {
+    async fn create_map(&self, name: &str) -> StoreResult<MapInfo>;
+    async fn list_maps(&self) -> StoreResult<Vec<MapInfo>>;
+    async fn get_map(&self, map: MapId) -> StoreResult<MapInfo>;
+    async fn delete_map(&self, map: MapId) -> StoreResult<()>;
+
+    /// The first session of a map defines the map frame (`T_map←session` = identity).
+    async fn create_session(
+        &self,
+        map: MapId,
+        robot: &str,
+        label: Option<&str>,
+    ) -> StoreResult<SessionInfo>;
+    async fn list_sessions(&self, map: MapId) -> StoreResult<Vec<SessionInfo>>;
+    async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
+    async fn close_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
+
+    /// Store a batch in one transaction. Keyframes whose `client_id` the session already has are
+    /// reported as duplicates and not stored again (idempotent retry).
+    async fn insert_keyframes(
+        &self,
+        map: MapId,
+        session: SessionId,
+        batch: NewBatch,
+    ) -> StoreResult<BatchOutcome>;
+    async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe>;
+    async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>>;
+    async fn map_counts(&self, map: MapId) -> StoreResult<MapCounts>;
+}

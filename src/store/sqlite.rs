@@ -1,0 +1,701 @@
+//! The embedded SQLite backend (sqlx, bundled SQLite, WAL).
+//!
+//! Writes go through one in-process writer lock and `BEGIN IMMEDIATE`, because SQLite allows one
+//! writer at a time: queueing in-process is cheaper and fairer than retrying on `SQLITE_BUSY`.
+//! Reads use the pool concurrently (WAL readers never block the writer).
+//!
+//! Rows per keyframe are kept small on purpose (see `migrations/0001_init.sql`): a keyframe's
+//! per-feature arrays are BLOBs in its one row, and multi-row `INSERT`/`UPDATE … FROM (VALUES …)`
+//! statements carry the per-point rows, so a batch of 50 keyframes is a few dozen statements.
+
+use std::collections::{HashMap, HashSet};
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Duration;
+
+use async_trait::async_trait;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use sqlx::{AssertSqlSafe, Row, Sqlite, Transaction};
+use tokio::sync::Mutex;
+
+use super::{MapStore, StoreError, StoreResult, TrajectoryPose};
+use crate::codec;
+use crate::geometry::Pose;
+use crate::model::{
+    BatchOutcome, KeyframeId, MapCounts, MapId, MapInfo, NewBatch, PointId, PointSource, SessionId,
+    SessionInfo, SessionState, StoredKeyframe, StoredPoint,
+};
+
+/// Rows per multi-row statement: well under SQLite's 32766 bound parameters.
+const ROWS_PER_STATEMENT: usize = 500;
+
+pub struct SqliteStore {
+    pool: SqlitePool,
+    writer: Mutex<()>,
+}
+
+fn now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// `(?,?,…),(?,?,…)` for `rows` rows of `cols` parameters.
+fn placeholders(rows: usize, cols: usize) -> String {
+    let one = format!("({})", vec!["?"; cols].join(","));
+    vec![one; rows].join(",")
+}
+
+fn is_unique_violation(e: &sqlx::Error) -> bool {
+    e.as_database_error()
+        .is_some_and(|d| d.is_unique_violation())
+}
+
+impl SqliteStore {
+    /// Open (creating if missing) and migrate the database at `path`.
+    pub async fn open(path: &Path) -> StoreResult<SqliteStore> {
+        let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .busy_timeout(Duration::from_secs(10))
+            .foreign_keys(true)
+            .pragma("cache_size", "-65536")
+            .pragma("temp_store", "memory");
+        let pool = SqlitePoolOptions::new()
+            .max_connections(4)
+            .min_connections(1)
+            .connect_with(options)
+            .await?;
+        sqlx::migrate!("./migrations")
+            .run(&pool)
+            .await
+            .map_err(|e| StoreError::Backend(format!("migration failed: {e}")))?;
+        Ok(SqliteStore {
+            pool,
+            writer: Mutex::new(()),
+        })
+    }
+
+    pub fn pool(&self) -> &SqlitePool {
+        &self.pool
+    }
+
+    /// Bytes the database occupies (pages in use × page size), for size dashboards and benches.
+    pub async fn database_bytes(&self) -> StoreResult<u64> {
+        let pages: i64 = sqlx::query_scalar("PRAGMA page_count")
+            .fetch_one(&self.pool)
+            .await?;
+        let free: i64 = sqlx::query_scalar("PRAGMA freelist_count")
+            .fetch_one(&self.pool)
+            .await?;
+        let size: i64 = sqlx::query_scalar("PRAGMA page_size")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(((pages - free).max(0) * size) as u64)
+    }
+
+    /// Write the WAL back into the main file (for honest on-disk sizes and clean shutdown).
+    pub async fn checkpoint(&self) -> StoreResult<()> {
+        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    async fn begin_write(&self) -> StoreResult<Transaction<'static, Sqlite>> {
+        Ok(self.pool.begin_with("BEGIN IMMEDIATE").await?)
+    }
+
+    async fn require_map(
+        tx: &mut Transaction<'static, Sqlite>,
+        map: MapId,
+    ) -> StoreResult<(i64, i64, i64)> {
+        let row = sqlx::query(
+            "SELECT next_session, next_keyframe, next_point FROM maps WHERE map_id = ?",
+        )
+        .bind(map.0)
+        .fetch_optional(&mut **tx)
+        .await?
+        .ok_or(StoreError::NotFound { what: "map" })?;
+        Ok((row.get(0), row.get(1), row.get(2)))
+    }
+
+    async fn map_exists(&self, map: MapId) -> StoreResult<bool> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM maps WHERE map_id = ?")
+            .bind(map.0)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(n > 0)
+    }
+
+    fn session_from_row(map: MapId, row: &sqlx::sqlite::SqliteRow) -> StoreResult<SessionInfo> {
+        let state: String = row.get("state");
+        let frame: Option<Vec<u8>> = row.get("map_from_session");
+        Ok(SessionInfo {
+            id: SessionId(row.get("session_id")),
+            map,
+            robot: row.get("robot"),
+            label: row.get("label"),
+            state: SessionState::parse(&state)
+                .ok_or_else(|| StoreError::Backend(format!("bad session state {state}")))?,
+            map_from_session: frame.as_deref().map(codec::pose_from_blob).transpose()?,
+            keyframes: row.get::<i64, _>("keyframes") as u64,
+            created_at: row.get("created_at"),
+        })
+    }
+
+    const SESSION_COLUMNS: &'static str = "s.session_id, s.robot, s.label, s.state, \
+        s.map_from_session, s.created_at, (SELECT COUNT(*) FROM keyframes k \
+        WHERE k.map_id = s.map_id AND k.session_id = s.session_id) AS keyframes";
+
+    /// Look up the map points of `(session, local id)` pairs that already exist.
+    async fn existing_local_points(
+        tx: &mut Transaction<'static, Sqlite>,
+        map: MapId,
+        session: SessionId,
+        local_ids: &[u64],
+    ) -> StoreResult<HashMap<u64, PointId>> {
+        let mut found = HashMap::with_capacity(local_ids.len());
+        for chunk in local_ids.chunks(ROWS_PER_STATEMENT) {
+            let sql = format!(
+                "SELECT local_id, point_id FROM map_points WHERE map_id = ? AND session_id = ? \
+                 AND local_id IN ({})",
+                vec!["?"; chunk.len()].join(",")
+            );
+            let mut q = sqlx::query(AssertSqlSafe(sql)).bind(map.0).bind(session.0);
+            for id in chunk {
+                q = q.bind(*id as i64);
+            }
+            for row in q.fetch_all(&mut **tx).await? {
+                found.insert(row.get::<i64, _>(0) as u64, row.get::<i64, _>(1) as PointId);
+            }
+        }
+        Ok(found)
+    }
+}
+
+/// A map point row to insert.
+struct PointRow {
+    id: PointId,
+    local_id: Option<u64>,
+    position: [f64; 3],
+    observers: i64,
+}
+
+#[async_trait]
+impl MapStore for SqliteStore {
+    async fn create_map(&self, name: &str) -> StoreResult<MapInfo> {
+        let _w = self.writer.lock().await;
+        let created_at = now();
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO maps (name, created_at) VALUES (?, ?) RETURNING map_id",
+        )
+        .bind(name)
+        .bind(created_at)
+        .fetch_one(&self.pool)
+        .await
+        .map_err(|e| {
+            if is_unique_violation(&e) {
+                StoreError::Conflict {
+                    code: "map_name_taken",
+                    message: format!("a map named {name:?} already exists"),
+                }
+            } else {
+                e.into()
+            }
+        })?;
+        Ok(MapInfo {
+            id: MapId(id),
+            name: name.to_owned(),
+            created_at,
+        })
+    }
+
+    async fn list_maps(&self) -> StoreResult<Vec<MapInfo>> {
+        let rows = sqlx::query("SELECT map_id, name, created_at FROM maps ORDER BY map_id")
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows
+            .iter()
+            .map(|r| MapInfo {
+                id: MapId(r.get(0)),
+                name: r.get(1),
+                created_at: r.get(2),
+            })
+            .collect())
+    }
+
+    async fn get_map(&self, map: MapId) -> StoreResult<MapInfo> {
+        let r = sqlx::query("SELECT map_id, name, created_at FROM maps WHERE map_id = ?")
+            .bind(map.0)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or(StoreError::NotFound { what: "map" })?;
+        Ok(MapInfo {
+            id: MapId(r.get(0)),
+            name: r.get(1),
+            created_at: r.get(2),
+        })
+    }
+
+    async fn delete_map(&self, map: MapId) -> StoreResult<()> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        Self::require_map(&mut tx, map).await?;
+        // Tables without a foreign key to `maps` (kept FK-free for insert speed) go explicitly;
+        // the rest cascades from `maps` and `sessions`.
+        for sql in [
+            "DELETE FROM postings WHERE map_id = ?",
+            "DELETE FROM bow_vectors WHERE map_id = ?",
+            "DELETE FROM experiences WHERE map_id = ?",
+            "DELETE FROM map_points WHERE map_id = ?",
+            "DELETE FROM keyframes WHERE map_id = ?",
+            "DELETE FROM maps WHERE map_id = ?",
+        ] {
+            sqlx::query(sql).bind(map.0).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn create_session(
+        &self,
+        map: MapId,
+        robot: &str,
+        label: Option<&str>,
+    ) -> StoreResult<SessionInfo> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        let (next_session, _, _) = Self::require_map(&mut tx, map).await?;
+        let framed: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM sessions WHERE map_id = ? AND map_from_session IS NOT NULL",
+        )
+        .bind(map.0)
+        .fetch_one(&mut *tx)
+        .await?;
+        // The first session of a map defines the map frame.
+        let map_from_session = (framed == 0).then(Pose::identity);
+        let created_at = now();
+        sqlx::query(
+            "INSERT INTO sessions (map_id, session_id, robot, label, state, map_from_session, \
+             created_at) VALUES (?, ?, ?, ?, 'open', ?, ?)",
+        )
+        .bind(map.0)
+        .bind(next_session)
+        .bind(robot)
+        .bind(label)
+        .bind(map_from_session.as_ref().map(codec::pose_to_blob))
+        .bind(created_at)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query("UPDATE maps SET next_session = next_session + 1 WHERE map_id = ?")
+            .bind(map.0)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(SessionInfo {
+            id: SessionId(next_session),
+            map,
+            robot: robot.to_owned(),
+            label: label.map(str::to_owned),
+            state: SessionState::Open,
+            map_from_session,
+            keyframes: 0,
+            created_at,
+        })
+    }
+
+    async fn list_sessions(&self, map: MapId) -> StoreResult<Vec<SessionInfo>> {
+        if !self.map_exists(map).await? {
+            return Err(StoreError::NotFound { what: "map" });
+        }
+        let sql = format!(
+            "SELECT {} FROM sessions s WHERE s.map_id = ? ORDER BY s.session_id",
+            Self::SESSION_COLUMNS
+        );
+        let rows = sqlx::query(AssertSqlSafe(sql))
+            .bind(map.0)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter()
+            .map(|r| Self::session_from_row(map, r))
+            .collect()
+    }
+
+    async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo> {
+        let sql = format!(
+            "SELECT {} FROM sessions s WHERE s.map_id = ? AND s.session_id = ?",
+            Self::SESSION_COLUMNS
+        );
+        let row = sqlx::query(AssertSqlSafe(sql))
+            .bind(map.0)
+            .bind(session.0)
+            .fetch_optional(&self.pool)
+            .await?;
+        match row {
+            Some(r) => Self::session_from_row(map, &r),
+            None if self.map_exists(map).await? => Err(StoreError::NotFound { what: "session" }),
+            None => Err(StoreError::NotFound { what: "map" }),
+        }
+    }
+
+    async fn close_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo> {
+        {
+            // Closing is idempotent; a merged session stays merged.
+            let _w = self.writer.lock().await;
+            sqlx::query(
+                "UPDATE sessions SET state = 'closed' WHERE map_id = ? AND session_id = ? \
+                 AND state = 'open'",
+            )
+            .bind(map.0)
+            .bind(session.0)
+            .execute(&self.pool)
+            .await?;
+        }
+        self.get_session(map, session).await
+    }
+
+    async fn insert_keyframes(
+        &self,
+        map: MapId,
+        session: SessionId,
+        batch: NewBatch,
+    ) -> StoreResult<BatchOutcome> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        let (_, mut next_keyframe, mut next_point) = Self::require_map(&mut tx, map).await?;
+        let state: Option<String> =
+            sqlx::query_scalar("SELECT state FROM sessions WHERE map_id = ? AND session_id = ?")
+                .bind(map.0)
+                .bind(session.0)
+                .fetch_optional(&mut *tx)
+                .await?;
+        match state.as_deref() {
+            None => return Err(StoreError::NotFound { what: "session" }),
+            Some("open") => {}
+            Some(other) => {
+                return Err(StoreError::Conflict {
+                    code: "session_not_open",
+                    message: format!("session {session} is {other}: it accepts no keyframes"),
+                });
+            }
+        }
+
+        // Idempotency: client ids this session already stored are duplicates, not errors.
+        let mut stored_ids = HashSet::new();
+        let client_ids: Vec<&str> = batch
+            .keyframes
+            .iter()
+            .map(|k| k.client_id.as_str())
+            .collect();
+        for chunk in client_ids.chunks(ROWS_PER_STATEMENT) {
+            let sql = format!(
+                "SELECT client_id FROM keyframes WHERE map_id = ? AND session_id = ? \
+                 AND client_id IN ({})",
+                vec!["?"; chunk.len()].join(",")
+            );
+            let mut q = sqlx::query_scalar::<_, String>(AssertSqlSafe(sql))
+                .bind(map.0)
+                .bind(session.0);
+            for c in chunk {
+                q = q.bind(*c);
+            }
+            stored_ids.extend(q.fetch_all(&mut *tx).await?);
+        }
+        let mut outcome = BatchOutcome::default();
+        let mut fresh = Vec::with_capacity(batch.keyframes.len());
+        for kf in batch.keyframes {
+            if stored_ids.contains(&kf.client_id) {
+                outcome.duplicates.push(kf.client_id);
+            } else {
+                fresh.push(kf);
+            }
+        }
+
+        // Resolve the client's landmark ids to map points: existing ones, ones this batch gives
+        // positions for, and nothing else (a landmark without a position is an error).
+        let batch_points: HashMap<u64, [f64; 3]> = batch.points.iter().copied().collect();
+        let mut wanted: Vec<u64> = batch_points.keys().copied().collect();
+        for kf in &fresh {
+            for p in &kf.points {
+                if let PointSource::Landmark(id) = p {
+                    wanted.push(*id);
+                }
+            }
+        }
+        wanted.sort_unstable();
+        wanted.dedup();
+        let mut local_to_point =
+            Self::existing_local_points(&mut tx, map, session, &wanted).await?;
+        let existing_updates: Vec<(PointId, [f64; 3])> = batch_points
+            .iter()
+            .filter_map(|(local, pos)| local_to_point.get(local).map(|id| (*id, *pos)))
+            .collect();
+        let mut new_points: Vec<PointRow> = Vec::new();
+        let mut new_index: HashMap<PointId, usize> = HashMap::new();
+        let alloc = |next_point: &mut i64| -> StoreResult<PointId> {
+            let id = PointId::try_from(*next_point).map_err(|_| StoreError::Conflict {
+                code: "map_full",
+                message: "the map has used all 2^32 point ids".into(),
+            })?;
+            *next_point += 1;
+            Ok(id)
+        };
+        let mut sorted_batch: Vec<(&u64, &[f64; 3])> = batch_points.iter().collect();
+        sorted_batch.sort_unstable_by_key(|(k, _)| **k);
+        for (local, pos) in sorted_batch {
+            if !local_to_point.contains_key(local) {
+                let id = alloc(&mut next_point)?;
+                local_to_point.insert(*local, id);
+                new_index.insert(id, new_points.len());
+                new_points.push(PointRow {
+                    id,
+                    local_id: Some(*local),
+                    position: *pos,
+                    observers: 0,
+                });
+            }
+        }
+
+        // Per keyframe: observations, depth-made points, and observer increments.
+        let mut observer_delta: HashMap<PointId, i64> = HashMap::new();
+        let mut keyframe_rows = Vec::with_capacity(fresh.len());
+        for kf in &fresh {
+            let mut obs = Vec::with_capacity(kf.points.len());
+            for p in &kf.points {
+                obs.push(match p {
+                    PointSource::None => None,
+                    PointSource::Landmark(local) => Some(*local_to_point.get(local).ok_or_else(
+                        || StoreError::Invalid {
+                            code: "unknown_landmark",
+                            message: format!(
+                                "keyframe {:?} observes landmark {local}, which has no position \
+                                 in this batch's `points` nor in the session",
+                                kf.client_id
+                            ),
+                        },
+                    )?),
+                    PointSource::Depth(pt) => {
+                        let id = alloc(&mut next_point)?;
+                        new_index.insert(id, new_points.len());
+                        new_points.push(PointRow {
+                            id,
+                            local_id: None,
+                            position: [pt.x, pt.y, pt.z],
+                            observers: 0,
+                        });
+                        Some(id)
+                    }
+                });
+            }
+            let mut distinct: Vec<PointId> = obs.iter().flatten().copied().collect();
+            distinct.sort_unstable();
+            distinct.dedup();
+            for id in distinct {
+                match new_index.get(&id) {
+                    Some(&i) => new_points[i].observers += 1,
+                    None => *observer_delta.entry(id).or_insert(0) += 1,
+                }
+            }
+            let id = next_keyframe;
+            next_keyframe += 1;
+            outcome.accepted.push(KeyframeId(id));
+            keyframe_rows.push((id, obs));
+        }
+
+        for chunk in new_points.chunks(ROWS_PER_STATEMENT) {
+            let sql = format!(
+                "INSERT INTO map_points (map_id, point_id, session_id, local_id, position, \
+                 observers) VALUES {}",
+                placeholders(chunk.len(), 6)
+            );
+            let mut q = sqlx::query(AssertSqlSafe(sql));
+            for p in chunk {
+                q = q
+                    .bind(map.0)
+                    .bind(p.id as i64)
+                    .bind(session.0)
+                    .bind(p.local_id.map(|l| l as i64))
+                    .bind(codec::position_to_blob(&p.position))
+                    .bind(p.observers);
+            }
+            q.execute(&mut *tx).await?;
+        }
+        for chunk in existing_updates.chunks(ROWS_PER_STATEMENT) {
+            let sql = format!(
+                "UPDATE map_points SET position = v.column2 FROM (VALUES {}) AS v \
+                 WHERE map_points.map_id = ? AND map_points.point_id = v.column1",
+                placeholders(chunk.len(), 2)
+            );
+            let mut q = sqlx::query(AssertSqlSafe(sql));
+            for (id, pos) in chunk {
+                q = q.bind(*id as i64).bind(codec::position_to_blob(pos));
+            }
+            q.bind(map.0).execute(&mut *tx).await?;
+        }
+        let mut deltas: Vec<(PointId, i64)> = observer_delta.into_iter().collect();
+        deltas.sort_unstable();
+        for chunk in deltas.chunks(ROWS_PER_STATEMENT) {
+            let sql = format!(
+                "UPDATE map_points SET observers = observers + v.column2 FROM (VALUES {}) AS v \
+                 WHERE map_points.map_id = ? AND map_points.point_id = v.column1",
+                placeholders(chunk.len(), 2)
+            );
+            let mut q = sqlx::query(AssertSqlSafe(sql));
+            for (id, n) in chunk {
+                q = q.bind(*id as i64).bind(*n);
+            }
+            q.bind(map.0).execute(&mut *tx).await?;
+        }
+        for (kf, (id, obs)) in fresh.iter().zip(&keyframe_rows) {
+            sqlx::query(
+                "INSERT INTO keyframes (map_id, keyframe_id, session_id, client_id, timestamp, \
+                 pose, camera, n_features, keypoints, descriptors, observations) \
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(map.0)
+            .bind(*id)
+            .bind(session.0)
+            .bind(&kf.client_id)
+            .bind(kf.timestamp)
+            .bind(codec::pose_to_blob(&kf.pose))
+            .bind(codec::camera_to_blob(&kf.camera))
+            .bind(kf.keypoints.len() as i64)
+            .bind(codec::keypoints_to_blob(&kf.keypoints))
+            .bind(crate::features::Descriptor::slice_to_bytes(&kf.descriptors))
+            .bind(codec::observations_to_blob(obs))
+            .execute(&mut *tx)
+            .await?;
+        }
+        sqlx::query("UPDATE maps SET next_keyframe = ?, next_point = ? WHERE map_id = ?")
+            .bind(next_keyframe)
+            .bind(next_point)
+            .bind(map.0)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe> {
+        let row = sqlx::query(
+            "SELECT k.session_id, k.client_id, k.timestamp, k.pose, k.camera, k.keypoints, \
+             k.descriptors, k.observations, s.map_from_session FROM keyframes k \
+             JOIN sessions s ON s.map_id = k.map_id AND s.session_id = k.session_id \
+             WHERE k.map_id = ? AND k.keyframe_id = ?",
+        )
+        .bind(map.0)
+        .bind(keyframe.0)
+        .fetch_optional(&self.pool)
+        .await?;
+        let Some(row) = row else {
+            return Err(if self.map_exists(map).await? {
+                StoreError::NotFound { what: "keyframe" }
+            } else {
+                StoreError::NotFound { what: "map" }
+            });
+        };
+        let pose = codec::pose_from_blob(row.get::<&[u8], _>("pose"))?;
+        let frame: Option<Vec<u8>> = row.get("map_from_session");
+        let map_pose = frame
+            .as_deref()
+            .map(codec::pose_from_blob)
+            .transpose()?
+            .map(|t| t * pose);
+        let observations = codec::observations_from_blob(row.get::<&[u8], _>("observations"))?;
+        let mut ids: Vec<PointId> = observations.iter().flatten().copied().collect();
+        ids.sort_unstable();
+        ids.dedup();
+        let mut points = Vec::with_capacity(ids.len());
+        for chunk in ids.chunks(ROWS_PER_STATEMENT) {
+            let sql = format!(
+                "SELECT point_id, local_id, position, observers FROM map_points \
+                 WHERE map_id = ? AND point_id IN ({}) ORDER BY point_id",
+                vec!["?"; chunk.len()].join(",")
+            );
+            let mut q = sqlx::query(AssertSqlSafe(sql)).bind(map.0);
+            for id in chunk {
+                q = q.bind(*id as i64);
+            }
+            for r in q.fetch_all(&self.pool).await? {
+                points.push(StoredPoint {
+                    id: r.get::<i64, _>(0) as PointId,
+                    local_id: r.get::<Option<i64>, _>(1).map(|l| l as u64),
+                    position: codec::position_from_blob(r.get::<&[u8], _>(2))?,
+                    observers: r.get::<i64, _>(3) as u32,
+                });
+            }
+        }
+        Ok(StoredKeyframe {
+            id: keyframe,
+            session: SessionId(row.get("session_id")),
+            client_id: row.get("client_id"),
+            timestamp: row.get("timestamp"),
+            pose,
+            map_pose,
+            camera: codec::camera_from_blob(row.get::<&[u8], _>("camera"))?,
+            keypoints: codec::keypoints_from_blob(row.get::<&[u8], _>("keypoints"))?,
+            descriptors: codec::descriptors_from_blob(row.get::<&[u8], _>("descriptors"))?,
+            observations,
+            points,
+        })
+    }
+
+    async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>> {
+        self.get_session(map, session).await?;
+        let rows = sqlx::query(
+            "SELECT keyframe_id, timestamp, pose FROM keyframes WHERE map_id = ? \
+             AND session_id = ? ORDER BY timestamp, keyframe_id",
+        )
+        .bind(map.0)
+        .bind(session.0)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TrajectoryPose {
+                    keyframe: KeyframeId(r.get(0)),
+                    timestamp: r.get(1),
+                    pose: codec::pose_from_blob(r.get::<&[u8], _>(2))?,
+                })
+            })
+            .collect()
+    }
+
+    async fn map_counts(&self, map: MapId) -> StoreResult<MapCounts> {
+        if !self.map_exists(map).await? {
+            return Err(StoreError::NotFound { what: "map" });
+        }
+        let count = |sql: &'static str| {
+            let pool = &self.pool;
+            async move {
+                let n: i64 = sqlx::query_scalar(sql).bind(map.0).fetch_one(pool).await?;
+                Ok::<u64, StoreError>(n.max(0) as u64)
+            }
+        };
+        Ok(MapCounts {
+            sessions: count("SELECT COUNT(*) FROM sessions WHERE map_id = ?").await?,
+            keyframes: count("SELECT COUNT(*) FROM keyframes WHERE map_id = ?").await?,
+            map_points: count("SELECT COUNT(*) FROM map_points WHERE map_id = ?").await?,
+            observations: count(
+                "SELECT COALESCE(SUM(observers), 0) FROM map_points WHERE map_id = ?",
+            )
+            .await?,
+            postings: count("SELECT COUNT(*) FROM postings WHERE map_id = ?").await?,
+            bytes_keyframes: count(
+                "SELECT COALESCE(SUM(length(keypoints) + length(descriptors) + \
+                 length(observations) + length(pose) + length(camera)), 0) FROM keyframes \
+                 WHERE map_id = ?",
+            )
+            .await?,
+        })
+    }
+}

@@ -1,0 +1,193 @@
+//! Shared test harness: a real server on an ephemeral port over a temporary SQLite file, and
+//! synthetic keyframes in the upload schema.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use lifemap::api::ApiConfig;
+use lifemap::api::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PointDto, PoseDto};
+use lifemap::client::Client;
+use lifemap::server::{RunningServer, ServerConfig};
+use sqlx::Row;
+
+pub struct TestServer {
+    pub server: Option<RunningServer>,
+    pub dir: tempfile::TempDir,
+    pub config: ServerConfig,
+}
+
+impl TestServer {
+    pub async fn start() -> TestServer {
+        Self::start_with(ApiConfig::default()).await
+    }
+
+    pub async fn start_with(api: ApiConfig) -> TestServer {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = ServerConfig {
+            db: dir.path().join("lifemap.db"),
+            listen: "127.0.0.1:0".parse().expect("addr"),
+            api,
+        };
+        let server = RunningServer::start(&config).await.expect("server starts");
+        TestServer {
+            server: Some(server),
+            dir,
+            config,
+        }
+    }
+
+    pub fn url(&self) -> String {
+        self.server.as_ref().expect("running").url()
+    }
+
+    pub fn client(&self) -> Client {
+        Client::new(&self.url())
+    }
+
+    pub fn db_path(&self) -> PathBuf {
+        self.config.db.clone()
+    }
+
+    /// Stop the server (gracefully) and start a new one on the same database file.
+    pub async fn restart(&mut self) {
+        if let Some(s) = self.server.take() {
+            s.stop().await.expect("server stops");
+        }
+        self.server = Some(
+            RunningServer::start(&self.config)
+                .await
+                .expect("server restarts"),
+        );
+    }
+
+    /// Row counts of every table, read straight from the SQLite file.
+    pub async fn row_counts(&self) -> Vec<(String, i64)> {
+        let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", self.db_path().display()))
+            .await
+            .expect("open db");
+        let tables: Vec<String> = sqlx::query_scalar(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' \
+             AND name NOT LIKE '_sqlx%' ORDER BY name",
+        )
+        .fetch_all(&pool)
+        .await
+        .expect("tables");
+        let mut out = Vec::new();
+        for t in tables {
+            let row = sqlx::query(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
+                .fetch_one(&pool)
+                .await
+                .expect("count");
+            out.push((t, row.get::<i64, _>(0)));
+        }
+        // Also fold in the sum of observer counts, so an UPDATE-only change is seen too.
+        let obs: i64 = sqlx::query_scalar("SELECT COALESCE(SUM(observers), 0) FROM map_points")
+            .fetch_one(&pool)
+            .await
+            .expect("observers");
+        out.push(("sum(observers)".into(), obs));
+        pool.close().await;
+        out
+    }
+}
+
+/// A tiny deterministic generator (splitmix64) so tests need no RNG crate.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+pub fn camera() -> CameraDto {
+    CameraDto {
+        fx: 517.3,
+        fy: 516.5,
+        cx: 318.6,
+        cy: 255.3,
+        width: 640,
+        height: 480,
+        distortion: None,
+    }
+}
+
+/// A keyframe of `n` features; the first half observe landmarks `landmark_base + i`, the rest
+/// have depth.
+pub fn keyframe(rng: &mut Rng, client_id: &str, n: usize, landmark_base: u64) -> KeyframeUpload {
+    let mut desc = vec![0u8; n * 32];
+    for b in desc.iter_mut() {
+        *b = rng.next_u64() as u8;
+    }
+    let keypoints = (0..n)
+        .map(|_| {
+            [
+                rng.uniform() * 639.0,
+                rng.uniform() * 479.0,
+                (rng.next_u64() % 8) as f64,
+                (rng.uniform() * 359.0).floor(),
+            ]
+        })
+        .collect();
+    let half = n / 2;
+    KeyframeUpload {
+        client_id: client_id.to_owned(),
+        timestamp: 1_305_031_102.175_304 + rng.uniform(),
+        pose: PoseDto {
+            position: [rng.uniform(), rng.uniform(), 0.3],
+            orientation: [0.0, 0.0, 0.382_683_432_365_089_8, 0.923_879_532_511_286_7],
+        },
+        camera: camera(),
+        keypoints,
+        descriptors: BASE64.encode(&desc),
+        landmarks: Some(
+            (0..n)
+                .map(|i| (i < half).then_some(landmark_base + i as u64))
+                .collect(),
+        ),
+        depth: Some(
+            (0..n)
+                .map(|i| (i >= half).then_some(0.5 + 4.0 * rng.uniform()))
+                .collect(),
+        ),
+    }
+}
+
+/// A batch of keyframes sharing landmarks `base..base + n/2` with `base = 10⁶ · seed` (so
+/// observer counts are > 1 and batches of different seeds observe different landmarks).
+pub fn batch(seed: u64, keyframes: usize, features: usize) -> KeyframeBatch {
+    let mut rng = Rng(seed);
+    let base = 1_000_000 * seed;
+    let kfs: Vec<KeyframeUpload> = (0..keyframes)
+        .map(|i| keyframe(&mut rng, &format!("kf-{seed}-{i:04}"), features, base))
+        .collect();
+    let points = (base..base + (features / 2) as u64)
+        .map(|id| PointDto {
+            id,
+            position: [rng.uniform(), rng.uniform(), 2.0 + rng.uniform()],
+        })
+        .collect();
+    KeyframeBatch {
+        keyframes: kfs,
+        points,
+    }
+}
+
+pub async fn map_and_session(client: &Client, name: &str) -> (String, String) {
+    let map = client.create_map(name).await.expect("map");
+    let session = client
+        .create_session(&map.id, "amr-17", Some("day"))
+        .await
+        .expect("session");
+    (map.id, session.id)
+}

@@ -1,0 +1,584 @@
+//! Keyframe ingest over real HTTP against a real server and SQLite file: round trips in both wire
+//! formats, idempotency, restart durability, and every bad-input case leaving the database as it was.
+
+mod common;
+
+use common::{TestServer, batch, map_and_session};
+use lifemap::api::ApiConfig;
+use lifemap::api::dto::{KeyframeBatch, KeyframeDto};
+use lifemap::client::WireFormat;
+use serde_json::{Value, json};
+
+fn assert_keyframe_matches(
+    sent: &lifemap::api::dto::KeyframeUpload,
+    got: &KeyframeDto,
+    b: &KeyframeBatch,
+) {
+    assert_eq!(got.client_id, sent.client_id);
+    assert_eq!(
+        got.descriptors, sent.descriptors,
+        "descriptors must round-trip byte-exact"
+    );
+    assert_eq!(got.keypoints.len(), sent.keypoints.len());
+    for (g, s) in got.keypoints.iter().zip(&sent.keypoints) {
+        for i in 0..4 {
+            assert!((g[i] - s[i]).abs() < 1e-3, "keypoint {g:?} vs {s:?}");
+        }
+    }
+    assert!((got.timestamp - sent.timestamp).abs() < 1e-9);
+    for i in 0..3 {
+        assert!((got.pose.position[i] - sent.pose.position[i]).abs() < 1e-12);
+    }
+    for i in 0..4 {
+        assert!((got.pose.orientation[i] - sent.pose.orientation[i]).abs() < 1e-12);
+    }
+    assert_eq!(got.camera, sent.camera);
+    // Landmark keypoints point at stored points carrying the client's id and position; depth
+    // keypoints at server-made points at pose · back_project(u, v, z).
+    let landmarks = sent.landmarks.as_ref().expect("landmarks");
+    let depth = sent.depth.as_ref().expect("depth");
+    for (i, obs) in got.landmarks.iter().enumerate() {
+        let id = obs.expect("every keypoint observes a point");
+        let p = got
+            .points
+            .iter()
+            .find(|p| p.id == id)
+            .expect("observed point is listed");
+        match (landmarks[i], depth[i]) {
+            (Some(local), _) => {
+                assert_eq!(p.local_id, Some(local));
+                let want = b
+                    .points
+                    .iter()
+                    .find(|q| q.id == local)
+                    .expect("sent point")
+                    .position;
+                assert_eq!(p.position, want);
+            }
+            (None, Some(z)) => {
+                assert_eq!(p.local_id, None);
+                let cam = lifemap::geometry::Camera::pinhole(517.3, 516.5, 318.6, 255.3, 640, 480);
+                let kp = got.keypoints[i];
+                let pose = lifemap::geometry::se3::from_position_quaternion(
+                    sent.pose.position,
+                    sent.pose.orientation,
+                );
+                let want = pose * cam.back_project(kp[0], kp[1], z);
+                for k in 0..3 {
+                    assert!((p.position[k] - want[k]).abs() < 1e-9);
+                }
+            }
+            (None, None) => panic!("test data gives every keypoint a point"),
+        }
+    }
+}
+
+async fn check(
+    client: &lifemap::client::Client,
+    map: &str,
+    sent: &[(&Vec<String>, &KeyframeBatch)],
+) {
+    for (ids, b) in sent {
+        for (id, kf) in ids.iter().zip(&b.keyframes) {
+            let got = client.get_keyframe(map, id).await.unwrap();
+            assert_keyframe_matches(kf, &got, b);
+            // The first session defines the map frame: map pose = session pose.
+            assert_eq!(got.map_pose.map(|p| p.position), Some(got.pose.position));
+        }
+    }
+}
+
+#[tokio::test]
+async fn upload_round_trips_in_both_wire_formats_and_survives_restart() {
+    let mut t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = map_and_session(&client, "warehouse-a").await;
+    let mut json_batch = batch(1, 3, 40);
+    let res = client
+        .upload(&map, &session, &json_batch, WireFormat::Json)
+        .await
+        .unwrap();
+    assert_eq!(res.accepted.len(), 3);
+    assert!(res.duplicates.is_empty() && res.culled.is_empty());
+    let bincode_batch = batch(2, 3, 40);
+    let res2 = client
+        .upload(&map, &session, &bincode_batch, WireFormat::Bincode)
+        .await
+        .unwrap();
+    assert_eq!(res2.accepted.len(), 3);
+
+    check(
+        &client,
+        &map,
+        &[
+            (&res.accepted, &json_batch),
+            (&res2.accepted, &bincode_batch),
+        ],
+    )
+    .await;
+    // Landmark 10⁶ is shared by the first batch's three keyframes.
+    let first = client.get_keyframe(&map, &res.accepted[0]).await.unwrap();
+    let shared = first
+        .points
+        .iter()
+        .find(|p| p.local_id == Some(1_000_000))
+        .unwrap();
+    assert_eq!(shared.observers, 3);
+    // A later batch may update a landmark's position (here with no keyframes at all).
+    let moved = KeyframeBatch {
+        keyframes: vec![],
+        points: vec![lifemap::api::dto::PointDto {
+            id: 1_000_000,
+            position: [9.0, 8.0, 7.0],
+        }],
+    };
+    client
+        .upload(&map, &session, &moved, WireFormat::Json)
+        .await
+        .unwrap();
+    let again = client.get_keyframe(&map, &res.accepted[2]).await.unwrap();
+    let p = again
+        .points
+        .iter()
+        .find(|p| p.local_id == Some(1_000_000))
+        .unwrap();
+    assert_eq!((p.position, p.observers), ([9.0, 8.0, 7.0], 3));
+    json_batch
+        .points
+        .iter_mut()
+        .filter(|p| p.id == 1_000_000)
+        .for_each(|p| p.position = [9.0, 8.0, 7.0]);
+
+    let before = t.row_counts().await;
+    t.restart().await;
+    assert_eq!(t.row_counts().await, before);
+    check(
+        &t.client(),
+        &map,
+        &[
+            (&res.accepted, &json_batch),
+            (&res2.accepted, &bincode_batch),
+        ],
+    )
+    .await;
+    let s = t.client().get_session(&map, &session).await.unwrap();
+    assert_eq!(
+        (s.keyframes, s.state.as_str(), s.in_map_frame),
+        (6, "open", true)
+    );
+}
+
+#[tokio::test]
+async fn retrying_a_batch_is_idempotent() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = map_and_session(&client, "retry").await;
+    let b = batch(7, 4, 20);
+    let first = client
+        .upload(&map, &session, &b, WireFormat::Json)
+        .await
+        .unwrap();
+    assert_eq!(first.accepted.len(), 4);
+    let counts = t.row_counts().await;
+    let again = client
+        .upload(&map, &session, &b, WireFormat::Bincode)
+        .await
+        .unwrap();
+    assert!(again.accepted.is_empty());
+    let ids: Vec<&str> = b.keyframes.iter().map(|k| k.client_id.as_str()).collect();
+    assert_eq!(again.duplicates, ids);
+    assert_eq!(t.row_counts().await, counts, "a retry stores nothing new");
+    // A batch mixing old and new keyframes stores only the new ones.
+    let mut mixed = batch(7, 5, 20);
+    mixed.points.clear();
+    let res = client
+        .upload(&map, &session, &mixed, WireFormat::Json)
+        .await
+        .unwrap();
+    assert_eq!(res.accepted.len(), 1);
+    assert_eq!(res.duplicates.len(), 4);
+}
+
+/// (name, path, content type, body, expected status, expected code)
+type BadCase = (
+    &'static str,
+    String,
+    &'static str,
+    Vec<u8>,
+    u16,
+    &'static str,
+);
+
+async fn post_raw(t: &TestServer, path: &str, content_type: &str, body: Vec<u8>) -> (u16, Value) {
+    let res = t
+        .client()
+        .http()
+        .post(t.client().url(path))
+        .header("content-type", content_type)
+        .body(body)
+        .send()
+        .await
+        .unwrap();
+    let status = res.status().as_u16();
+    let text = res.text().await.unwrap();
+    (
+        status,
+        serde_json::from_str(&text).unwrap_or(Value::String(text)),
+    )
+}
+
+#[tokio::test]
+async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
+    let t = TestServer::start_with(ApiConfig {
+        body_limit: 256 * 1024,
+        max_batch: 100,
+    })
+    .await;
+    let client = t.client();
+    let (map, session) = map_and_session(&client, "strict").await;
+    client
+        .upload(&map, &session, &batch(3, 2, 30), WireFormat::Json)
+        .await
+        .unwrap();
+    let path = format!("/v1/maps/{map}/sessions/{session}/keyframes");
+    let good = || serde_json::to_value(batch(4, 2, 30)).unwrap();
+    let with = |f: &dyn Fn(&mut Value)| {
+        let mut v = good();
+        f(&mut v);
+        serde_json::to_vec(&v).unwrap()
+    };
+    let big = serde_json::to_vec(&batch(5, 20, 400)).unwrap();
+    assert!(big.len() > 256 * 1024);
+
+    let cases: Vec<BadCase> = vec![
+        (
+            "malformed json",
+            path.clone(),
+            "application/json",
+            b"{\"keyframes\": [".to_vec(),
+            400,
+            "malformed_json",
+        ),
+        (
+            "wrong schema",
+            path.clone(),
+            "application/json",
+            b"{\"keyframes\": 3}".to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "bad base64",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["descriptors"] = json!("@@not base64@@")),
+            400,
+            "invalid_base64",
+        ),
+        (
+            "descriptor length",
+            path.clone(),
+            "application/json",
+            with(&|v| {
+                let kps = v["keyframes"][1]["keypoints"].as_array_mut().unwrap();
+                kps.pop();
+                v["keyframes"][1]["landmarks"].as_array_mut().unwrap().pop();
+                v["keyframes"][1]["depth"].as_array_mut().unwrap().pop();
+            }),
+            422,
+            "descriptor_length_mismatch",
+        ),
+        (
+            "landmarks length",
+            path.clone(),
+            "application/json",
+            with(&|v| {
+                v["keyframes"][0]["landmarks"].as_array_mut().unwrap().pop();
+            }),
+            422,
+            "landmarks_length_mismatch",
+        ),
+        (
+            "depth length",
+            path.clone(),
+            "application/json",
+            with(&|v| {
+                v["keyframes"][0]["depth"]
+                    .as_array_mut()
+                    .unwrap()
+                    .push(json!(1.0))
+            }),
+            422,
+            "depth_length_mismatch",
+        ),
+        (
+            "non-unit quaternion",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["pose"]["orientation"] = json!([0.0, 0.0, 0.0, 1.01])),
+            422,
+            "invalid_quaternion",
+        ),
+        (
+            "zero quaternion",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["pose"]["orientation"] = json!([0.0, 0.0, 0.0, 0.0])),
+            422,
+            "invalid_quaternion",
+        ),
+        (
+            "infinite number",
+            path.clone(),
+            "application/json",
+            {
+                let s = String::from_utf8(with(&|_| {})).unwrap();
+                s.replacen("\"timestamp\":", "\"timestamp\":1e999,\"x\":", 1)
+                    .into_bytes()
+            },
+            400,
+            "malformed_json",
+        ),
+        (
+            "zero focal length",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["camera"]["fx"] = json!(0.0)),
+            422,
+            "invalid_camera",
+        ),
+        (
+            "negative focal length",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][0]["camera"]["fy"] = json!(-500.0)),
+            422,
+            "invalid_camera",
+        ),
+        (
+            "keypoint outside image",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["keypoints"][3][0] = json!(640.2)),
+            422,
+            "keypoint_outside_image",
+        ),
+        (
+            "negative depth",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["depth"][29] = json!(-1.0)),
+            422,
+            "invalid_depth",
+        ),
+        (
+            "unknown landmark",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["landmarks"][0] = json!(999_999)),
+            422,
+            "unknown_landmark",
+        ),
+        (
+            "client id twice in a batch",
+            path.clone(),
+            "application/json",
+            with(&|v| v["keyframes"][1]["client_id"] = v["keyframes"][0]["client_id"].clone()),
+            422,
+            "duplicate_client_id",
+        ),
+        (
+            "body over the limit",
+            path.clone(),
+            "application/json",
+            big,
+            413,
+            "payload_too_large",
+        ),
+        (
+            "unsupported content type",
+            path.clone(),
+            "text/csv",
+            with(&|_| {}),
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            "garbage bincode",
+            path.clone(),
+            "application/x-bincode",
+            vec![0xff; 64],
+            400,
+            "malformed_bincode",
+        ),
+        (
+            "unknown map",
+            "/v1/maps/424242/sessions/1/keyframes".into(),
+            "application/json",
+            with(&|_| {}),
+            404,
+            "map_not_found",
+        ),
+        (
+            "unknown session",
+            format!("/v1/maps/{map}/sessions/99/keyframes"),
+            "application/json",
+            with(&|_| {}),
+            404,
+            "session_not_found",
+        ),
+        (
+            "non-numeric map id",
+            "/v1/maps/xyz/sessions".into(),
+            "application/json",
+            b"{\"robot\": \"r\"}".to_vec(),
+            404,
+            "map_not_found",
+        ),
+        (
+            "duplicate map name",
+            "/v1/maps".into(),
+            "application/json",
+            b"{\"name\": \"strict\"}".to_vec(),
+            409,
+            "map_name_taken",
+        ),
+        (
+            "blank map name",
+            "/v1/maps".into(),
+            "application/json",
+            b"{\"name\": \"  \"}".to_vec(),
+            422,
+            "invalid_name",
+        ),
+    ];
+    let before = t.row_counts().await;
+    for (name, path, ct, body, status, code) in cases {
+        let (got_status, got) = post_raw(&t, &path, ct, body).await;
+        assert_eq!(got_status, status, "{name}: {got}");
+        assert_eq!(got["error"]["code"], code, "{name}: {got}");
+        assert!(
+            got["error"]["message"]
+                .as_str()
+                .is_some_and(|m| !m.is_empty()),
+            "{name}"
+        );
+        assert_eq!(t.row_counts().await, before, "{name} changed the database");
+    }
+
+    // NaN cannot be written in JSON, but bincode carries it.
+    let mut nan = batch(6, 1, 10);
+    nan.keyframes[0].pose.position[1] = f64::NAN;
+    let body = lifemap::codec::encode_bincode(&nan).unwrap();
+    let (status, got) = post_raw(&t, &path, "application/x-bincode", body).await;
+    assert_eq!(
+        (status, got["error"]["code"].as_str()),
+        (422, Some("non_finite_number"))
+    );
+    assert_eq!(t.row_counts().await, before);
+
+    // A quaternion within 1e-3 of unit norm is normalised and accepted.
+    let mut near = batch(8, 1, 10);
+    near.keyframes[0].pose.orientation = [0.0, 0.0, 0.0, 1.0005];
+    let res = client
+        .upload(&map, &session, &near, WireFormat::Json)
+        .await
+        .unwrap();
+    let got = client.get_keyframe(&map, &res.accepted[0]).await.unwrap();
+    assert!((got.pose.orientation[3] - 1.0).abs() < 1e-12);
+}
+
+#[tokio::test]
+async fn maps_and_sessions_follow_the_contract() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, first) = map_and_session(&client, "contract").await;
+    let second = client.create_session(&map, "amr-18", None).await.unwrap();
+    assert!(client.get_session(&map, &first).await.unwrap().in_map_frame);
+    assert!(
+        !second.in_map_frame,
+        "later sessions live in their own frame until merged"
+    );
+    let listed = client
+        .get_json(&format!("/v1/maps/{map}/sessions"))
+        .await
+        .unwrap();
+    assert_eq!(listed["sessions"].as_array().unwrap().len(), 2);
+
+    let res = client
+        .http()
+        .post(client.url(&format!("/v1/maps/{map}/sessions/{}/close", second.id)))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 200);
+    assert_eq!(
+        client.get_session(&map, &second.id).await.unwrap().state,
+        "closed"
+    );
+    let err = client
+        .upload(&map, &second.id, &batch(9, 1, 10), WireFormat::Json)
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("session_not_open"), "{err}");
+
+    let res = client
+        .http()
+        .get(client.url(&format!("/v1/maps/{map}/sessions/{first}/trajectory")))
+        .header("accept", "text/plain")
+        .send()
+        .await
+        .unwrap();
+    assert!(
+        res.text()
+            .await
+            .unwrap()
+            .starts_with("# timestamp tx ty tz qx qy qz qw")
+    );
+
+    let del = client
+        .http()
+        .delete(client.url(&format!("/v1/maps/{map}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(del.status(), 204);
+    let gone = client
+        .http()
+        .get(client.url(&format!("/v1/maps/{map}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(gone.status(), 404);
+    let counts = t.row_counts().await;
+    assert!(
+        counts.iter().all(|(_, n)| *n == 0),
+        "map delete leaves nothing: {counts:?}"
+    );
+}
+
+#[tokio::test]
+async fn graceful_shutdown_finishes_in_flight_uploads() {
+    let mut t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = map_and_session(&client, "shutdown").await;
+    let b = batch(10, 50, 1000);
+    let upload = {
+        let client = client.clone();
+        let (map, session) = (map.clone(), session.clone());
+        tokio::spawn(async move { client.upload(&map, &session, &b, WireFormat::Bincode).await })
+    };
+    tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    if let Some(s) = t.server.take() {
+        s.stop().await.unwrap();
+    }
+    // Either the request got in before shutdown and completed, or it was refused outright;
+    // it is never cut off halfway (which would leave a partial batch).
+    let result = upload.await.unwrap();
+    t.restart().await;
+    let s = t.client().get_session(&map, &session).await.unwrap();
+    match result {
+        Ok(r) => assert_eq!((r.accepted.len(), s.keyframes), (50, 50)),
+        Err(_) => assert_eq!(s.keyframes, 0),
+    }
+}
