@@ -1,15 +1,19 @@
 //! lifemap: a shared, persistent visual map service for robot fleets. See `ARCHITECTURE.md`.
 
 pub mod api;
+pub mod bench;
 pub mod client;
 pub mod codec;
+pub mod demo;
 pub mod estimation;
 pub mod features;
 pub mod geometry;
 pub mod graph;
+pub mod lifelong;
 pub mod matching;
 pub mod model;
 pub mod orb;
+pub mod reloc;
 pub mod retrieval;
 pub mod server;
 pub mod sim;

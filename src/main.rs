@@ -53,6 +53,108 @@ enum Command {
         format: WireFormat,
         files: Vec<PathBuf>,
     },
+    /// Simulate an aliased warehouse: session files (upload schema + ground truth) and queries.
+    Sim {
+        /// Seed: the same seed gives byte-identical output.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory for `session-<i>.json` and `queries.json`.
+        #[arg(long, default_value = "./sim")]
+        out: PathBuf,
+        /// `full` (4 aisles × 20 bays, 1000 features) or `small` (for tests and demos).
+        #[arg(long, default_value = "full")]
+        preset: String,
+        #[arg(long)]
+        aisles: Option<usize>,
+        #[arg(long)]
+        bays: Option<usize>,
+        /// Fraction of each rack's landmarks unique to it; the rest repeat the rack template.
+        #[arg(long)]
+        unique_fraction: Option<f64>,
+        /// Appearances of the sessions, e.g. `day,night,pallets_moved`.
+        #[arg(long, value_delimiter = ',')]
+        sessions: Vec<lifemap::sim::Appearance>,
+        #[arg(long)]
+        laps: Option<usize>,
+        /// Kidnapped query frames to write.
+        #[arg(long)]
+        queries: Option<usize>,
+        #[arg(long)]
+        features: Option<usize>,
+        /// Metres between keyframes.
+        #[arg(long)]
+        keyframe_spacing: Option<f64>,
+        /// Leave per-keypoint depth out (visual-SLAM robots).
+        #[arg(long)]
+        no_depth: bool,
+        /// Leave landmarks and points out (RGB-D robots).
+        #[arg(long)]
+        no_landmarks: bool,
+    },
+    /// The end-to-end demo: in-process server, simulated warehouse, upload, what is stored.
+    Demo {
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+    },
+    /// Pose-graph tools.
+    Graph {
+        #[command(subcommand)]
+        command: GraphCommand,
+    },
+    /// Benchmarks (they print what they measured).
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum GraphCommand {
+    /// Optimise a g2o pose graph; prints the cost per iteration and a JSON summary last.
+    Optimize {
+        input: PathBuf,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// `chordal` (Carlone et al. 2015) or `odometry` (the file's vertices).
+        #[arg(long, default_value = "chordal")]
+        init: String,
+        /// `file` (GTSAM's cost with the file's information) or `isotropic` (SE-Sync's objective).
+        #[arg(long, default_value = "file")]
+        weights: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Keyframe upload throughput over HTTP and on-disk bytes per keyframe.
+    Upload {
+        #[arg(long, default_value_t = 1000)]
+        keyframes: usize,
+        #[arg(long, default_value_t = 50)]
+        batch: usize,
+        #[arg(long, default_value_t = 1000)]
+        features: usize,
+        #[arg(long, default_value = "bincode")]
+        format: WireFormat,
+        /// `depth` (a new point per keypoint) or `landmarks` (points shared along the track).
+        #[arg(long, default_value = "depth")]
+        points: String,
+    },
+    /// PnP + RANSAC on the ANCHORS.md problems, or on a problems file (one JSON line each).
+    Pnp {
+        /// `{"camera", "threshold_px", "problems": [{"points", "pixels"}]}`.
+        #[arg(long)]
+        problems: Option<PathBuf>,
+        /// Problems per cell when generating.
+        #[arg(long, default_value_t = 200)]
+        per_cell: usize,
+    },
+    /// Time to the optimum on the public pose-graph sets against GTSAM's anchors.
+    Graph {
+        /// The folder with the `.g2o` files.
+        #[arg(long, default_value = "../shared/data/posegraph")]
+        data: PathBuf,
+    },
 }
 
 fn init_tracing() {
@@ -118,6 +220,135 @@ async fn main() -> anyhow::Result<()> {
                     path.display()
                 );
             }
+        }
+        Command::Sim {
+            seed,
+            out,
+            preset,
+            aisles,
+            bays,
+            unique_fraction,
+            sessions,
+            laps,
+            queries,
+            features,
+            keyframe_spacing,
+            no_depth,
+            no_landmarks,
+        } => {
+            let preset = match preset.as_str() {
+                "full" => lifemap::sim::Preset::Full,
+                "small" => lifemap::sim::Preset::Small,
+                other => anyhow::bail!("unknown preset {other:?} (full or small)"),
+            };
+            let args = lifemap::sim::SimArgs {
+                seed,
+                out_dir: out,
+                preset,
+                aisles,
+                bays,
+                unique_fraction,
+                sessions,
+                laps,
+                queries,
+                features_per_frame: features,
+                keyframe_spacing,
+                omit_depth: no_depth,
+                omit_landmarks: no_landmarks,
+            };
+            println!("{}", lifemap::sim::run(&args)?);
+        }
+        Command::Demo { seed } => lifemap::demo::run(seed).await?,
+        Command::Graph {
+            command:
+                GraphCommand::Optimize {
+                    input,
+                    out,
+                    init,
+                    weights,
+                },
+        } => {
+            use lifemap::graph::{InitMethod, OptimizeOptions, WeightMode};
+            let mut opts = OptimizeOptions::new(input);
+            opts.output = out;
+            opts.init = match init.as_str() {
+                "chordal" => InitMethod::Chordal,
+                "odometry" => InitMethod::Odometry,
+                other => anyhow::bail!("unknown --init {other:?} (chordal or odometry)"),
+            };
+            opts.weights = match weights.as_str() {
+                "file" => WeightMode::File,
+                "isotropic" => WeightMode::Isotropic,
+                other => anyhow::bail!("unknown --weights {other:?} (file or isotropic)"),
+            };
+            lifemap::graph::optimize_command(&opts, &mut std::io::stdout().lock())?;
+        }
+        Command::Bench { command } => run_bench(command).await?,
+    }
+    Ok(())
+}
+
+async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
+    match command {
+        BenchCommand::Upload {
+            keyframes,
+            batch,
+            features,
+            format,
+            points,
+        } => {
+            use lifemap::bench::upload::{PointMode, UploadBenchConfig};
+            let points = match points.as_str() {
+                "depth" => PointMode::Depth,
+                "landmarks" => PointMode::Landmarks,
+                other => anyhow::bail!("unknown --points {other:?} (depth or landmarks)"),
+            };
+            let config = UploadBenchConfig {
+                keyframes,
+                batch,
+                features,
+                format,
+                points,
+                seed: 1,
+            };
+            let report = lifemap::bench::upload::run(&config).await?;
+            println!(
+                "upload: {} keyframes × {} features in batches of {} ({}, {} points): \
+                 {:.1} keyframes/s, batch p50 {:.1} ms, max {:.1} ms; {:.0} request bytes and \
+                 {:.0} on-disk bytes per keyframe",
+                report.keyframes,
+                report.features,
+                report.batch,
+                report.format,
+                report.points,
+                report.keyframes_per_second,
+                report.batch_p50_ms,
+                report.batch_max_ms,
+                report.request_bytes_per_keyframe,
+                report.disk_bytes_per_keyframe
+            );
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        BenchCommand::Pnp {
+            problems: Some(path),
+            ..
+        } => {
+            let text = std::fs::read_to_string(&path)?;
+            for line in lifemap::estimation::bench::run_pnp_problems(&text)? {
+                println!("{line}");
+            }
+        }
+        BenchCommand::Pnp {
+            problems: None,
+            per_cell,
+        } => {
+            let options = lifemap::estimation::bench::default_bench_options();
+            let cells = lifemap::estimation::bench::pnp_benchmark(per_cell, 1, &options);
+            println!("{}", lifemap::estimation::bench::format_pnp_table(&cells));
+        }
+        BenchCommand::Graph { data } => {
+            let report = lifemap::graph::bench_graph(&data)?;
+            println!("{report}");
         }
     }
     Ok(())

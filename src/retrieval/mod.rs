@@ -12,6 +12,7 @@ pub mod bench;
 mod covisibility;
 mod index;
 mod query;
+pub mod recall;
 mod scoring;
 
 #[cfg(test)]

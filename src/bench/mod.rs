@@ -1,0 +1,4 @@
+//! Benchmarks behind `lifemap bench …`: they print what they measured. Speed targets live here,
+//! never in timed unit tests.
+
+pub mod upload;

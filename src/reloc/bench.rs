@@ -1,0 +1,6 @@
+//! placeholder
+pub struct RelocBenchConfig;
+pub struct RelocBenchReport;
+pub fn bench_reloc(_c: &RelocBenchConfig) -> RelocBenchReport {
+    RelocBenchReport
+}

@@ -1,0 +1,44 @@
+//! Relocalization: "where is this camera in the map?" from one frame of ORB features.
+//!
+//! ```text
+//! Query ─► BoW (vocab) ─► grouped retrieval (top-K places, margin) ─► per place:
+//!   gather the points seen by the candidate and its covisible neighbours (map frame)
+//!   ─► Hamming matching (feature-vector restricted, brute-force fallback)
+//!   ─► P3P + LO-RANSAC ─► LM refine (Cauchy) ─► covariance
+//! ─► InlierGate (binomial, Bonferroni over every hypothesis of every place) + min-inlier floor
+//! ─► AmbiguityTest (best vs best *different* place) ─► optional PriorGate ─► RelocOutcome
+//! ```
+//!
+//! Pure module: the map is read through the [`MapView`] trait (the lead implements it over the
+//! store; [`InMemoryMap`] is the reference implementation for tests and benches).
+//!
+//! Frames. Map points are handed to the pipeline **in the map frame** (`MapView::point_in_map`),
+//! so PnP yields `T_map←camera` directly; no keyframe pose enters the estimate. Where do keyframe
+//! poses come in? Stores keep points in their *session* frame (uploaded) or in the keyframe's
+//! camera frame (RGB-D depth): the map view composes `p_map = T_map←session · p_session`, and
+//! `T_map←keyframe = T_map←session · T_session←keyframe` for depth-lifted points
+//! (`p_map = T_map←keyframe · p_keyframe`). The answer therefore equals
+//! `T_map←keyframe · T_keyframe←camera` for the camera's true offset from the keyframe — the SE(2)
+//! known answer test checks this composition through the whole code path. Only keyframes whose
+//! session is in the map frame (`KeyframeView::t_map_keyframe` is `Some`) may answer or
+//! contribute points.
+
+pub mod bench;
+mod config;
+mod group;
+mod map;
+mod outcome;
+mod pipeline;
+pub mod sim_map;
+
+#[cfg(test)]
+mod tests;
+
+pub use bench::{RelocBenchConfig, RelocBenchReport, bench_reloc};
+pub use config::{RelocConfig, RelocError};
+pub use map::{
+    COVISIBILITY_MIN_SHARED, InMemoryMap, KeyframeInput, KeyframeView, MapError, MapView,
+    SessionHandle,
+};
+pub use outcome::{RansacSummary, RelocOutcome, RelocStatus, RetrievalSummary, StageTimings};
+pub use pipeline::{PosePrior, Query, RelocScratch, Relocalizer};

@@ -1,0 +1,319 @@
+//! Place recognition on real revisit images: ORB features (`lifemap::orb`) → a vocabulary tree
+//! (`lifemap::vocab`) → the keyframe database (`lifemap::retrieval::InvertedIndex`).
+//!
+//! Vocabulary: like ORB-SLAM's generic `ORBvoc.txt` (trained on Bovisa, used everywhere), the
+//! vocabulary is trained on images that are NOT in any evaluated set — the TUM fr1/fr2/fr3
+//! frames, slambook2 ch5 and ICL-NUIM living room (38 images, ~33 k descriptors, k = 10,
+//! L = 4 → ≤ 10⁴ words; a 10⁶-word tree on a few dozen images would leave almost every word with
+//! one training descriptor). The slambook2 ch7 pair is excluded because its `1.png` is
+//! byte-identical to the evaluated ch11 `1.png`; 7-Scenes is excluded because it is evaluated.
+//!
+//! Evaluated sets (see `shared/data/*/README.md`):
+//! - slambook2 ch11 loop set (fr2/desk): `1.png` ↔ `10.png` is the loop-closure pair; each must
+//!   rank the other first among the nine other frames.
+//! - Corridor (Milford 2013, 160×120): database = the 111 reference frames, queries = the 111
+//!   query frames; a query is correct at rank 1 when the top reference lies in its ground-truth
+//!   list (`ground_truth.csv`: query i ↔ ref i−2 … i+2).
+//! - 7-Scenes stairs: cross-session revisits seq-01 ↔ seq-03, seq-02 ↔ seq-04 (reported only,
+//!   see the test).
+//!
+//! The data must be present (`LIFEMAP_DATA` or `../shared/data`); a missing file fails the test.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use lifemap::features::Descriptor;
+use lifemap::orb::{GrayImage, OrbConfig, OrbExtractor};
+use lifemap::retrieval::{InvertedIndex, KeyframeId, MinScore, QueryParams, QueryScratch, Scoring};
+use lifemap::vocab::{BowVector, TrainParams, Vocabulary, train};
+
+fn data_dir() -> PathBuf {
+    let dir = std::env::var_os("LIFEMAP_DATA").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"),
+        PathBuf::from,
+    );
+    assert!(
+        dir.join("SOURCES.md").is_file(),
+        "shared data not found at {} (set LIFEMAP_DATA)",
+        dir.display()
+    );
+    dir
+}
+
+/// Image files of `dir` (relative to the data directory) whose name ends with `suffix`, sorted.
+fn images(dir: &str, suffix: &str) -> Vec<PathBuf> {
+    let full = data_dir().join(dir);
+    let mut out: Vec<PathBuf> = std::fs::read_dir(&full)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", full.display()))
+        .map(|entry| entry.expect("directory entry").path())
+        .filter(|p| p.to_string_lossy().ends_with(suffix))
+        .collect();
+    out.sort();
+    assert!(!out.is_empty(), "no {suffix} images in {}", full.display());
+    out
+}
+
+/// ORB descriptors of each image (default ORB-SLAM configuration, 1000 features), on 2 threads.
+fn descriptors_of(paths: &[PathBuf]) -> Vec<Vec<Descriptor>> {
+    let extractor = OrbExtractor::new(OrbConfig::default()).expect("default ORB config");
+    let mut out: Vec<Vec<Descriptor>> = vec![Vec::new(); paths.len()];
+    let chunk = paths.len().div_ceil(2).max(1);
+    std::thread::scope(|scope| {
+        for (slots, inputs) in out.chunks_mut(chunk).zip(paths.chunks(chunk)) {
+            let extractor = &extractor;
+            scope.spawn(move || {
+                for (slot, path) in slots.iter_mut().zip(inputs) {
+                    let image = GrayImage::open(path)
+                        .unwrap_or_else(|e| panic!("decoding {}: {e}", path.display()));
+                    *slot = extractor.extract(&image).descriptors;
+                }
+            });
+        }
+    });
+    out
+}
+
+/// The images the generic vocabulary is trained on (none of them is evaluated here).
+fn training_images() -> Vec<PathBuf> {
+    [
+        ("tum_fr1_xyz/rgb", ".png"),
+        ("tum_fr2_desk/rgb", ".png"),
+        ("tum_fr3_long_office_household/rgb", ".png"),
+        ("slambook2_ch5_rgbd/color", ".png"),
+        ("icl_nuim_living_room_slambook2/color", ".png"),
+    ]
+    .iter()
+    .flat_map(|(dir, suffix)| images(dir, suffix))
+    .collect()
+}
+
+fn vocabulary_params() -> TrainParams {
+    TrainParams {
+        branching: 10,
+        depth: 4,
+        ..TrainParams::default()
+    }
+}
+
+/// The generic vocabulary, trained once per test binary.
+fn generic_vocabulary() -> &'static Vocabulary {
+    static VOCABULARY: OnceLock<Vocabulary> = OnceLock::new();
+    VOCABULARY.get_or_init(|| {
+        let started = Instant::now();
+        let documents = descriptors_of(&training_images());
+        let extracted = started.elapsed().as_secs_f64();
+        let vocabulary = train(&documents, &vocabulary_params()).expect("training succeeds");
+        println!(
+            "generic vocabulary: {} images, {} descriptors, {} words (ORB {:.2} s, train {:.2} s)",
+            documents.len(),
+            documents.iter().map(Vec::len).sum::<usize>(),
+            vocabulary.num_words(),
+            extracted,
+            started.elapsed().as_secs_f64() - extracted
+        );
+        vocabulary
+    })
+}
+
+/// The keyframe database over `bows`, keyed by position.
+fn database(bows: &[BowVector]) -> InvertedIndex {
+    InvertedIndex::rebuild(
+        Scoring::L1,
+        bows.iter().enumerate().map(|(i, b)| (i as KeyframeId, b)),
+    )
+    .expect("unique ids")
+}
+
+/// All database keyframes by descending score (every keyframe, no minimum score).
+fn ranking(
+    index: &InvertedIndex,
+    query: &BowVector,
+    scratch: &mut QueryScratch,
+) -> Vec<(usize, f32)> {
+    let params = QueryParams {
+        top_k: index.len(),
+        min_score: MinScore::None,
+    };
+    index
+        .query(query, &params, scratch)
+        .candidates
+        .iter()
+        .map(|c| (c.keyframe as usize, c.score))
+        .collect()
+}
+
+/// The best-ranked keyframe that `allowed` admits.
+fn best_allowed(ranked: &[(usize, f32)], allowed: impl Fn(usize) -> bool) -> Option<(usize, f32)> {
+    ranked.iter().copied().find(|(id, _)| allowed(*id))
+}
+
+fn ch11_paths() -> Vec<PathBuf> {
+    let dir = data_dir().join("tum_fr2_desk/slambook2_ch11_loop");
+    (1..=10).map(|i| dir.join(format!("{i}.png"))).collect()
+}
+
+/// Runs the ch11 check with a vocabulary; returns (best other frame, score, runner-up score) for
+/// every frame (index 0 = `1.png`).
+fn ch11_best_others(
+    vocabulary: &Vocabulary,
+    descriptors: &[Vec<Descriptor>],
+) -> Vec<(usize, f32, f32)> {
+    let bows: Vec<BowVector> = descriptors
+        .iter()
+        .map(|d| vocabulary.transform(d))
+        .collect();
+    let index = database(&bows);
+    let mut scratch = QueryScratch::default();
+    bows.iter()
+        .enumerate()
+        .map(|(q, bow)| {
+            let ranked = ranking(&index, bow, &mut scratch);
+            let others: Vec<(usize, f32)> = ranked.into_iter().filter(|(id, _)| *id != q).collect();
+            let (best, score) = others.first().copied().unwrap_or((usize::MAX, 0.0));
+            let second = others.get(1).map_or(0.0, |o| o.1);
+            (best, score, second)
+        })
+        .collect()
+}
+
+#[test]
+fn ch11_loop_pair_ranks_first_with_generic_vocabulary() {
+    let vocabulary = generic_vocabulary();
+    let descriptors = descriptors_of(&ch11_paths());
+    let best = ch11_best_others(vocabulary, &descriptors);
+    for (q, (b, s, s2)) in best.iter().enumerate() {
+        println!(
+            "ch11 {}.png → {}.png  score {s:.4} (next {s2:.4})",
+            q + 1,
+            b + 1
+        );
+    }
+    assert_eq!(best[0].0, 9, "1.png must retrieve 10.png first: {best:?}");
+    assert_eq!(best[9].0, 0, "10.png must retrieve 1.png first: {best:?}");
+}
+
+fn corridor_ground_truth() -> Vec<Vec<usize>> {
+    let path = data_dir().join("vpr_corridor/ground_truth.csv");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut truth = Vec::new();
+    for line in text
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+    {
+        let (query, refs) = line
+            .split_once(',')
+            .unwrap_or_else(|| panic!("bad line {line:?}"));
+        let query: usize = query
+            .trim()
+            .parse()
+            .unwrap_or_else(|e| panic!("{line:?}: {e}"));
+        assert_eq!(query, truth.len(), "ground truth rows in query order");
+        truth.push(
+            refs.split(';')
+                .map(|r| r.trim().parse().unwrap_or_else(|e| panic!("{line:?}: {e}")))
+                .collect(),
+        );
+    }
+    truth
+}
+
+/// Recall@1 and @5 of the corridor queries against the reference traversal.
+fn corridor_recall(
+    vocabulary: &Vocabulary,
+    refs: &[Vec<Descriptor>],
+    queries: &[Vec<Descriptor>],
+) -> (f64, f64) {
+    let truth = corridor_ground_truth();
+    assert_eq!(truth.len(), queries.len());
+    let bows: Vec<BowVector> = refs.iter().map(|d| vocabulary.transform(d)).collect();
+    let index = database(&bows);
+    let mut scratch = QueryScratch::default();
+    let (mut at1, mut at5) = (0, 0);
+    for (q, descriptors) in queries.iter().enumerate() {
+        let ranked = ranking(&index, &vocabulary.transform(descriptors), &mut scratch);
+        let hit = |r: &(usize, f32)| truth[q].contains(&r.0);
+        at1 += usize::from(ranked.first().is_some_and(hit));
+        at5 += usize::from(ranked.iter().take(5).any(hit));
+    }
+    (
+        at1 as f64 / queries.len() as f64,
+        at5 as f64 / queries.len() as f64,
+    )
+}
+
+#[test]
+fn corridor_recall_with_generic_vocabulary() {
+    let vocabulary = generic_vocabulary();
+    let refs = descriptors_of(&images("vpr_corridor/ref", ".jpg"));
+    let queries = descriptors_of(&images("vpr_corridor/query", ".jpg"));
+    println!(
+        "corridor: {} refs, {} queries, {:.0} descriptors per image",
+        refs.len(),
+        queries.len(),
+        refs.iter().chain(&queries).map(Vec::len).sum::<usize>() as f64
+            / (refs.len() + queries.len()) as f64
+    );
+    let (at1, at5) = corridor_recall(vocabulary, &refs, &queries);
+    println!(
+        "corridor generic vocabulary: recall@1 {:.1}%, recall@5 {:.1}%",
+        100.0 * at1,
+        100.0 * at5
+    );
+
+    let mut on_set: Vec<&[Descriptor]> = refs.iter().map(Vec::as_slice).collect();
+    on_set.extend(queries.iter().map(Vec::as_slice));
+    let own = train(&on_set, &vocabulary_params()).expect("training succeeds");
+    let (own1, own5) = corridor_recall(&own, &refs, &queries);
+    println!(
+        "corridor vocabulary trained on the evaluated set ({} words): recall@1 {:.1}%, recall@5 {:.1}%",
+        own.num_words(),
+        100.0 * own1,
+        100.0 * own5
+    );
+    assert!(at1 > 0.0);
+}
+
+#[test]
+fn seven_scenes_cross_session_revisits() {
+    let vocabulary = generic_vocabulary();
+    let dir = data_dir().join("7scenes_stairs");
+    let mut paths = Vec::new();
+    let mut session = Vec::new();
+    for seq in 1..=4 {
+        for frame in 0..3 {
+            paths.push(dir.join(format!("seq-0{seq}/frame-00000{frame}.color.jpg")));
+            session.push(seq);
+        }
+    }
+    let descriptors = descriptors_of(&paths);
+    let bows: Vec<BowVector> = descriptors
+        .iter()
+        .map(|d| vocabulary.transform(d))
+        .collect();
+    let index = database(&bows);
+    let mut scratch = QueryScratch::default();
+    let partner = |s: usize| match s {
+        1 => 3,
+        3 => 1,
+        2 => 4,
+        _ => 2,
+    };
+    let mut hits = 0;
+    for (q, bow) in bows.iter().enumerate() {
+        let ranked = ranking(&index, bow, &mut scratch);
+        let best = best_allowed(&ranked, |id| session[id] != session[q]);
+        let ok = best.is_some_and(|(id, _)| session[id] == partner(session[q]));
+        hits += usize::from(ok);
+        println!(
+            "7-Scenes seq-0{} f{} ({} features) → {:?}",
+            session[q],
+            q % 3,
+            descriptors[q].len(),
+            best.map(|(id, s)| (format!("seq-0{} f{}", session[id], id % 3), s))
+        );
+    }
+    println!("7-Scenes cross-session top-1 = partner session: {hits}/12");
+    let _ = HashMap::<u8, u8>::new();
+}
