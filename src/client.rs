@@ -66,10 +66,7 @@ impl SessionFile {
                         }
                     }
                 }
-                KeyframeBatch {
-                    keyframes: chunk.to_vec(),
-                    points,
-                }
+                KeyframeBatch { keyframes: chunk.to_vec(), points }
             })
             .collect()
     }
@@ -83,10 +80,7 @@ pub struct Client {
 
 impl Client {
     pub fn new(base: &str) -> Client {
-        Client {
-            base: base.trim_end_matches('/').to_owned(),
-            http: reqwest::Client::new(),
-        }
+        Client { base: base.trim_end_matches('/').to_owned(), http: reqwest::Client::new() }
     }
 
     pub fn http(&self) -> &reqwest::Client {
@@ -132,11 +126,8 @@ impl Client {
     }
 
     pub async fn get_session(&self, map: &str, session: &str) -> anyhow::Result<SessionDto> {
-        let res = self
-            .http
-            .get(self.url(&format!("/v1/maps/{map}/sessions/{session}")))
-            .send()
-            .await?;
+        let res =
+            self.http.get(self.url(&format!("/v1/maps/{map}/sessions/{session}"))).send().await?;
         Self::parse(res).await
     }
 
@@ -147,9 +138,7 @@ impl Client {
         batch: &KeyframeBatch,
         format: WireFormat,
     ) -> anyhow::Result<BatchResult> {
-        let req = self
-            .http
-            .post(self.url(&format!("/v1/maps/{map}/sessions/{session}/keyframes")));
+        let req = self.http.post(self.url(&format!("/v1/maps/{map}/sessions/{session}/keyframes")));
         let req = match format {
             WireFormat::Json => req.json(batch),
             WireFormat::Bincode => req
@@ -160,11 +149,7 @@ impl Client {
     }
 
     pub async fn get_keyframe(&self, map: &str, id: &str) -> anyhow::Result<KeyframeDto> {
-        let res = self
-            .http
-            .get(self.url(&format!("/v1/maps/{map}/keyframes/{id}")))
-            .send()
-            .await?;
+        let res = self.http.get(self.url(&format!("/v1/maps/{map}/keyframes/{id}"))).send().await?;
         Self::parse(res).await
     }
 
@@ -182,16 +167,10 @@ impl Client {
         format: WireFormat,
     ) -> anyhow::Result<(String, usize)> {
         let robot = file.robot.as_deref().unwrap_or("robot");
-        let session = self
-            .create_session(map, robot, file.label.as_deref())
-            .await?;
+        let session = self.create_session(map, robot, file.label.as_deref()).await?;
         let mut accepted = 0;
         for batch in file.batches(batch_size) {
-            accepted += self
-                .upload(map, &session.id, &batch, format)
-                .await?
-                .accepted
-                .len();
+            accepted += self.upload(map, &session.id, &batch, format).await?.accepted.len();
         }
         Ok((session.id, accepted))
     }

@@ -64,8 +64,7 @@ pub fn encode_bincode<T: serde::Serialize>(value: &T) -> Result<Vec<u8>, CodecEr
 }
 
 fn f64s(b: &[u8]) -> impl Iterator<Item = f64> + '_ {
-    b.chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().expect("chunk of 8")))
+    b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("chunk of 8")))
 }
 
 pub fn pose_to_blob(t: &Pose) -> Vec<u8> {
@@ -79,16 +78,10 @@ pub fn pose_to_blob(t: &Pose) -> Vec<u8> {
 
 pub fn pose_from_blob(b: &[u8]) -> Result<Pose, CodecError> {
     if b.len() != 56 {
-        return Err(CodecError::Blob {
-            what: "pose",
-            len: b.len(),
-        });
+        return Err(CodecError::Blob { what: "pose", len: b.len() });
     }
     let v: Vec<f64> = f64s(b).collect();
-    Ok(se3::from_position_quaternion(
-        [v[0], v[1], v[2]],
-        [v[3], v[4], v[5], v[6]],
-    ))
+    Ok(se3::from_position_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]]))
 }
 
 pub fn position_to_blob(p: &[f64; 3]) -> Vec<u8> {
@@ -97,10 +90,7 @@ pub fn position_to_blob(p: &[f64; 3]) -> Vec<u8> {
 
 pub fn position_from_blob(b: &[u8]) -> Result<[f64; 3], CodecError> {
     if b.len() != 24 {
-        return Err(CodecError::Blob {
-            what: "position",
-            len: b.len(),
-        });
+        return Err(CodecError::Blob { what: "position", len: b.len() });
     }
     let v: Vec<f64> = f64s(b).collect();
     Ok([v[0], v[1], v[2]])
@@ -123,10 +113,7 @@ pub fn camera_to_blob(c: &Camera) -> Vec<u8> {
 
 pub fn camera_from_blob(b: &[u8]) -> Result<Camera, CodecError> {
     if b.len() != 40 && b.len() != 80 {
-        return Err(CodecError::Blob {
-            what: "camera",
-            len: b.len(),
-        });
+        return Err(CodecError::Blob { what: "camera", len: b.len() });
     }
     let v: Vec<f64> = f64s(&b[..32]).collect();
     let u32_at = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
@@ -160,42 +147,26 @@ pub fn keypoints_to_blob(kps: &[Keypoint]) -> Vec<u8> {
 
 pub fn keypoints_from_blob(b: &[u8]) -> Result<Vec<Keypoint>, CodecError> {
     if !b.len().is_multiple_of(KEYPOINT_BYTES) {
-        return Err(CodecError::Blob {
-            what: "keypoints",
-            len: b.len(),
-        });
+        return Err(CodecError::Blob { what: "keypoints", len: b.len() });
     }
     let f = |c: &[u8], i: usize| f32::from_le_bytes(c[i..i + 4].try_into().expect("4 bytes"));
     Ok(b.chunks_exact(KEYPOINT_BYTES)
-        .map(|c| Keypoint {
-            x: f(c, 0),
-            y: f(c, 4),
-            angle: f(c, 8),
-            octave: c[12],
-        })
+        .map(|c| Keypoint { x: f(c, 0), y: f(c, 4), angle: f(c, 8), octave: c[12] })
         .collect())
 }
 
 pub fn descriptors_from_blob(b: &[u8]) -> Result<Vec<Descriptor>, CodecError> {
-    Descriptor::vec_from_bytes(b).ok_or(CodecError::Blob {
-        what: "descriptors",
-        len: b.len(),
-    })
+    Descriptor::vec_from_bytes(b).ok_or(CodecError::Blob { what: "descriptors", len: b.len() })
 }
 
 /// Observations: per keypoint the observed map point id, `None` stored as 0 (point ids start at 1).
 pub fn observations_to_blob(obs: &[Option<u32>]) -> Vec<u8> {
-    obs.iter()
-        .flat_map(|o| o.unwrap_or(0).to_le_bytes())
-        .collect()
+    obs.iter().flat_map(|o| o.unwrap_or(0).to_le_bytes()).collect()
 }
 
 pub fn observations_from_blob(b: &[u8]) -> Result<Vec<Option<u32>>, CodecError> {
     if !b.len().is_multiple_of(4) {
-        return Err(CodecError::Blob {
-            what: "observations",
-            len: b.len(),
-        });
+        return Err(CodecError::Blob { what: "observations", len: b.len() });
     }
     Ok(b.chunks_exact(4)
         .map(|c| {
@@ -217,10 +188,7 @@ pub fn bow_to_blob(words: &[(u32, f32)]) -> Vec<u8> {
 
 pub fn bow_from_blob(b: &[u8]) -> Result<Vec<(u32, f32)>, CodecError> {
     if !b.len().is_multiple_of(8) {
-        return Err(CodecError::Blob {
-            what: "bow vector",
-            len: b.len(),
-        });
+        return Err(CodecError::Blob { what: "bow vector", len: b.len() });
     }
     Ok(b.chunks_exact(8)
         .map(|c| {
@@ -275,10 +243,7 @@ mod tests {
     #[test]
     fn bincode_rejects_trailing_bytes() {
         let mut bytes = encode_bincode(&(7u32, String::from("x"))).unwrap();
-        assert_eq!(
-            decode_bincode::<(u32, String)>(&bytes).unwrap(),
-            (7, "x".into())
-        );
+        assert_eq!(decode_bincode::<(u32, String)>(&bytes).unwrap(), (7, "x".into()));
         bytes.push(0);
         assert!(decode_bincode::<(u32, String)>(&bytes).is_err());
     }

@@ -27,11 +27,7 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
         api: ApiConfig::default(),
     };
     let server = RunningServer::start(&config).await?;
-    println!(
-        "lifemap demo: server on {} with database {}",
-        server.url(),
-        config.db.display()
-    );
+    println!("lifemap demo: server on {} with database {}", server.url(), config.db.display());
 
     let mut sim_config = SimConfig::small();
     sim_config.seed = seed;
@@ -53,9 +49,8 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
     for s in &world.sessions {
         let file = upload_file(s, seed)?;
         let t = Instant::now();
-        let (session, accepted) = client
-            .upload_session(&map.id, &file, 50, WireFormat::Bincode)
-            .await?;
+        let (session, accepted) =
+            client.upload_session(&map.id, &file, 50, WireFormat::Bincode).await?;
         let info = client.get_session(&map.id, &session).await?;
         println!(
             "uploaded session {session} ({}, robot {}): {accepted} keyframes in {:.2} s, \
@@ -66,9 +61,7 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
             info.in_map_frame
         );
     }
-    let stats = client
-        .get_json(&format!("/v1/maps/{}/stats", map.id))
-        .await?;
+    let stats = client.get_json(&format!("/v1/maps/{}/stats", map.id)).await?;
     println!(
         "stored map {}: {} sessions, {} keyframes, {} map points, {} observations, {} bytes of \
          keyframe arrays",

@@ -160,10 +160,7 @@ enum BenchCommand {
 fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("LIFEMAP_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_target(false)
-        .init();
+    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
 }
 
 async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<String> {
@@ -184,41 +181,24 @@ async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<Strin
 async fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Serve {
-            db,
-            listen,
-            body_limit,
-            max_batch,
-        } => {
+        Command::Serve { db, listen, body_limit, max_batch } => {
             init_tracing();
             let config = ServerConfig {
                 db,
                 listen,
-                api: ApiConfig {
-                    body_limit,
-                    max_batch,
-                },
+                api: ApiConfig { body_limit, max_batch, ..ApiConfig::default() },
             };
             let server = Server::bind(&config).await?;
             server.run(shutdown_signal()).await?;
         }
-        Command::Upload {
-            server,
-            map,
-            batch,
-            format,
-            files,
-        } => {
+        Command::Upload { server, map, batch, format, files } => {
             let client = Client::new(&server);
             let map_id = find_or_create_map(&client, &map).await?;
             for path in files {
                 let text = std::fs::read_to_string(&path)?;
                 let file: SessionFile = serde_json::from_str(&text)?;
                 let (session, n) = client.upload_session(&map_id, &file, batch, format).await?;
-                println!(
-                    "{}: session {session}, {n} keyframes accepted",
-                    path.display()
-                );
+                println!("{}: session {session}, {n} keyframes accepted", path.display());
             }
         }
         Command::Sim {
@@ -259,15 +239,7 @@ async fn main() -> anyhow::Result<()> {
             println!("{}", lifemap::sim::run(&args)?);
         }
         Command::Demo { seed } => lifemap::demo::run(seed).await?,
-        Command::Graph {
-            command:
-                GraphCommand::Optimize {
-                    input,
-                    out,
-                    init,
-                    weights,
-                },
-        } => {
+        Command::Graph { command: GraphCommand::Optimize { input, out, init, weights } } => {
             use lifemap::graph::{InitMethod, OptimizeOptions, WeightMode};
             let mut opts = OptimizeOptions::new(input);
             opts.output = out;
@@ -290,27 +262,14 @@ async fn main() -> anyhow::Result<()> {
 
 async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
     match command {
-        BenchCommand::Upload {
-            keyframes,
-            batch,
-            features,
-            format,
-            points,
-        } => {
+        BenchCommand::Upload { keyframes, batch, features, format, points } => {
             use lifemap::bench::upload::{PointMode, UploadBenchConfig};
             let points = match points.as_str() {
                 "depth" => PointMode::Depth,
                 "landmarks" => PointMode::Landmarks,
                 other => anyhow::bail!("unknown --points {other:?} (depth or landmarks)"),
             };
-            let config = UploadBenchConfig {
-                keyframes,
-                batch,
-                features,
-                format,
-                points,
-                seed: 1,
-            };
+            let config = UploadBenchConfig { keyframes, batch, features, format, points, seed: 1 };
             let report = lifemap::bench::upload::run(&config).await?;
             println!(
                 "upload: {} keyframes × {} features in batches of {} ({}, {} points): \
@@ -329,19 +288,13 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
             );
             println!("{}", serde_json::to_string(&report)?);
         }
-        BenchCommand::Pnp {
-            problems: Some(path),
-            ..
-        } => {
+        BenchCommand::Pnp { problems: Some(path), .. } => {
             let text = std::fs::read_to_string(&path)?;
             for line in lifemap::estimation::bench::run_pnp_problems(&text)? {
                 println!("{line}");
             }
         }
-        BenchCommand::Pnp {
-            problems: None,
-            per_cell,
-        } => {
+        BenchCommand::Pnp { problems: None, per_cell } => {
             let options = lifemap::estimation::bench::default_bench_options();
             let cells = lifemap::estimation::bench::pnp_benchmark(per_cell, 1, &options);
             println!("{}", lifemap::estimation::bench::format_pnp_table(&cells));

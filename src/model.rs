@@ -40,6 +40,15 @@ id_type!(
     KeyframeId
 );
 
+id_type!(
+    /// A vocabulary of a map (vocabularies are versioned per map).
+    VocabularyId
+);
+id_type!(
+    /// A long job (training, re-indexing, merging) of a map.
+    JobId
+);
+
 /// A 3-D map point id, unique within its map. `u32` because observations are stored as 4 bytes
 /// per keypoint; 0 is reserved for "observes nothing".
 pub type PointId = u32;
@@ -115,6 +124,8 @@ pub struct NewKeyframe {
     pub descriptors: Vec<Descriptor>,
     /// One per keypoint.
     pub points: Vec<PointSource>,
+    /// The bag of words under the batch's vocabulary: `(word, weight)` sorted by word.
+    pub bow: Option<Vec<(u32, f32)>>,
 }
 
 /// A validated upload batch: stored in one transaction or not at all.
@@ -123,11 +134,19 @@ pub struct NewBatch {
     pub keyframes: Vec<NewKeyframe>,
     /// Landmark positions in the session frame, by the client's local id.
     pub points: Vec<(u64, [f64; 3])>,
+    /// The vocabulary the keyframes' `bow` vectors were computed with. The store writes BoW rows
+    /// and postings only while it is still the map's active vocabulary (a re-index job picks up
+    /// the rest).
+    pub vocabulary: Option<VocabularyId>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct BatchOutcome {
     pub accepted: Vec<KeyframeId>,
+    /// Per accepted keyframe, the distinct map points it observes (for the covisibility graph).
+    pub observed: Vec<Vec<PointId>>,
+    /// Whether the accepted keyframes' BoW vectors were stored (under `NewBatch::vocabulary`).
+    pub indexed: bool,
     pub duplicates: Vec<String>,
     pub culled: Vec<KeyframeId>,
     pub novel_experiences: u64,
@@ -168,5 +187,74 @@ pub struct MapCounts {
     pub map_points: u64,
     pub observations: u64,
     pub postings: u64,
+    pub descriptors: u64,
     pub bytes_keyframes: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VocabularySource {
+    Trained,
+    Imported,
+}
+
+impl VocabularySource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VocabularySource::Trained => "trained",
+            VocabularySource::Imported => "imported",
+        }
+    }
+}
+
+/// A stored vocabulary's description (the tree itself travels as DBoW2 text).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VocabularyInfo {
+    pub id: VocabularyId,
+    pub k: u32,
+    pub levels: u32,
+    pub words: u64,
+    pub source: VocabularySource,
+    pub active: bool,
+    pub created_at: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobState {
+    Queued,
+    Running,
+    Done,
+    Failed,
+}
+
+impl JobState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Done => "done",
+            JobState::Failed => "failed",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<JobState> {
+        match s {
+            "queued" => Some(JobState::Queued),
+            "running" => Some(JobState::Running),
+            "done" => Some(JobState::Done),
+            "failed" => Some(JobState::Failed),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobInfo {
+    pub map: MapId,
+    pub id: JobId,
+    pub kind: String,
+    pub state: JobState,
+    pub progress: f64,
+    pub report: Option<serde_json::Value>,
+    pub created_at: f64,
+    pub updated_at: f64,
 }

@@ -8,7 +8,9 @@ use std::sync::Arc;
 use tokio::net::TcpListener;
 
 use crate::api::{self, ApiConfig, AppState};
-use crate::store::{SqliteStore, StoreError};
+use crate::engine::Engine;
+use crate::store::{MapStore, SqliteStore, StoreError};
+use crate::tasks::TaskQueue;
 
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
@@ -28,17 +30,26 @@ impl Server {
     /// Open and migrate the database and bind the listener (port 0 picks a free port).
     pub async fn bind(config: &ServerConfig) -> anyhow::Result<Server> {
         let store = Arc::new(SqliteStore::open(&config.db).await?);
+        let interrupted = store.fail_interrupted_jobs().await?;
+        if interrupted > 0 {
+            tracing::warn!(
+                interrupted,
+                "jobs left unfinished by the previous process marked failed"
+            );
+        }
+        let (engine, loaded) = Engine::load(store.as_ref()).await?;
+        tracing::info!(?loaded, "in-memory indexes rebuilt from the store");
+        let engine = Arc::new(engine);
+        let shared: Arc<dyn MapStore> = store.clone();
         let state = AppState {
-            store: store.clone(),
+            store: shared.clone(),
+            engine: engine.clone(),
+            tasks: TaskQueue::new(shared, engine),
             config: Arc::new(config.api.clone()),
         };
         let app = api::router(state);
         let listener = TcpListener::bind(config.listen).await?;
-        Ok(Server {
-            listener,
-            app,
-            store,
-        })
+        Ok(Server { listener, app, store })
     }
 
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
@@ -52,9 +63,7 @@ impl Server {
     ) -> Result<(), StoreError> {
         let addr = self.listener.local_addr().ok();
         tracing::info!(?addr, "lifemap listening");
-        let served = axum::serve(self.listener, self.app)
-            .with_graceful_shutdown(shutdown)
-            .await;
+        let served = axum::serve(self.listener, self.app).with_graceful_shutdown(shutdown).await;
         if let Err(e) = served {
             tracing::error!(error = %e, "server error");
         }
@@ -106,11 +115,7 @@ impl RunningServer {
         let task = tokio::spawn(server.run(async move {
             let _ = rx.await;
         }));
-        Ok(RunningServer {
-            addr,
-            stop: Some(tx),
-            task: Some(task),
-        })
+        Ok(RunningServer { addr, stop: Some(tx), task: Some(task) })
     }
 
     pub fn url(&self) -> String {

@@ -15,10 +15,7 @@ fn assert_keyframe_matches(
     b: &KeyframeBatch,
 ) {
     assert_eq!(got.client_id, sent.client_id);
-    assert_eq!(
-        got.descriptors, sent.descriptors,
-        "descriptors must round-trip byte-exact"
-    );
+    assert_eq!(got.descriptors, sent.descriptors, "descriptors must round-trip byte-exact");
     assert_eq!(got.keypoints.len(), sent.keypoints.len());
     for (g, s) in got.keypoints.iter().zip(&sent.keypoints) {
         for i in 0..4 {
@@ -39,20 +36,11 @@ fn assert_keyframe_matches(
     let depth = sent.depth.as_ref().expect("depth");
     for (i, obs) in got.landmarks.iter().enumerate() {
         let id = obs.expect("every keypoint observes a point");
-        let p = got
-            .points
-            .iter()
-            .find(|p| p.id == id)
-            .expect("observed point is listed");
+        let p = got.points.iter().find(|p| p.id == id).expect("observed point is listed");
         match (landmarks[i], depth[i]) {
             (Some(local), _) => {
                 assert_eq!(p.local_id, Some(local));
-                let want = b
-                    .points
-                    .iter()
-                    .find(|q| q.id == local)
-                    .expect("sent point")
-                    .position;
+                let want = b.points.iter().find(|q| q.id == local).expect("sent point").position;
                 assert_eq!(p.position, want);
             }
             (None, Some(z)) => {
@@ -94,54 +82,26 @@ async fn upload_round_trips_in_both_wire_formats_and_survives_restart() {
     let client = t.client();
     let (map, session) = map_and_session(&client, "warehouse-a").await;
     let mut json_batch = batch(1, 3, 40);
-    let res = client
-        .upload(&map, &session, &json_batch, WireFormat::Json)
-        .await
-        .unwrap();
+    let res = client.upload(&map, &session, &json_batch, WireFormat::Json).await.unwrap();
     assert_eq!(res.accepted.len(), 3);
     assert!(res.duplicates.is_empty() && res.culled.is_empty());
     let bincode_batch = batch(2, 3, 40);
-    let res2 = client
-        .upload(&map, &session, &bincode_batch, WireFormat::Bincode)
-        .await
-        .unwrap();
+    let res2 = client.upload(&map, &session, &bincode_batch, WireFormat::Bincode).await.unwrap();
     assert_eq!(res2.accepted.len(), 3);
 
-    check(
-        &client,
-        &map,
-        &[
-            (&res.accepted, &json_batch),
-            (&res2.accepted, &bincode_batch),
-        ],
-    )
-    .await;
+    check(&client, &map, &[(&res.accepted, &json_batch), (&res2.accepted, &bincode_batch)]).await;
     // Landmark 10⁶ is shared by the first batch's three keyframes.
     let first = client.get_keyframe(&map, &res.accepted[0]).await.unwrap();
-    let shared = first
-        .points
-        .iter()
-        .find(|p| p.local_id == Some(1_000_000))
-        .unwrap();
+    let shared = first.points.iter().find(|p| p.local_id == Some(1_000_000)).unwrap();
     assert_eq!(shared.observers, 3);
     // A later batch may update a landmark's position (here with no keyframes at all).
     let moved = KeyframeBatch {
         keyframes: vec![],
-        points: vec![lifemap::api::dto::PointDto {
-            id: 1_000_000,
-            position: [9.0, 8.0, 7.0],
-        }],
+        points: vec![lifemap::api::dto::PointDto { id: 1_000_000, position: [9.0, 8.0, 7.0] }],
     };
-    client
-        .upload(&map, &session, &moved, WireFormat::Json)
-        .await
-        .unwrap();
+    client.upload(&map, &session, &moved, WireFormat::Json).await.unwrap();
     let again = client.get_keyframe(&map, &res.accepted[2]).await.unwrap();
-    let p = again
-        .points
-        .iter()
-        .find(|p| p.local_id == Some(1_000_000))
-        .unwrap();
+    let p = again.points.iter().find(|p| p.local_id == Some(1_000_000)).unwrap();
     assert_eq!((p.position, p.observers), ([9.0, 8.0, 7.0], 3));
     json_batch
         .points
@@ -152,20 +112,10 @@ async fn upload_round_trips_in_both_wire_formats_and_survives_restart() {
     let before = t.row_counts().await;
     t.restart().await;
     assert_eq!(t.row_counts().await, before);
-    check(
-        &t.client(),
-        &map,
-        &[
-            (&res.accepted, &json_batch),
-            (&res2.accepted, &bincode_batch),
-        ],
-    )
-    .await;
+    check(&t.client(), &map, &[(&res.accepted, &json_batch), (&res2.accepted, &bincode_batch)])
+        .await;
     let s = t.client().get_session(&map, &session).await.unwrap();
-    assert_eq!(
-        (s.keyframes, s.state.as_str(), s.in_map_frame),
-        (6, "open", true)
-    );
+    assert_eq!((s.keyframes, s.state.as_str(), s.in_map_frame), (6, "open", true));
 }
 
 #[tokio::test]
@@ -174,16 +124,10 @@ async fn retrying_a_batch_is_idempotent() {
     let client = t.client();
     let (map, session) = map_and_session(&client, "retry").await;
     let b = batch(7, 4, 20);
-    let first = client
-        .upload(&map, &session, &b, WireFormat::Json)
-        .await
-        .unwrap();
+    let first = client.upload(&map, &session, &b, WireFormat::Json).await.unwrap();
     assert_eq!(first.accepted.len(), 4);
     let counts = t.row_counts().await;
-    let again = client
-        .upload(&map, &session, &b, WireFormat::Bincode)
-        .await
-        .unwrap();
+    let again = client.upload(&map, &session, &b, WireFormat::Bincode).await.unwrap();
     assert!(again.accepted.is_empty());
     let ids: Vec<&str> = b.keyframes.iter().map(|k| k.client_id.as_str()).collect();
     assert_eq!(again.duplicates, ids);
@@ -191,23 +135,13 @@ async fn retrying_a_batch_is_idempotent() {
     // A batch mixing old and new keyframes stores only the new ones.
     let mut mixed = batch(7, 5, 20);
     mixed.points.clear();
-    let res = client
-        .upload(&map, &session, &mixed, WireFormat::Json)
-        .await
-        .unwrap();
+    let res = client.upload(&map, &session, &mixed, WireFormat::Json).await.unwrap();
     assert_eq!(res.accepted.len(), 1);
     assert_eq!(res.duplicates.len(), 4);
 }
 
 /// (name, path, content type, body, expected status, expected code)
-type BadCase = (
-    &'static str,
-    String,
-    &'static str,
-    Vec<u8>,
-    u16,
-    &'static str,
-);
+type BadCase = (&'static str, String, &'static str, Vec<u8>, u16, &'static str);
 
 async fn post_raw(t: &TestServer, path: &str, content_type: &str, body: Vec<u8>) -> (u16, Value) {
     let res = t
@@ -221,10 +155,7 @@ async fn post_raw(t: &TestServer, path: &str, content_type: &str, body: Vec<u8>)
         .unwrap();
     let status = res.status().as_u16();
     let text = res.text().await.unwrap();
-    (
-        status,
-        serde_json::from_str(&text).unwrap_or(Value::String(text)),
-    )
+    (status, serde_json::from_str(&text).unwrap_or(Value::String(text)))
 }
 
 #[tokio::test]
@@ -232,14 +163,12 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
     let t = TestServer::start_with(ApiConfig {
         body_limit: 256 * 1024,
         max_batch: 100,
+        ..ApiConfig::default()
     })
     .await;
     let client = t.client();
     let (map, session) = map_and_session(&client, "strict").await;
-    client
-        .upload(&map, &session, &batch(3, 2, 30), WireFormat::Json)
-        .await
-        .unwrap();
+    client.upload(&map, &session, &batch(3, 2, 30), WireFormat::Json).await.unwrap();
     let path = format!("/v1/maps/{map}/sessions/{session}/keyframes");
     let good = || serde_json::to_value(batch(4, 2, 30)).unwrap();
     let with = |f: &dyn Fn(&mut Value)| {
@@ -302,12 +231,7 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
             "depth length",
             path.clone(),
             "application/json",
-            with(&|v| {
-                v["keyframes"][0]["depth"]
-                    .as_array_mut()
-                    .unwrap()
-                    .push(json!(1.0))
-            }),
+            with(&|v| v["keyframes"][0]["depth"].as_array_mut().unwrap().push(json!(1.0))),
             422,
             "depth_length_mismatch",
         ),
@@ -333,8 +257,7 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
             "application/json",
             {
                 let s = String::from_utf8(with(&|_| {})).unwrap();
-                s.replacen("\"timestamp\":", "\"timestamp\":1e999,\"x\":", 1)
-                    .into_bytes()
+                s.replacen("\"timestamp\":", "\"timestamp\":1e999,\"x\":", 1).into_bytes()
             },
             400,
             "malformed_json",
@@ -387,14 +310,7 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
             422,
             "duplicate_client_id",
         ),
-        (
-            "body over the limit",
-            path.clone(),
-            "application/json",
-            big,
-            413,
-            "payload_too_large",
-        ),
+        ("body over the limit", path.clone(), "application/json", big, 413, "payload_too_large"),
         (
             "unsupported content type",
             path.clone(),
@@ -457,12 +373,7 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
         let (got_status, got) = post_raw(&t, &path, ct, body).await;
         assert_eq!(got_status, status, "{name}: {got}");
         assert_eq!(got["error"]["code"], code, "{name}: {got}");
-        assert!(
-            got["error"]["message"]
-                .as_str()
-                .is_some_and(|m| !m.is_empty()),
-            "{name}"
-        );
+        assert!(got["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "{name}");
         assert_eq!(t.row_counts().await, before, "{name} changed the database");
     }
 
@@ -471,19 +382,13 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
     nan.keyframes[0].pose.position[1] = f64::NAN;
     let body = lifemap::codec::encode_bincode(&nan).unwrap();
     let (status, got) = post_raw(&t, &path, "application/x-bincode", body).await;
-    assert_eq!(
-        (status, got["error"]["code"].as_str()),
-        (422, Some("non_finite_number"))
-    );
+    assert_eq!((status, got["error"]["code"].as_str()), (422, Some("non_finite_number")));
     assert_eq!(t.row_counts().await, before);
 
     // A quaternion within 1e-3 of unit norm is normalised and accepted.
     let mut near = batch(8, 1, 10);
     near.keyframes[0].pose.orientation = [0.0, 0.0, 0.0, 1.0005];
-    let res = client
-        .upload(&map, &session, &near, WireFormat::Json)
-        .await
-        .unwrap();
+    let res = client.upload(&map, &session, &near, WireFormat::Json).await.unwrap();
     let got = client.get_keyframe(&map, &res.accepted[0]).await.unwrap();
     assert!((got.pose.orientation[3] - 1.0).abs() < 1e-12);
 }
@@ -495,14 +400,8 @@ async fn maps_and_sessions_follow_the_contract() {
     let (map, first) = map_and_session(&client, "contract").await;
     let second = client.create_session(&map, "amr-18", None).await.unwrap();
     assert!(client.get_session(&map, &first).await.unwrap().in_map_frame);
-    assert!(
-        !second.in_map_frame,
-        "later sessions live in their own frame until merged"
-    );
-    let listed = client
-        .get_json(&format!("/v1/maps/{map}/sessions"))
-        .await
-        .unwrap();
+    assert!(!second.in_map_frame, "later sessions live in their own frame until merged");
+    let listed = client.get_json(&format!("/v1/maps/{map}/sessions")).await.unwrap();
     assert_eq!(listed["sessions"].as_array().unwrap().len(), 2);
 
     let res = client
@@ -512,14 +411,9 @@ async fn maps_and_sessions_follow_the_contract() {
         .await
         .unwrap();
     assert_eq!(res.status(), 200);
-    assert_eq!(
-        client.get_session(&map, &second.id).await.unwrap().state,
-        "closed"
-    );
-    let err = client
-        .upload(&map, &second.id, &batch(9, 1, 10), WireFormat::Json)
-        .await
-        .unwrap_err();
+    assert_eq!(client.get_session(&map, &second.id).await.unwrap().state, "closed");
+    let err =
+        client.upload(&map, &second.id, &batch(9, 1, 10), WireFormat::Json).await.unwrap_err();
     assert!(err.to_string().contains("session_not_open"), "{err}");
 
     let res = client
@@ -529,32 +423,14 @@ async fn maps_and_sessions_follow_the_contract() {
         .send()
         .await
         .unwrap();
-    assert!(
-        res.text()
-            .await
-            .unwrap()
-            .starts_with("# timestamp tx ty tz qx qy qz qw")
-    );
+    assert!(res.text().await.unwrap().starts_with("# timestamp tx ty tz qx qy qz qw"));
 
-    let del = client
-        .http()
-        .delete(client.url(&format!("/v1/maps/{map}")))
-        .send()
-        .await
-        .unwrap();
+    let del = client.http().delete(client.url(&format!("/v1/maps/{map}"))).send().await.unwrap();
     assert_eq!(del.status(), 204);
-    let gone = client
-        .http()
-        .get(client.url(&format!("/v1/maps/{map}")))
-        .send()
-        .await
-        .unwrap();
+    let gone = client.http().get(client.url(&format!("/v1/maps/{map}"))).send().await.unwrap();
     assert_eq!(gone.status(), 404);
     let counts = t.row_counts().await;
-    assert!(
-        counts.iter().all(|(_, n)| *n == 0),
-        "map delete leaves nothing: {counts:?}"
-    );
+    assert!(counts.iter().all(|(_, n)| *n == 0), "map delete leaves nothing: {counts:?}");
 }
 
 #[tokio::test]

@@ -8,9 +8,7 @@ mod common;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-const METHODS: &[&str] = &[
-    "get", "put", "post", "delete", "options", "head", "patch", "trace",
-];
+const METHODS: &[&str] = &["get", "put", "post", "delete", "options", "head", "patch", "trace"];
 
 fn spec_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi/openapi.yaml")
@@ -33,13 +31,8 @@ fn indented(line: &str) -> Option<(usize, &str)> {
 fn section<'a>(yaml: &'a str, name: &str) -> Vec<&'a str> {
     let header = format!("{name}:");
     let mut lines = yaml.lines().skip_while(|l| l.trim_end() != header);
-    assert!(
-        lines.next().is_some(),
-        "no top-level `{header}` in the yaml"
-    );
-    lines
-        .take_while(|l| !matches!(indented(l), Some((0, _))))
-        .collect()
+    assert!(lines.next().is_some(), "no top-level `{header}` in the yaml");
+    lines.take_while(|l| !matches!(indented(l), Some((0, _)))).collect()
 }
 
 /// `(method, path)` of every operation under `paths:`.
@@ -60,9 +53,7 @@ fn operations(yaml: &str) -> Vec<(String, String)> {
             }
             4 => {
                 let key = text.trim_end_matches(':');
-                let path = path
-                    .as_ref()
-                    .unwrap_or_else(|| panic!("{line:?} outside a path"));
+                let path = path.as_ref().unwrap_or_else(|| panic!("{line:?} outside a path"));
                 if METHODS.contains(&key) {
                     out.push((key.to_owned(), path.clone()));
                 } else {
@@ -83,9 +74,7 @@ fn operations(yaml: &str) -> Vec<(String, String)> {
 #[tokio::test]
 async fn served_spec_is_the_checked_in_file() {
     let t = common::TestServer::start().await;
-    let res = reqwest::get(format!("{}/openapi.yaml", t.url()))
-        .await
-        .expect("GET /openapi.yaml");
+    let res = reqwest::get(format!("{}/openapi.yaml", t.url())).await.expect("GET /openapi.yaml");
     assert_eq!(res.status(), 200);
     let content_type = res
         .headers()
@@ -93,10 +82,7 @@ async fn served_spec_is_the_checked_in_file() {
         .and_then(|v| v.to_str().ok())
         .unwrap_or("")
         .to_owned();
-    assert!(
-        content_type.contains("yaml"),
-        "content type {content_type:?}"
-    );
+    assert!(content_type.contains("yaml"), "content type {content_type:?}");
     let served = res.bytes().await.expect("body");
     let file = std::fs::read(spec_path()).expect("read openapi/openapi.yaml");
     assert!(
@@ -112,20 +98,10 @@ fn spec_operations_are_exactly_the_routes() {
     let yaml = spec();
     let ops = operations(&yaml);
     let in_yaml: BTreeSet<(String, String)> = ops.iter().cloned().collect();
-    assert_eq!(
-        in_yaml.len(),
-        ops.len(),
-        "an operation appears twice in the yaml: {ops:?}"
-    );
-    let routes: BTreeSet<(String, String)> = lifemap::api::ROUTES
-        .iter()
-        .map(|(m, p)| (m.to_string(), p.to_string()))
-        .collect();
-    assert_eq!(
-        routes.len(),
-        lifemap::api::ROUTES.len(),
-        "ROUTES lists a route twice"
-    );
+    assert_eq!(in_yaml.len(), ops.len(), "an operation appears twice in the yaml: {ops:?}");
+    let routes: BTreeSet<(String, String)> =
+        lifemap::api::ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+    assert_eq!(routes.len(), lifemap::api::ROUTES.len(), "ROUTES lists a route twice");
     let undocumented: Vec<_> = routes.difference(&in_yaml).collect();
     let unserved: Vec<_> = in_yaml.difference(&routes).collect();
     assert!(
@@ -151,21 +127,14 @@ fn code_literal(s: &str) -> Option<&str> {
     let s = s.trim_start().strip_prefix('"')?;
     let code = &s[..s.find('"')?];
     let snake = code.starts_with(|c: char| c.is_ascii_lowercase())
-        && code
-            .chars()
-            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_');
+        && code.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_');
     snake.then_some(code)
 }
 
 /// Error codes passed as literals to `ApiError` / `StoreError` constructors in `text`.
 fn codes_in(text: &str) -> Vec<String> {
     let mut out = Vec::new();
-    for pattern in [
-        "ApiError::invalid(",
-        "ApiError::bad_request(",
-        "ApiError::new(",
-        "code: ",
-    ] {
+    for pattern in ["ApiError::invalid(", "ApiError::bad_request(", "ApiError::new(", "code: "] {
         for (at, _) in text.match_indices(pattern) {
             let mut rest = &text[at + pattern.len()..];
             if pattern == "ApiError::new(" {
@@ -200,26 +169,14 @@ fn every_error_code_in_the_source_is_documented() {
     let mut codes: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for file in &files {
         let text = std::fs::read_to_string(file).expect("read source");
-        let name = file
-            .strip_prefix(root)
-            .unwrap_or(file)
-            .display()
-            .to_string();
+        let name = file.strip_prefix(root).unwrap_or(file).display().to_string();
         for code in codes_in(&text) {
             codes.entry(code).or_default().insert(name.clone());
         }
     }
     // Guard the scan itself: these are known to exist, one per pattern and directory.
-    for known in [
-        "invalid_quaternion",
-        "invalid_base64",
-        "method_not_allowed",
-        "map_name_taken",
-    ] {
-        assert!(
-            codes.contains_key(known),
-            "the source scan missed {known:?}: found {codes:?}"
-        );
+    for known in ["invalid_quaternion", "invalid_base64", "method_not_allowed", "map_name_taken"] {
+        assert!(codes.contains_key(known), "the source scan missed {known:?}: found {codes:?}");
     }
     let yaml = spec();
     let missing: Vec<String> = codes
@@ -238,10 +195,7 @@ fn every_error_code_in_the_source_is_documented() {
 fn every_ref_points_to_a_defined_component() {
     let yaml = spec();
     assert!(!yaml.contains('\t'), "tabs in openapi.yaml");
-    assert!(
-        yaml.lines().any(|l| l.trim_end() == "openapi: 3.1.0"),
-        "not OpenAPI 3.1.0"
-    );
+    assert!(yaml.lines().any(|l| l.trim_end() == "openapi: 3.1.0"), "not OpenAPI 3.1.0");
     for (i, line) in yaml.lines().enumerate() {
         if let Some((indent, _)) = indented(line) {
             assert!(indent % 2 == 0, "line {}: odd indentation: {line:?}", i + 1);
@@ -273,22 +227,13 @@ fn every_ref_points_to_a_defined_component() {
         let Some(at) = line.find("$ref:") else {
             continue;
         };
-        let target = line[at + "$ref:".len()..]
-            .trim()
-            .trim_matches(|c| c == '\'' || c == '"');
+        let target = line[at + "$ref:".len()..].trim().trim_matches(|c| c == '\'' || c == '"');
         refs += 1;
         if !defined.contains(target) {
             dangling.push(format!("line {}: {target}", i + 1));
         }
     }
     assert!(refs > 0, "no $ref in the yaml: is the scan broken?");
-    assert!(
-        defined.contains("#/components/schemas/Error"),
-        "no shared Error schema"
-    );
-    assert!(
-        dangling.is_empty(),
-        "$refs to undefined components:\n  {}",
-        dangling.join("\n  ")
-    );
+    assert!(defined.contains("#/components/schemas/Error"), "no shared Error schema");
+    assert!(dangling.is_empty(), "$refs to undefined components:\n  {}", dangling.join("\n  "));
 }

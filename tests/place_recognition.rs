@@ -92,7 +92,7 @@ fn training_images() -> Vec<PathBuf> {
 fn vocabulary_params() -> TrainParams {
     TrainParams {
         branching: 10,
-        depth: 4,
+        depth: std::env::var("VOCAB_DEPTH").ok().and_then(|d| d.parse().ok()).unwrap_or(4),
         ..TrainParams::default()
     }
 }
@@ -119,11 +119,8 @@ fn generic_vocabulary() -> &'static Vocabulary {
 
 /// The keyframe database over `bows`, keyed by position.
 fn database(bows: &[BowVector]) -> InvertedIndex {
-    InvertedIndex::rebuild(
-        Scoring::L1,
-        bows.iter().enumerate().map(|(i, b)| (i as KeyframeId, b)),
-    )
-    .expect("unique ids")
+    InvertedIndex::rebuild(Scoring::L1, bows.iter().enumerate().map(|(i, b)| (i as KeyframeId, b)))
+        .expect("unique ids")
 }
 
 /// All database keyframes by descending score (every keyframe, no minimum score).
@@ -132,10 +129,7 @@ fn ranking(
     query: &BowVector,
     scratch: &mut QueryScratch,
 ) -> Vec<(usize, f32)> {
-    let params = QueryParams {
-        top_k: index.len(),
-        min_score: MinScore::None,
-    };
+    let params = QueryParams { top_k: index.len(), min_score: MinScore::None };
     index
         .query(query, &params, scratch)
         .candidates
@@ -160,10 +154,7 @@ fn ch11_best_others(
     vocabulary: &Vocabulary,
     descriptors: &[Vec<Descriptor>],
 ) -> Vec<(usize, f32, f32)> {
-    let bows: Vec<BowVector> = descriptors
-        .iter()
-        .map(|d| vocabulary.transform(d))
-        .collect();
+    let bows: Vec<BowVector> = descriptors.iter().map(|d| vocabulary.transform(d)).collect();
     let index = database(&bows);
     let mut scratch = QueryScratch::default();
     bows.iter()
@@ -184,11 +175,12 @@ fn ch11_loop_pair_ranks_first_with_generic_vocabulary() {
     let descriptors = descriptors_of(&ch11_paths());
     let best = ch11_best_others(vocabulary, &descriptors);
     for (q, (b, s, s2)) in best.iter().enumerate() {
-        println!(
-            "ch11 {}.png → {}.png  score {s:.4} (next {s2:.4})",
-            q + 1,
-            b + 1
-        );
+        println!("ch11 {}.png → {}.png  score {s:.4} (next {s2:.4})", q + 1, b + 1);
+    }
+    let on_set: Vec<&[Descriptor]> = descriptors.iter().map(Vec::as_slice).collect();
+    let own = train(&on_set, &vocabulary_params()).expect("training succeeds");
+    for (q, (b, s, s2)) in ch11_best_others(&own, &descriptors).iter().enumerate() {
+        println!("ch11 own vocab {}.png → {}.png  score {s:.4} (next {s2:.4})", q + 1, b + 1);
     }
     assert_eq!(best[0].0, 9, "1.png must retrieve 10.png first: {best:?}");
     assert_eq!(best[9].0, 0, "10.png must retrieve 1.png first: {best:?}");
@@ -198,17 +190,9 @@ fn corridor_ground_truth() -> Vec<Vec<usize>> {
     let path = data_dir().join("vpr_corridor/ground_truth.csv");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut truth = Vec::new();
-    for line in text
-        .lines()
-        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-    {
-        let (query, refs) = line
-            .split_once(',')
-            .unwrap_or_else(|| panic!("bad line {line:?}"));
-        let query: usize = query
-            .trim()
-            .parse()
-            .unwrap_or_else(|e| panic!("{line:?}: {e}"));
+    for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
+        let (query, refs) = line.split_once(',').unwrap_or_else(|| panic!("bad line {line:?}"));
+        let query: usize = query.trim().parse().unwrap_or_else(|e| panic!("{line:?}: {e}"));
         assert_eq!(query, truth.len(), "ground truth rows in query order");
         truth.push(
             refs.split(';')
@@ -237,10 +221,7 @@ fn corridor_recall(
         at1 += usize::from(ranked.first().is_some_and(hit));
         at5 += usize::from(ranked.iter().take(5).any(hit));
     }
-    (
-        at1 as f64 / queries.len() as f64,
-        at5 as f64 / queries.len() as f64,
-    )
+    (at1 as f64 / queries.len() as f64, at5 as f64 / queries.len() as f64)
 }
 
 #[test]
@@ -288,10 +269,7 @@ fn seven_scenes_cross_session_revisits() {
         }
     }
     let descriptors = descriptors_of(&paths);
-    let bows: Vec<BowVector> = descriptors
-        .iter()
-        .map(|d| vocabulary.transform(d))
-        .collect();
+    let bows: Vec<BowVector> = descriptors.iter().map(|d| vocabulary.transform(d)).collect();
     let index = database(&bows);
     let mut scratch = QueryScratch::default();
     let partner = |s: usize| match s {

@@ -140,3 +140,78 @@ pub struct ErrorDetail {
     pub code: String,
     pub message: String,
 }
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct VocabularyDto {
+    pub id: String,
+    pub k: u32,
+    pub levels: u32,
+    pub words: u64,
+    pub source: String,
+    pub created_at: f64,
+    /// Keyframes in the in-memory inverted index.
+    pub indexed_keyframes: u64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct TrainVocabulary {
+    #[serde(default)]
+    pub k: Option<u32>,
+    #[serde(default)]
+    pub levels: Option<u32>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JobAccepted {
+    pub job: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JobDto {
+    pub id: String,
+    pub map: String,
+    pub kind: String,
+    pub state: String,
+    pub progress: f64,
+    pub report: Option<serde_json::Value>,
+    pub created_at: f64,
+    pub updated_at: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RetrieveRequest {
+    #[serde(default)]
+    pub keypoints: Vec<[f64; 4]>,
+    pub descriptors: String,
+    #[serde(default)]
+    pub top: Option<usize>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CandidateDto {
+    pub keyframe: String,
+    pub score: f64,
+    pub common_words: u32,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PlaceDto {
+    /// The group's best keyframe.
+    pub keyframe: String,
+    pub score: f64,
+    /// Score accumulated over the keyframe and its covisible neighbours.
+    pub group_score: f64,
+    pub group_size: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RetrieveResponse {
+    pub candidates: Vec<CandidateDto>,
+    pub margin: f64,
+    /// The best score any keyframe could reach for this query (the minimum-score rule's base).
+    pub achievable_score: f64,
+    /// Candidates grouped with their covisible neighbours (ORB-SLAM), best group first.
+    pub places: Vec<PlaceDto>,
+    pub postings_touched: usize,
+    pub timings_us: serde_json::Value,
+}

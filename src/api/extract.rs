@@ -24,13 +24,7 @@ enum Format {
 
 fn media_type(headers: &HeaderMap) -> Option<String> {
     let raw = headers.get(CONTENT_TYPE)?.to_str().ok()?;
-    Some(
-        raw.split(';')
-            .next()
-            .unwrap_or("")
-            .trim()
-            .to_ascii_lowercase(),
-    )
+    Some(raw.split(';').next().unwrap_or("").trim().to_ascii_lowercase())
 }
 
 fn payload_too_large(limit: usize) -> ApiError {
@@ -51,27 +45,24 @@ pub async fn read_limited(req: Request, limit: usize) -> Result<bytes::Bytes, Ap
     if declared.is_some_and(|n| n > limit as u64) {
         return Err(payload_too_large(limit));
     }
-    axum::body::to_bytes(req.into_body(), limit)
-        .await
-        .map_err(|e| {
-            let mut source: Option<&(dyn std::error::Error + 'static)> = Some(&e);
-            while let Some(s) = source {
-                if s.is::<http_body_util::LengthLimitError>() {
-                    return payload_too_large(limit);
-                }
-                source = s.source();
+    axum::body::to_bytes(req.into_body(), limit).await.map_err(|e| {
+        let mut source: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+        while let Some(s) = source {
+            if s.is::<http_body_util::LengthLimitError>() {
+                return payload_too_large(limit);
             }
-            ApiError::bad_request("unreadable_body", format!("could not read the body: {e}"))
-        })
+            source = s.source();
+        }
+        ApiError::bad_request("unreadable_body", format!("could not read the body: {e}"))
+    })
 }
 
 /// Decode JSON, telling syntax errors (400) from schema errors (422).
 pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     serde_json::from_slice(bytes).map_err(|e| match e.classify() {
-        serde_json::error::Category::Data => ApiError::invalid(
-            "invalid_body",
-            format!("body does not match the schema: {e}"),
-        ),
+        serde_json::error::Category::Data => {
+            ApiError::invalid("invalid_body", format!("body does not match the schema: {e}"))
+        }
         _ => ApiError::bad_request("malformed_json", format!("malformed JSON: {e}")),
     })
 }

@@ -11,24 +11,22 @@ use super::dto::*;
 use super::error::{ApiError, ApiResult};
 use super::extract::{WireBody, parse_id};
 use super::{AppState, OPENAPI_YAML, validate};
+use crate::engine::{bow_from_pairs, bow_to_pairs};
 use crate::features::Descriptor;
 use crate::geometry::{Pose, se3};
 use crate::model::{KeyframeId, MapId, MapInfo, SessionId, SessionInfo, StoredKeyframe};
+use crate::retrieval::{GroupingParams, QueryParams, QueryScratch};
+use crate::tasks::vocabulary::{self as vocab_tasks, TrainRequest};
+use crate::tasks::{job_ref, parse_job_ref};
+use crate::vocab::Vocabulary;
 
 pub fn pose_dto(t: &Pose) -> PoseDto {
     let (position, orientation) = se3::to_position_quaternion(t);
-    PoseDto {
-        position,
-        orientation,
-    }
+    PoseDto { position, orientation }
 }
 
 fn map_dto(m: MapInfo) -> MapDto {
-    MapDto {
-        id: m.id.to_string(),
-        name: m.name,
-        created_at: m.created_at,
-    }
+    MapDto { id: m.id.to_string(), name: m.name, created_at: m.created_at }
 }
 
 fn session_dto(s: SessionInfo) -> SessionDto {
@@ -126,9 +124,7 @@ pub async fn create_map(
 
 pub async fn list_maps(State(state): State<AppState>) -> ApiResult<Json<MapList>> {
     let maps = state.store.list_maps().await?;
-    Ok(Json(MapList {
-        maps: maps.into_iter().map(map_dto).collect(),
-    }))
+    Ok(Json(MapList { maps: maps.into_iter().map(map_dto).collect() }))
 }
 
 pub async fn get_map(
@@ -142,7 +138,9 @@ pub async fn delete_map(
     State(state): State<AppState>,
     Path(map): Path<String>,
 ) -> ApiResult<StatusCode> {
-    state.store.delete_map(map_id(&map)?).await?;
+    let map = map_id(&map)?;
+    state.store.delete_map(map).await?;
+    state.engine.drop_map(map);
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -172,10 +170,7 @@ pub async fn create_session(
     if let Some(label) = &body.label {
         check_name("label", label)?;
     }
-    let s = state
-        .store
-        .create_session(map, &body.robot, body.label.as_deref())
-        .await?;
+    let s = state.store.create_session(map, &body.robot, body.label.as_deref()).await?;
     Ok((StatusCode::CREATED, Json(session_dto(s))))
 }
 
@@ -184,19 +179,14 @@ pub async fn list_sessions(
     Path(map): Path<String>,
 ) -> ApiResult<Json<SessionList>> {
     let sessions = state.store.list_sessions(map_id(&map)?).await?;
-    Ok(Json(SessionList {
-        sessions: sessions.into_iter().map(session_dto).collect(),
-    }))
+    Ok(Json(SessionList { sessions: sessions.into_iter().map(session_dto).collect() }))
 }
 
 pub async fn get_session(
     State(state): State<AppState>,
     Path((map, session)): Path<(String, String)>,
 ) -> ApiResult<Json<SessionDto>> {
-    let s = state
-        .store
-        .get_session(map_id(&map)?, session_id(&session)?)
-        .await?;
+    let s = state.store.get_session(map_id(&map)?, session_id(&session)?).await?;
     Ok(Json(session_dto(s)))
 }
 
@@ -204,10 +194,7 @@ pub async fn close_session(
     State(state): State<AppState>,
     Path((map, session)): Path<(String, String)>,
 ) -> ApiResult<Json<SessionDto>> {
-    let s = state
-        .store
-        .close_session(map_id(&map)?, session_id(&session)?)
-        .await?;
+    let s = state.store.close_session(map_id(&map)?, session_id(&session)?).await?;
     Ok(Json(session_dto(s)))
 }
 
@@ -218,11 +205,45 @@ pub async fn upload_keyframes(
 ) -> ApiResult<Json<BatchResult>> {
     let (map, session) = (map_id(&map)?, session_id(&session)?);
     let max_batch = state.config.max_batch;
-    // Decoding base64 and back-projecting depth is CPU work: keep it off the reactor.
-    let batch = tokio::task::spawn_blocking(move || validate::batch(&body, max_batch))
-        .await
-        .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
+    let engine = state.engine.map(map);
+    let vocabulary = engine.vocabulary();
+    // Decoding base64, back-projecting depth and the BoW transform are CPU work: keep them off
+    // the reactor.
+    let batch = tokio::task::spawn_blocking(move || {
+        let mut batch = validate::batch(&body, max_batch)?;
+        if let Some((id, vocab)) = vocabulary {
+            for kf in &mut batch.keyframes {
+                kf.bow = Some(bow_to_pairs(&vocab.transform(&kf.descriptors)));
+            }
+            batch.vocabulary = Some(id);
+        }
+        Ok::<_, ApiError>(batch)
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
+    let vocabulary = batch.vocabulary;
+    let bows: Vec<Option<Vec<(u32, f32)>>> =
+        batch.keyframes.iter().map(|k| k.bow.clone()).collect();
+    let client_ids: Vec<String> = batch.keyframes.iter().map(|k| k.client_id.clone()).collect();
     let outcome = state.store.insert_keyframes(map, session, batch).await?;
+    // Committed: update the in-memory engine (accepted keyframes are the non-duplicates, in order).
+    let fresh = client_ids.iter().zip(bows).filter(|(c, _)| !outcome.duplicates.contains(c));
+    let added: Vec<_> = outcome
+        .accepted
+        .iter()
+        .zip(&outcome.observed)
+        .zip(fresh)
+        .map(|((id, points), (_, bow))| {
+            let bow = bow.filter(|_| outcome.indexed).map(|b| bow_from_pairs(&b));
+            (*id, points.clone(), bow)
+        })
+        .collect();
+    if let Err(e) = engine.add_keyframes(vocabulary, &added) {
+        tracing::error!(error = %e, "engine update failed after commit; reload the map");
+    }
+    if vocabulary.is_none() {
+        maybe_auto_train(&state, map).await;
+    }
     Ok(Json(BatchResult {
         accepted: outcome.accepted.iter().map(KeyframeId::to_string).collect(),
         duplicates: outcome.duplicates,
@@ -237,9 +258,7 @@ pub async fn get_keyframe(
 ) -> ApiResult<Json<KeyframeDto>> {
     let map = map_id(&map)?;
     let keyframe: KeyframeId = parse_id(&keyframe, "keyframe")?;
-    Ok(Json(keyframe_dto(
-        state.store.get_keyframe(map, keyframe).await?,
-    )))
+    Ok(Json(keyframe_dto(state.store.get_keyframe(map, keyframe).await?)))
 }
 
 /// Keyframe poses in the map frame (session frame while the session is not in the map frame);
@@ -278,4 +297,219 @@ pub async fn trajectory(
         })).collect::<Vec<_>>(),
     });
     Ok(Json(body).into_response())
+}
+
+/// Start training when a map without a vocabulary has enough descriptors (rule in
+/// `tasks::vocabulary`).
+async fn maybe_auto_train(state: &AppState, map: MapId) {
+    let Ok(counts) = state.store.map_counts(map).await else { return };
+    if counts.keyframes < vocab_tasks::AUTO_TRAIN_MIN_KEYFRAMES
+        || counts.descriptors < vocab_tasks::AUTO_TRAIN_MIN_DESCRIPTORS
+        || state.store.job_active(map, "vocabulary_train").await.unwrap_or(true)
+    {
+        return;
+    }
+    let req = TrainRequest { k: 10, levels: None };
+    match state.tasks.spawn(map, "vocabulary_train", move |ctx| vocab_tasks::train(ctx, req)).await
+    {
+        Ok(job) => tracing::info!(%map, %job, "automatic vocabulary training started"),
+        Err(e) => tracing::warn!(error = %e, "could not start automatic training"),
+    }
+}
+
+fn vocabulary_missing() -> ApiError {
+    ApiError::new(
+        StatusCode::CONFLICT,
+        "vocabulary_missing",
+        "the map has no vocabulary yet: train or import one (it is trained automatically once \
+         enough keyframes are stored)",
+    )
+}
+
+pub async fn get_vocabulary(
+    State(state): State<AppState>,
+    Path(map): Path<String>,
+) -> ApiResult<Json<VocabularyDto>> {
+    let map = map_id(&map)?;
+    let (info, _) = state
+        .store
+        .active_vocabulary(map)
+        .await?
+        .ok_or_else(|| ApiError::not_found("vocabulary"))?;
+    let indexed = state
+        .engine
+        .map(map)
+        .places
+        .read()
+        .map(|p| p.as_ref().map_or(0, |p| p.index.len() as u64))
+        .unwrap_or(0);
+    Ok(Json(VocabularyDto {
+        id: info.id.to_string(),
+        k: info.k,
+        levels: info.levels,
+        words: info.words,
+        source: info.source.as_str().to_owned(),
+        created_at: info.created_at,
+        indexed_keyframes: indexed,
+    }))
+}
+
+pub async fn train_vocabulary(
+    State(state): State<AppState>,
+    Path(map): Path<String>,
+    body: axum::body::Bytes,
+) -> ApiResult<(StatusCode, Json<JobAccepted>)> {
+    let map = map_id(&map)?;
+    state.store.get_map(map).await?;
+    // Both fields are optional, and so is the body.
+    let body: TrainVocabulary = if body.iter().all(u8::is_ascii_whitespace) {
+        TrainVocabulary::default()
+    } else {
+        super::extract::decode_json(&body)?
+    };
+    let k = body.k.unwrap_or(10);
+    if !(2..=64).contains(&k) {
+        return Err(ApiError::invalid("invalid_vocabulary_shape", "k must be within 2–64"));
+    }
+    if let Some(l) = body.levels
+        && !(1..=8).contains(&l)
+    {
+        return Err(ApiError::invalid("invalid_vocabulary_shape", "levels must be within 1–8"));
+    }
+    let req = TrainRequest { k, levels: body.levels };
+    let job =
+        state.tasks.spawn(map, "vocabulary_train", move |ctx| vocab_tasks::train(ctx, req)).await?;
+    Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
+}
+
+pub async fn import_vocabulary(
+    State(state): State<AppState>,
+    Path(map): Path<String>,
+    req: axum::extract::Request,
+) -> ApiResult<(StatusCode, Json<JobAccepted>)> {
+    let map = map_id(&map)?;
+    let is_text = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("text/plain"));
+    if !is_text {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "send the vocabulary as text/plain in the DBoW2 / ORB-SLAM text format",
+        ));
+    }
+    state.store.get_map(map).await?;
+    let bytes = super::extract::read_limited(req, state.config.vocabulary_limit).await?;
+    // Parse before queueing, so a bad file is a 4xx now rather than a failed job later.
+    let vocabulary = tokio::task::spawn_blocking(move || {
+        let text = std::str::from_utf8(&bytes).map_err(|_| {
+            ApiError::bad_request("invalid_utf8", "the vocabulary is not UTF-8 text")
+        })?;
+        Vocabulary::from_dbow2_text(text).map_err(|e| {
+            ApiError::invalid("invalid_vocabulary", format!("DBoW2 text vocabulary: {e}"))
+        })
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("vocabulary parsing failed: {e}")))??;
+    let job = state
+        .tasks
+        .spawn(map, "vocabulary_import", move |ctx| vocab_tasks::import(ctx, vocabulary))
+        .await?;
+    Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
+}
+
+pub async fn export_vocabulary(
+    State(state): State<AppState>,
+    Path(map): Path<String>,
+) -> ApiResult<Response> {
+    let map = map_id(&map)?;
+    let (_, text) = state
+        .store
+        .active_vocabulary(map)
+        .await?
+        .ok_or_else(|| ApiError::not_found("vocabulary"))?;
+    Ok(([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], text).into_response())
+}
+
+pub async fn retrieve(
+    State(state): State<AppState>,
+    Path(map): Path<String>,
+    WireBody(body): WireBody<RetrieveRequest>,
+) -> ApiResult<Json<RetrieveResponse>> {
+    let map = map_id(&map)?;
+    state.store.get_map(map).await?;
+    let top = body.top.unwrap_or(10);
+    if !(1..=1000).contains(&top) {
+        return Err(ApiError::invalid("invalid_top", "top must be within 1–1000"));
+    }
+    let engine = state.engine.map(map);
+    let response = tokio::task::spawn_blocking(move || -> ApiResult<RetrieveResponse> {
+        let started = std::time::Instant::now();
+        let n = if body.keypoints.is_empty() { None } else { Some(body.keypoints.len()) };
+        let descriptors = match n {
+            Some(n) => validate::descriptors(&body.descriptors, n, "query")?,
+            None => {
+                let bytes = base64::engine::general_purpose::STANDARD
+                    .decode(body.descriptors.as_bytes())
+                    .map_err(|e| ApiError::bad_request("invalid_base64", format!("query.descriptors: {e}")))?;
+                Descriptor::vec_from_bytes(&bytes).ok_or_else(|| {
+                    ApiError::invalid("descriptor_length_mismatch", "descriptor bytes are not a multiple of 32")
+                })?
+            }
+        };
+        let places = engine.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
+        let place = places.as_ref().ok_or_else(vocabulary_missing)?;
+        let bow = place.vocabulary.transform(&descriptors);
+        let bow_us = started.elapsed().as_micros() as u64;
+        let mut scratch = QueryScratch::default();
+        let result = place.index.query(&bow, &QueryParams { top_k: top, ..QueryParams::default() }, &mut scratch);
+        let covis = engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock poisoned"))?;
+        let grouped = place.index.query_grouped(&bow, &GroupingParams::default(), &*covis, &mut scratch);
+        let total_us = started.elapsed().as_micros() as u64;
+        Ok(RetrieveResponse {
+            candidates: result
+                .candidates
+                .iter()
+                .map(|c| CandidateDto { keyframe: c.keyframe.to_string(), score: c.score as f64, common_words: c.common_words })
+                .collect(),
+            margin: result.margin as f64,
+            achievable_score: result.achievable_score as f64,
+            places: grouped
+                .places
+                .iter()
+                .take(top)
+                .map(|p| PlaceDto {
+                    keyframe: p.keyframe.to_string(),
+                    score: p.score as f64,
+                    group_score: p.group_score as f64,
+                    group_size: p.group_size,
+                })
+                .collect(),
+            postings_touched: result.postings_touched,
+            timings_us: serde_json::json!({"bow": bow_us, "retrieve": total_us - bow_us, "total": total_us}),
+        })
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??;
+    Ok(Json(response))
+}
+
+pub async fn get_job(
+    State(state): State<AppState>,
+    Path(job): Path<String>,
+) -> ApiResult<Json<JobDto>> {
+    let (map, id) = parse_job_ref(&job).ok_or_else(|| ApiError::not_found("job"))?;
+    let j = state.store.get_job(map, id).await?;
+    Ok(Json(JobDto {
+        id: job_ref(j.map, j.id),
+        map: j.map.to_string(),
+        kind: j.kind,
+        state: j.state.as_str().to_owned(),
+        progress: j.progress,
+        report: j.report,
+        created_at: j.created_at,
+        updated_at: j.updated_at,
+    }))
 }

@@ -18,7 +18,9 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 
+use crate::engine::Engine;
 use crate::store::MapStore;
+use crate::tasks::TaskQueue;
 pub use error::{ApiError, ApiResult};
 
 /// Server settings the handlers need.
@@ -28,6 +30,8 @@ pub struct ApiConfig {
     pub body_limit: usize,
     /// Most keyframes in one upload batch.
     pub max_batch: usize,
+    /// Largest accepted text vocabulary (ORB-SLAM's ORBvoc.txt is ~145 MB).
+    pub vocabulary_limit: usize,
 }
 
 impl Default for ApiConfig {
@@ -35,6 +39,7 @@ impl Default for ApiConfig {
         ApiConfig {
             body_limit: 16 * 1024 * 1024,
             max_batch: 1000,
+            vocabulary_limit: 256 * 1024 * 1024,
         }
     }
 }
@@ -42,6 +47,8 @@ impl Default for ApiConfig {
 #[derive(Clone)]
 pub struct AppState {
     pub store: Arc<dyn MapStore>,
+    pub engine: Arc<Engine>,
+    pub tasks: TaskQueue,
     pub config: Arc<ApiConfig>,
 }
 
@@ -66,6 +73,12 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/v1/maps/{map}/sessions/{session}/keyframes"),
     ("get", "/v1/maps/{map}/sessions/{session}/trajectory"),
     ("get", "/v1/maps/{map}/keyframes/{keyframe}"),
+    ("get", "/v1/maps/{map}/vocabulary"),
+    ("put", "/v1/maps/{map}/vocabulary"),
+    ("post", "/v1/maps/{map}/vocabulary/train"),
+    ("get", "/v1/maps/{map}/vocabulary/export"),
+    ("post", "/v1/maps/{map}/retrieve"),
+    ("get", "/v1/jobs/{job}"),
 ];
 
 const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
@@ -76,18 +89,17 @@ pub fn router(state: AppState) -> Router {
         .route("/maps", post(create_map).get(list_maps))
         .route("/maps/{map}", get(get_map).delete(delete_map))
         .route("/maps/{map}/stats", get(map_stats))
-        .route(
-            "/maps/{map}/sessions",
-            post(create_session).get(list_sessions),
-        )
+        .route("/maps/{map}/sessions", post(create_session).get(list_sessions))
         .route("/maps/{map}/sessions/{session}", get(get_session))
         .route("/maps/{map}/sessions/{session}/close", post(close_session))
-        .route(
-            "/maps/{map}/sessions/{session}/keyframes",
-            post(upload_keyframes),
-        )
+        .route("/maps/{map}/sessions/{session}/keyframes", post(upload_keyframes))
         .route("/maps/{map}/sessions/{session}/trajectory", get(trajectory))
-        .route("/maps/{map}/keyframes/{keyframe}", get(get_keyframe));
+        .route("/maps/{map}/keyframes/{keyframe}", get(get_keyframe))
+        .route("/maps/{map}/vocabulary", get(get_vocabulary).put(import_vocabulary))
+        .route("/maps/{map}/vocabulary/train", post(train_vocabulary))
+        .route("/maps/{map}/vocabulary/export", get(export_vocabulary))
+        .route("/maps/{map}/retrieve", post(retrieve))
+        .route("/jobs/{job}", get(get_job));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -107,11 +119,8 @@ pub fn router(state: AppState) -> Router {
         .layer(
             TraceLayer::new_for_http()
                 .make_span_with(|req: &Request<_>| {
-                    let id = req
-                        .headers()
-                        .get(&REQUEST_ID)
-                        .and_then(|v| v.to_str().ok())
-                        .unwrap_or("-");
+                    let id =
+                        req.headers().get(&REQUEST_ID).and_then(|v| v.to_str().ok()).unwrap_or("-");
                     tracing::info_span!("request", id, method = %req.method(), uri = %req.uri())
                 })
                 .on_response(

@@ -19,10 +19,7 @@ fn finite(values: &[f64], what: &str) -> Result<(), ApiError> {
     if values.iter().all(|v| v.is_finite()) {
         Ok(())
     } else {
-        Err(ApiError::invalid(
-            "non_finite_number",
-            format!("{what} contains NaN or infinity"),
-        ))
+        Err(ApiError::invalid("non_finite_number", format!("{what} contains NaN or infinity")))
     }
 }
 
@@ -50,17 +47,11 @@ pub fn camera(c: &CameraDto) -> Result<Camera, ApiError> {
     if c.fx <= 0.0 || c.fy <= 0.0 {
         return Err(ApiError::invalid(
             "invalid_camera",
-            format!(
-                "focal lengths must be positive (fx = {}, fy = {})",
-                c.fx, c.fy
-            ),
+            format!("focal lengths must be positive (fx = {}, fy = {})", c.fx, c.fy),
         ));
     }
     if c.width == 0 || c.height == 0 {
-        return Err(ApiError::invalid(
-            "invalid_camera",
-            "image width and height must be positive",
-        ));
+        return Err(ApiError::invalid("invalid_camera", "image width and height must be positive"));
     }
     Ok(Camera {
         fx: c.fx,
@@ -79,10 +70,7 @@ pub fn keypoints(raw: &[[f64; 4]], cam: &Camera, what: &str) -> Result<Vec<Keypo
     if raw.len() > MAX_KEYPOINTS {
         return Err(ApiError::invalid(
             "too_many_keypoints",
-            format!(
-                "{what} has {} keypoints (at most {MAX_KEYPOINTS})",
-                raw.len()
-            ),
+            format!("{what} has {} keypoints (at most {MAX_KEYPOINTS})", raw.len()),
         ));
     }
     raw.iter()
@@ -111,12 +99,7 @@ pub fn keypoints(raw: &[[f64; 4]], cam: &Camera, what: &str) -> Result<Vec<Keypo
                     format!("{what}.keypoints[{i}] angle {angle} is not −1 or within [0, 360]"),
                 ));
             }
-            Ok(Keypoint {
-                x: x as f32,
-                y: y as f32,
-                octave: octave as u8,
-                angle: angle as f32,
-            })
+            Ok(Keypoint { x: x as f32, y: y as f32, octave: octave as u8, angle: angle as f32 })
         })
         .collect()
 }
@@ -124,10 +107,7 @@ pub fn keypoints(raw: &[[f64; 4]], cam: &Camera, what: &str) -> Result<Vec<Keypo
 /// Standard base64 of exactly `32 × n` bytes.
 pub fn descriptors(b64: &str, n: usize, what: &str) -> Result<Vec<Descriptor>, ApiError> {
     let bytes = BASE64.decode(b64.as_bytes()).map_err(|e| {
-        ApiError::bad_request(
-            "invalid_base64",
-            format!("{what}.descriptors is not base64: {e}"),
-        )
+        ApiError::bad_request("invalid_base64", format!("{what}.descriptors is not base64: {e}"))
     })?;
     if bytes.len() != n * Descriptor::BYTES {
         return Err(ApiError::invalid(
@@ -214,6 +194,7 @@ fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
         keypoints,
         descriptors,
         points,
+        bow: None,
     })
 }
 
@@ -221,10 +202,7 @@ pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiErr
     if b.keyframes.len() > max_keyframes {
         return Err(ApiError::invalid(
             "batch_too_large",
-            format!(
-                "{} keyframes in one batch (at most {max_keyframes})",
-                b.keyframes.len()
-            ),
+            format!("{} keyframes in one batch (at most {max_keyframes})", b.keyframes.len()),
         ));
     }
     let mut seen = std::collections::HashSet::new();
@@ -236,21 +214,14 @@ pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiErr
             ));
         }
     }
-    let keyframes = b
-        .keyframes
-        .iter()
-        .enumerate()
-        .map(|(i, k)| keyframe(k, i))
-        .collect::<Result<_, _>>()?;
+    let keyframes =
+        b.keyframes.iter().enumerate().map(|(i, k)| keyframe(k, i)).collect::<Result<_, _>>()?;
     let mut ids = std::collections::HashSet::new();
     let mut points = Vec::with_capacity(b.points.len());
     for (i, p) in b.points.iter().enumerate() {
         finite(&p.position, &format!("points[{i}].position"))?;
         if p.id > i64::MAX as u64 {
-            return Err(ApiError::invalid(
-                "invalid_landmark",
-                format!("points[{i}].id too large"),
-            ));
+            return Err(ApiError::invalid("invalid_landmark", format!("points[{i}].id too large")));
         }
         if !ids.insert(p.id) {
             return Err(ApiError::invalid(
@@ -260,5 +231,5 @@ pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiErr
         }
         points.push((p.id, p.position));
     }
-    Ok(NewBatch { keyframes, points })
+    Ok(NewBatch { keyframes, points, vocabulary: None })
 }

@@ -75,18 +75,14 @@ fn synthetic_batches(c: &UploadBenchConfig) -> Vec<KeyframeBatch> {
                 .collect();
             // Landmark mode: 80 % of a keyframe's points were seen by the previous keyframe.
             let (landmarks, depth) = match c.points {
-                PointMode::Depth => (
-                    None,
-                    Some((0..n).map(|_| Some(1.0 + 5.0 * uniform())).collect()),
-                ),
+                PointMode::Depth => {
+                    (None, Some((0..n).map(|_| Some(1.0 + 5.0 * uniform())).collect()))
+                }
                 PointMode::Landmarks => {
                     let first = next_landmark.saturating_sub((n as u64 * 4) / 5);
                     let ids: Vec<Option<u64>> = (0..n as u64).map(|k| Some(first + k)).collect();
                     for id in next_landmark.max(first)..first + n as u64 {
-                        points.push(PointDto {
-                            id,
-                            position: [uniform(), uniform(), 3.0],
-                        });
+                        points.push(PointDto { id, position: [uniform(), uniform(), 3.0] });
                     }
                     next_landmark = first + n as u64;
                     (Some(ids), None)
@@ -116,10 +112,7 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
     let config = ServerConfig {
         db: dir.path().join("bench.db"),
         listen: "127.0.0.1:0".parse()?,
-        api: ApiConfig {
-            body_limit: 256 * 1024 * 1024,
-            max_batch: 10_000,
-        },
+        api: ApiConfig { body_limit: 256 * 1024 * 1024, max_batch: 10_000, ..ApiConfig::default() },
     };
     let server = RunningServer::start(&config).await?;
     let client = Client::new(&server.url());
@@ -137,10 +130,7 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
         WireFormat::Json => crate::api::extract::JSON,
         WireFormat::Bincode => crate::api::extract::BINCODE,
     };
-    let url = client.url(&format!(
-        "/v1/maps/{}/sessions/{}/keyframes",
-        map.id, session.id
-    ));
+    let url = client.url(&format!("/v1/maps/{}/sessions/{}/keyframes", map.id, session.id));
     let mut batch_ms = Vec::new();
     let started = Instant::now();
     for body in &bodies {
@@ -152,11 +142,7 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
             .body(body.clone())
             .send()
             .await?;
-        anyhow::ensure!(
-            res.status().is_success(),
-            "upload failed: {}",
-            res.text().await?
-        );
+        anyhow::ensure!(res.status().is_success(), "upload failed: {}", res.text().await?);
         batch_ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let seconds = started.elapsed().as_secs_f64();

@@ -47,21 +47,14 @@ impl AbsolutePoseEstimator {
                 "focal lengths must be positive and finite".into(),
             ));
         }
-        let finite = points_world
-            .iter()
-            .all(|p| p.coords.iter().all(|v| v.is_finite()))
+        let finite = points_world.iter().all(|p| p.coords.iter().all(|v| v.is_finite()))
             && pixels.iter().all(|p| p.x.is_finite() && p.y.is_finite());
         if !finite {
-            return Err(EstimationError::InvalidInput(
-                "non-finite point or pixel".into(),
-            ));
+            return Err(EstimationError::InvalidInput("non-finite point or pixel".into()));
         }
         let normalized: Vec<Point2<f64>> =
             pixels.iter().map(|p| camera.undistort(p.x, p.y)).collect();
-        let bearings = normalized
-            .iter()
-            .map(|n| Vector3::new(n.x, n.y, 1.0).normalize())
-            .collect();
+        let bearings = normalized.iter().map(|n| Vector3::new(n.x, n.y, 1.0).normalize()).collect();
         Ok(AbsolutePoseEstimator {
             points: points_world.to_vec(),
             normalized,
@@ -98,11 +91,7 @@ impl Estimator for AbsolutePoseEstimator {
     }
 
     fn solve_minimal(&self, s: &[usize], out: &mut Vec<Pose>) {
-        let y = [
-            self.bearings[s[0]],
-            self.bearings[s[1]],
-            self.bearings[s[2]],
-        ];
+        let y = [self.bearings[s[0]], self.bearings[s[1]], self.bearings[s[2]]];
         let x = [self.points[s[0]], self.points[s[1]], self.points[s[2]]];
         p3p(&y, &x, out);
     }
@@ -137,8 +126,7 @@ impl Estimator for AbsolutePoseEstimator {
         let t = model.translation.vector;
         out.clear();
         out.extend((0..self.points.len()).filter(|&i| {
-            self.residual(&rot, &t, i)
-                .is_some_and(|(dx, dy, _)| dx * dx + dy * dy < threshold_sq)
+            self.residual(&rot, &t, i).is_some_and(|(dx, dy, _)| dx * dx + dy * dy < threshold_sq)
         }));
     }
 
@@ -172,11 +160,7 @@ impl Default for AbsolutePoseOptions {
             loss: RobustLoss::Cauchy(0.5 * ransac.threshold),
             ..RefineOptions::default()
         };
-        AbsolutePoseOptions {
-            ransac,
-            refine,
-            compute_covariance: true,
-        }
+        AbsolutePoseOptions { ransac, refine, compute_covariance: true }
     }
 }
 
@@ -200,11 +184,7 @@ pub struct AbsolutePoseEstimate {
 
 impl AbsolutePoseEstimate {
     pub fn inlier_indices(&self) -> Vec<usize> {
-        self.inliers
-            .iter()
-            .enumerate()
-            .filter_map(|(i, &b)| b.then_some(i))
-            .collect()
+        self.inliers.iter().enumerate().filter_map(|(i, &b)| b.then_some(i)).collect()
     }
 }
 
@@ -222,16 +202,10 @@ pub fn estimate_absolute_pose(
             need: AbsolutePoseEstimator::SAMPLE_SIZE,
         });
     }
-    let outcome = Ransac::new(options.ransac.clone())
-        .run(&est)
-        .ok_or(EstimationError::NoModel)?;
+    let outcome = Ransac::new(options.ransac.clone()).run(&est).ok_or(EstimationError::NoModel)?;
     let tau2 = options.ransac.threshold * options.ransac.threshold;
-    let ransac_inliers: Vec<usize> = outcome
-        .inliers
-        .iter()
-        .enumerate()
-        .filter_map(|(i, &b)| b.then_some(i))
-        .collect();
+    let ransac_inliers: Vec<usize> =
+        outcome.inliers.iter().enumerate().filter_map(|(i, &b)| b.then_some(i)).collect();
     // LM never increases the cost, so this is safe even for a minimal inlier set.
     let refinement = refine_pose(&est, &ransac_inliers, &outcome.model, &options.refine);
     let t_cw = refinement.pose;
@@ -241,14 +215,11 @@ pub fn estimate_absolute_pose(
     for &i in &idx {
         inliers[i] = true;
     }
-    let (covariance, pixel_sigma) = match options
-        .compute_covariance
-        .then(|| pose_covariance(&est, &idx, &t_cw))
-        .flatten()
-    {
-        Some((c, s)) => (Some(c), Some(s)),
-        None => (None, None),
-    };
+    let (covariance, pixel_sigma) =
+        match options.compute_covariance.then(|| pose_covariance(&est, &idx, &t_cw)).flatten() {
+            Some((c, s)) => (Some(c), Some(s)),
+            None => (None, None),
+        };
     Ok(AbsolutePoseEstimate {
         t_world_camera: t_cw.inverse(),
         num_inliers: idx.len(),
@@ -273,10 +244,7 @@ mod tests {
         p: &crate::estimation::bench::PnpProblem,
     ) -> (Vec<Point3<f64>>, Vec<Point2<f64>>, Pose) {
         (
-            p.points
-                .iter()
-                .map(|q| Point3::new(q[0], q[1], q[2]))
-                .collect(),
+            p.points.iter().map(|q| Point3::new(q[0], q[1], q[2])).collect(),
             p.pixels.iter().map(|q| Point2::new(q[0], q[1])).collect(),
             p.truth.expect("generated problems carry truth").to_pose(),
         )
@@ -292,27 +260,15 @@ mod tests {
                 estimate_absolute_pose(&cam, &pts, &px, &AbsolutePoseOptions::default()).unwrap();
             let (dr, _) = se3::pose_error(&est.t_world_camera, &truth);
             let dc = (est.t_world_camera.translation.vector - truth.translation.vector).norm();
-            assert!(
-                dr.to_degrees() < 1.0 && dc < 0.1,
-                "problem {k}: {}° {dc} m",
-                dr.to_degrees()
-            );
+            assert!(dr.to_degrees() < 1.0 && dc < 0.1, "problem {k}: {}° {dc} m", dr.to_degrees());
             // The inlier set is the true one up to outliers landing within 4 px by chance and the
             // rare 4σ noise draw: compare with the set the true pose defines.
             let e = AbsolutePoseEstimator::new(&cam, &pts, &px).unwrap();
             let truth_cw = truth.inverse();
-            let true_set: Vec<bool> = (0..pts.len())
-                .map(|i| e.residual_sq(&truth_cw, i) < 16.0)
-                .collect();
-            let disagree = true_set
-                .iter()
-                .zip(&est.inliers)
-                .filter(|(a, b)| a != b)
-                .count();
-            assert!(
-                disagree <= 2,
-                "problem {k}: {disagree} inlier labels differ"
-            );
+            let true_set: Vec<bool> =
+                (0..pts.len()).map(|i| e.residual_sq(&truth_cw, i) < 16.0).collect();
+            let disagree = true_set.iter().zip(&est.inliers).filter(|(a, b)| a != b).count();
+            assert!(disagree <= 2, "problem {k}: {disagree} inlier labels differ");
             assert!(est.num_inliers >= 95, "{}", est.num_inliers);
             let sigma = est.pixel_sigma.unwrap();
             assert!((0.8..1.2).contains(&sigma), "σ̂ = {sigma}");
@@ -328,25 +284,15 @@ mod tests {
         let start =
             se3::exp(&Vector6::new(0.05, -0.03, 0.08, 0.01, -0.02, 0.015)) * truth.inverse();
         let idx: Vec<usize> = (0..pts.len()).collect();
-        for loss in [
-            RobustLoss::Trivial,
-            RobustLoss::Cauchy(2.0),
-            RobustLoss::Huber(2.0),
-        ] {
-            let opts = RefineOptions {
-                loss,
-                ..RefineOptions::default()
-            };
+        for loss in [RobustLoss::Trivial, RobustLoss::Cauchy(2.0), RobustLoss::Huber(2.0)] {
+            let opts = RefineOptions { loss, ..RefineOptions::default() };
             let r = refine_pose(&e, &idx, &start, &opts);
             // The optimum is at or below the cost of the true pose (the noise floor, ≈ 2n px² here).
             let at_truth = refine_pose(
                 &e,
                 &idx,
                 &truth.inverse(),
-                &RefineOptions {
-                    max_iterations: 0,
-                    ..opts
-                },
+                &RefineOptions { max_iterations: 0, ..opts },
             )
             .initial_cost;
             assert!(
@@ -385,15 +331,10 @@ mod tests {
         let trials = 300;
         let mut deltas = Vec::with_capacity(trials);
         let mut predicted = Matrix6::zeros();
-        let opts = RefineOptions {
-            loss: RobustLoss::Trivial,
-            ..RefineOptions::default()
-        };
+        let opts = RefineOptions { loss: RobustLoss::Trivial, ..RefineOptions::default() };
         for _ in 0..trials {
-            let noisy: Vec<Point2<f64>> = clean
-                .iter()
-                .map(|p| Point2::new(p.x + rng.normal(), p.y + rng.normal()))
-                .collect();
+            let noisy: Vec<Point2<f64>> =
+                clean.iter().map(|p| Point2::new(p.x + rng.normal(), p.y + rng.normal())).collect();
             let e = AbsolutePoseEstimator::new(&cam, &pts, &noisy).unwrap();
             let r = refine_pose(&e, &idx, &t_cw, &opts);
             let (cov, _) = pose_covariance(&e, &idx, &r.pose).unwrap();
@@ -402,9 +343,9 @@ mod tests {
             deltas.push(se3::log(&(t_wc * r.pose)));
         }
         let mean = deltas.iter().fold(Vector6::zeros(), |a, d| a + d) / trials as f64;
-        let empirical = deltas.iter().fold(Matrix6::zeros(), |a, d| {
-            a + (d - mean) * (d - mean).transpose()
-        }) / (trials - 1) as f64;
+        let empirical =
+            deltas.iter().fold(Matrix6::zeros(), |a, d| a + (d - mean) * (d - mean).transpose())
+                / (trials - 1) as f64;
         for k in 0..6 {
             let ratio = empirical[(k, k)] / predicted[(k, k)];
             assert!(
@@ -417,10 +358,7 @@ mod tests {
         let corr =
             |m: &Matrix6<f64>, a: usize, b: usize| m[(a, b)] / (m[(a, a)] * m[(b, b)]).sqrt();
         for (a, b) in [(0, 4), (1, 3), (0, 1), (2, 5)] {
-            assert!(
-                (corr(&empirical, a, b) - corr(&predicted, a, b)).abs() < 0.2,
-                "corr({a},{b})"
-            );
+            assert!((corr(&empirical, a, b) - corr(&predicted, a, b)).abs() < 0.2, "corr({a},{b})");
         }
     }
 
@@ -442,20 +380,13 @@ mod tests {
             if pts.len() % 3 == 0 {
                 px.push(Point2::new(rng.range(0.0, 639.0), rng.range(0.0, 479.0)));
             } else {
-                px.push(Point2::new(
-                    p.x + 0.5 * rng.normal(),
-                    p.y + 0.5 * rng.normal(),
-                ));
+                px.push(Point2::new(p.x + 0.5 * rng.normal(), p.y + 0.5 * rng.normal()));
             }
         }
         let est = estimate_absolute_pose(&cam, &pts, &px, &AbsolutePoseOptions::default()).unwrap();
         let (dr, _) = se3::pose_error(&est.t_world_camera, &t_wc);
         let dc = (est.t_world_camera.translation.vector - t_wc.translation.vector).norm();
-        assert!(
-            dr.to_degrees() < 0.5 && dc < 0.05,
-            "{}° {dc} m",
-            dr.to_degrees()
-        );
+        assert!(dr.to_degrees() < 0.5 && dc < 0.05, "{}° {dc} m", dr.to_degrees());
         assert!((95..=105).contains(&est.num_inliers), "{}", est.num_inliers);
     }
 
@@ -471,10 +402,7 @@ mod tests {
             &[Point2::new(1.0, 1.0)],
             &AbsolutePoseOptions::default(),
         );
-        assert!(matches!(
-            e,
-            Err(EstimationError::TooFewCorrespondences { .. })
-        ));
+        assert!(matches!(e, Err(EstimationError::TooFewCorrespondences { .. })));
         let e = AbsolutePoseEstimator::new(
             &cam,
             &[Point3::new(f64::NAN, 0.0, 1.0)],

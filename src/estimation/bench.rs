@@ -28,10 +28,7 @@ pub struct PoseJson {
 impl PoseJson {
     pub fn from_pose(p: &Pose) -> PoseJson {
         let (position, orientation) = se3::to_position_quaternion(p);
-        PoseJson {
-            position,
-            orientation,
-        }
+        PoseJson { position, orientation }
     }
 
     pub fn to_pose(&self) -> Pose {
@@ -92,11 +89,7 @@ pub fn run_pnp_problems(json: &str) -> Result<Vec<String>, EstimationError> {
                 us,
             },
             Err(EstimationError::NoModel | EstimationError::TooFewCorrespondences { .. }) => {
-                PnpResultLine {
-                    pose: None,
-                    inliers: vec![],
-                    us,
-                }
+                PnpResultLine { pose: None, inliers: vec![], us }
             }
             Err(e) => return Err(e),
         };
@@ -114,10 +107,7 @@ fn options_for(threshold_px: f64) -> AbsolutePoseOptions {
 
 fn to_points(p: &PnpProblem) -> (Vec<Point3<f64>>, Vec<Point2<f64>>) {
     (
-        p.points
-            .iter()
-            .map(|q| Point3::new(q[0], q[1], q[2]))
-            .collect(),
+        p.points.iter().map(|q| Point3::new(q[0], q[1], q[2])).collect(),
         p.pixels.iter().map(|q| Point2::new(q[0], q[1])).collect(),
     )
 }
@@ -132,11 +122,8 @@ pub fn random_pose(rng: &mut SplitMix64) -> Pose {
     let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
     let angle = rng.range(0.0, std::f64::consts::PI);
     let rot = axis * angle;
-    let centre = Vector3::new(
-        rng.range(-10.0, 10.0),
-        rng.range(-10.0, 10.0),
-        rng.range(-10.0, 10.0),
-    );
+    let centre =
+        Vector3::new(rng.range(-10.0, 10.0), rng.range(-10.0, 10.0), rng.range(-10.0, 10.0));
     let r = se3::so3_exp(&rot);
     Pose::from_parts(nalgebra::Translation3::from(centre), r)
 }
@@ -174,18 +161,10 @@ pub fn generate_pnp_problems(
                     pixels.push([u + noise_px * rng.normal(), v + noise_px * rng.normal()]);
                 }
             }
-            PnpProblem {
-                points,
-                pixels,
-                truth: Some(PoseJson::from_pose(&t_wc)),
-            }
+            PnpProblem { points, pixels, truth: Some(PoseJson::from_pose(&t_wc)) }
         })
         .collect();
-    PnpProblemSet {
-        camera: *camera,
-        threshold_px: 4.0,
-        problems,
-    }
+    PnpProblemSet { camera: *camera, threshold_px: 4.0, problems }
 }
 
 /// One cell of the ANCHORS.md table.
@@ -209,11 +188,7 @@ fn median(v: &mut [f64]) -> f64 {
     }
     v.sort_by(f64::total_cmp);
     let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
+    if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
 }
 
 /// Default benchmark options: the library defaults (τ = 4 px, P = 0.99, 100–10 000 iterations,
@@ -360,11 +335,7 @@ mod tests {
         let lines = run_pnp_problems(json).unwrap();
         assert_eq!(lines.len(), 1);
         let v: serde_json::Value = serde_json::from_str(&lines[0]).unwrap();
-        assert!(
-            v["pose"].is_null() && v["inliers"].as_array().unwrap().is_empty(),
-            "{}",
-            lines[0]
-        );
+        assert!(v["pose"].is_null() && v["inliers"].as_array().unwrap().is_empty(), "{}", lines[0]);
         let mismatched = r#"{"camera": {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480},
             "problems": [{"points": [[0,0,5]], "pixels": []}]}"#;
         assert!(run_pnp_problems(mismatched).is_err());

@@ -61,11 +61,7 @@ mod tests {
 
     #[test]
     fn weights_are_derivatives() {
-        for loss in [
-            RobustLoss::Trivial,
-            RobustLoss::Cauchy(2.0),
-            RobustLoss::Huber(1.5),
-        ] {
+        for loss in [RobustLoss::Trivial, RobustLoss::Cauchy(2.0), RobustLoss::Huber(1.5)] {
             for &s in &[0.1, 1.0, 4.0, 30.0] {
                 let h = 1e-6;
                 let numeric = (loss.rho(s + h) - loss.rho(s - h)) / (2.0 * h);

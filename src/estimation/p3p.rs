@@ -25,9 +25,7 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Point3<f64>; 3], out: &mut Ve
     let [y1, y2, y3] = bearings;
     let [x1, x2, x3] = points;
     let all_finite = bearings.iter().all(|b| b.iter().all(|v| v.is_finite()))
-        && points
-            .iter()
-            .all(|p| p.coords.iter().all(|v| v.is_finite()));
+        && points.iter().all(|p| p.coords.iter().all(|v| v.is_finite()));
     if !all_finite {
         return;
     }
@@ -59,10 +57,7 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Point3<f64>; 3], out: &mut Ve
     };
     let Some(twist) = Twist::of(&d0) else { return };
 
-    let equations = Equations {
-        a: [a12, a13, a23],
-        b: [b12, b13, b23],
-    };
+    let equations = Equations { a: [a12, a13, a23], b: [b12, b13, b23] };
     let mut lambdas: [Vector3<f64>; 4] = [Vector3::zeros(); 4];
     let mut count = 0;
     for normal in twist.plane_normals() {
@@ -71,11 +66,7 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Point3<f64>; 3], out: &mut Ve
             let Some(dir) = dir else { continue };
             if let Some(l) = equations.scale_and_polish(&dir) {
                 // The two planes can share a solution in degenerate configurations.
-                if count < 4
-                    && !lambdas[..count]
-                        .iter()
-                        .any(|p| (p - l).norm() < 1e-9 * l.norm())
-                {
+                if count < 4 && !lambdas[..count].iter().any(|p| (p - l).norm() < 1e-9 * l.norm()) {
                     lambdas[count] = l;
                     count += 1;
                 }
@@ -197,26 +188,16 @@ struct Twist {
 impl Twist {
     fn of(d0: &Matrix3<f64>) -> Option<Twist> {
         // Null vector: the largest cross product of two rows.
-        let r = [
-            d0.row(0).transpose(),
-            d0.row(1).transpose(),
-            d0.row(2).transpose(),
-        ];
+        let r = [d0.row(0).transpose(), d0.row(1).transpose(), d0.row(2).transpose()];
         let crosses = [r[0].cross(&r[1]), r[0].cross(&r[2]), r[1].cross(&r[2])];
-        let null = *crosses
-            .iter()
-            .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))?;
+        let null = *crosses.iter().max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))?;
         let n = null.norm();
         if !n.is_finite() || n <= 1e-300 {
             return None;
         }
         let null = null / n;
         // Orthonormal basis (p, q) of null⊥, then a Jacobi rotation diagonalises D₀ there.
-        let helper = if null.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
+        let helper = if null.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         let p = null.cross(&helper).normalize();
         let q = null.cross(&p);
         let (bpp, bpq, bqq) = ((d0 * p).dot(&p), (d0 * p).dot(&q), (d0 * q).dot(&q));
@@ -228,23 +209,13 @@ impl Twist {
         if !(s1.is_finite() && s2.is_finite()) {
             return None;
         }
-        Some(Twist {
-            null,
-            e1,
-            e2,
-            s1,
-            s2,
-        })
+        Some(Twist { null, e1, e2, s1, s2 })
     }
 
     /// `−σ₁σ₂ / (σ₁² + σ₂²)` ∈ [−½, ½]: positive iff the null cone is a pair of real planes.
     fn indefiniteness(&self) -> f64 {
         let d = self.s1 * self.s1 + self.s2 * self.s2;
-        if d > 0.0 {
-            -self.s1 * self.s2 / d
-        } else {
-            -1.0
-        }
+        if d > 0.0 { -self.s1 * self.s2 / d } else { -1.0 }
     }
 
     /// Normals of the (up to two) planes whose union is `{Λ : ΛᵀD₀Λ = 0}`.
@@ -265,11 +236,7 @@ impl Twist {
         }
         let t = ratio.max(0.0).sqrt();
         // σ₁p² + σ₂q² = σ₁(p − t q)(p + t q) with p = e₁ᵀΛ, q = e₂ᵀΛ.
-        if t == 0.0 {
-            [Some(e1), None]
-        } else {
-            [Some(e1 - t * e2), Some(e1 + t * e2)]
-        }
+        if t == 0.0 { [Some(e1), None] } else { [Some(e1 - t * e2), Some(e1 + t * e2)] }
     }
 }
 
@@ -307,11 +274,7 @@ fn directions_on_plane(
     // an infinite ratio means the direction is the other basis vector.
     let q = -(b + b.signum() * sd);
     let along = |ratio: f64, main: &Vector3<f64>, other: &Vector3<f64>| {
-        if ratio.is_finite() {
-            Some((ratio * main + other).normalize())
-        } else {
-            Some(*main)
-        }
+        if ratio.is_finite() { Some((ratio * main + other).normalize()) } else { Some(*main) }
     };
     let mut out = if a.abs() >= c.abs() {
         [along(q / a, &u1, &u2), along(c / q, &u1, &u2)]
@@ -459,11 +422,7 @@ mod tests {
             let (truth, y, x) = random_problem(&mut rng);
             out.clear();
             p3p(&y, &x, &mut out);
-            assert!(
-                !out.is_empty() && out.len() <= 4,
-                "trial {trial}: {} solutions",
-                out.len()
-            );
+            assert!(!out.is_empty() && out.len() <= 4, "trial {trial}: {} solutions", out.len());
             total_solutions += out.len();
             for pose in &out {
                 for i in 0..3 {
@@ -482,10 +441,7 @@ mod tests {
                     dr.max(dt)
                 })
                 .fold(f64::INFINITY, f64::min);
-            assert!(
-                best < 1e-6,
-                "trial {trial}: closest solution is {best} away"
-            );
+            assert!(best < 1e-6, "trial {trial}: closest solution is {best} away");
         }
         // Lambda Twist typically finds 1–2 positive solutions; 4 occur rarely.
         assert!(total_solutions >= 2000);
@@ -517,28 +473,18 @@ mod tests {
             Vector3::z(),
         ];
         // Collinear world points.
-        let collinear = [
-            Point3::new(0.0, 0.0, 5.0),
-            Point3::new(1.0, 1.0, 5.0),
-            Point3::new(2.0, 2.0, 5.0),
-        ];
+        let collinear =
+            [Point3::new(0.0, 0.0, 5.0), Point3::new(1.0, 1.0, 5.0), Point3::new(2.0, 2.0, 5.0)];
         p3p(&y, &collinear, &mut out);
         // Coincident world points.
         let same = [Point3::new(1.0, 2.0, 3.0); 3];
         p3p(&y, &same, &mut out);
         // Identical bearings.
-        let good = [
-            Point3::new(0.0, 0.0, 5.0),
-            Point3::new(1.0, 0.0, 5.0),
-            Point3::new(0.0, 1.0, 6.0),
-        ];
+        let good =
+            [Point3::new(0.0, 0.0, 5.0), Point3::new(1.0, 0.0, 5.0), Point3::new(0.0, 1.0, 6.0)];
         p3p(&[Vector3::z(); 3], &good, &mut out);
         // NaN input.
-        p3p(
-            &[Vector3::new(f64::NAN, 0.0, 1.0), y[1], y[2]],
-            &good,
-            &mut out,
-        );
+        p3p(&[Vector3::new(f64::NAN, 0.0, 1.0), y[1], y[2]], &good, &mut out);
         assert!(out.is_empty(), "{out:?}");
     }
 }

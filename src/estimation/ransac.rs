@@ -73,11 +73,7 @@ pub fn ransac_budget(inlier_ratio: f64, sample_size: usize, confidence: f64) -> 
         return usize::MAX;
     }
     let k = ((1.0 - confidence).ln() / denom).ceil();
-    if k.is_finite() && k < usize::MAX as f64 {
-        (k as usize).max(1)
-    } else {
-        usize::MAX
-    }
+    if k.is_finite() && k < usize::MAX as f64 { (k as usize).max(1) } else { usize::MAX }
 }
 
 /// The LO-RANSAC loop; generic over any [`Estimator`].
@@ -154,14 +150,7 @@ impl Ransac {
         }
         let num_inliers = inlier_idx.len();
         debug_assert_eq!(num_inliers, best_inliers);
-        Some(RansacOutcome {
-            model,
-            inliers,
-            num_inliers,
-            score,
-            iterations,
-            budget,
-        })
+        Some(RansacOutcome { model, inliers, num_inliers, score, iterations, budget })
     }
 }
 
@@ -224,43 +213,22 @@ mod tests {
                 pts.push((rng.range(-10.0, 10.0), rng.range(-10.0, 10.0)));
             }
         }
-        let opts = RansacOptions {
-            threshold: 0.05,
-            min_iterations: 1,
-            ..RansacOptions::default()
-        };
+        let opts = RansacOptions { threshold: 0.05, min_iterations: 1, ..RansacOptions::default() };
         let out = Ransac::new(opts).run(&Line { pts }).expect("a line");
         let (a, b, c) = out.model;
-        assert!(
-            (-a / b - 0.5).abs() < 0.01 && (-c / b - 1.0).abs() < 0.02,
-            "{:?}",
-            out.model
-        );
-        assert!(
-            (100..=106).contains(&out.num_inliers),
-            "{}",
-            out.num_inliers
-        );
+        assert!((-a / b - 0.5).abs() < 0.01 && (-c / b - 1.0).abs() < 0.02, "{:?}", out.model);
+        assert!((100..=106).contains(&out.num_inliers), "{}", out.num_inliers);
         // w ≈ 0.5, s = 2 → 17-ish iterations; far below the cap.
-        assert!(
-            out.budget < 30 && out.iterations < 30,
-            "{} {}",
-            out.iterations,
-            out.budget
-        );
+        assert!(out.budget < 30 && out.iterations < 30, "{} {}", out.iterations, out.budget);
     }
 
     #[test]
     fn same_seed_same_answer() {
         let mut rng = SplitMix64::new(8);
-        let pts: Vec<(f64, f64)> = (0..100)
-            .map(|_| (rng.range(-5.0, 5.0), rng.range(-5.0, 5.0)))
-            .collect();
+        let pts: Vec<(f64, f64)> =
+            (0..100).map(|_| (rng.range(-5.0, 5.0), rng.range(-5.0, 5.0))).collect();
         let line = Line { pts };
-        let (a, b) = (
-            Ransac::default().run(&line).unwrap(),
-            Ransac::default().run(&line).unwrap(),
-        );
+        let (a, b) = (Ransac::default().run(&line).unwrap(), Ransac::default().run(&line).unwrap());
         assert_eq!(a.model, b.model);
         assert_eq!(a.inliers, b.inliers);
         assert_eq!(a.iterations, b.iterations);
@@ -268,9 +236,7 @@ mod tests {
 
     #[test]
     fn too_few_points_gives_none() {
-        let out = Ransac::default().run(&Line {
-            pts: vec![(0.0, 0.0)],
-        });
+        let out = Ransac::default().run(&Line { pts: vec![(0.0, 0.0)] });
         assert!(out.is_none());
     }
 }

@@ -161,12 +161,7 @@ pub fn refine_pose(
             }
         }
     }
-    RefineReport {
-        pose,
-        initial_cost,
-        final_cost: current,
-        iterations,
-    }
+    RefineReport { pose, initial_cost, final_cost: current, iterations }
 }
 
 /// Covariance of `T_world←camera` (left perturbation, `(x, y, z, rx, ry, rz)`) at the solution
@@ -206,7 +201,5 @@ pub fn pose_covariance(
     ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
     let cov = ad * cov_eps * ad.transpose();
     let cov = 0.5 * (cov + cov.transpose());
-    cov.iter()
-        .all(|v| v.is_finite())
-        .then_some((cov, sigma2.sqrt()))
+    cov.iter().all(|v| v.is_finite()).then_some((cov, sigma2.sqrt()))
 }

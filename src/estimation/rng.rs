@@ -99,11 +99,6 @@ mod tests {
         for _ in 0..n {
             counts[r.below(4)] += 1;
         }
-        assert!(
-            counts
-                .iter()
-                .all(|&c| (c as f64 - n as f64 / 4.0).abs() < 300.0),
-            "{counts:?}"
-        );
+        assert!(counts.iter().all(|&c| (c as f64 - n as f64 / 4.0).abs() < 300.0), "{counts:?}");
     }
 }

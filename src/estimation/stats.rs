@@ -177,11 +177,7 @@ pub fn chi_squared_quantile(p: f64, dof: u32) -> f64 {
             - ln_gamma(0.5 * k);
         let mut next = x - f / ln_pdf.exp();
         if !next.is_finite() || next <= lo || next >= hi {
-            next = if hi.is_finite() {
-                0.5 * (lo + hi)
-            } else {
-                2.0 * x.max(1.0)
-            };
+            next = if hi.is_finite() { 0.5 * (lo + hi) } else { 2.0 * x.max(1.0) };
         }
         if (next - x).abs() <= 1e-13 * x.max(1.0) {
             return next;

@@ -25,15 +25,7 @@ pub struct Camera {
 
 impl Camera {
     pub fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32) -> Camera {
-        Camera {
-            fx,
-            fy,
-            cx,
-            cy,
-            width,
-            height,
-            distortion: None,
-        }
+        Camera { fx, fy, cx, cy, width, height, distortion: None }
     }
 
     /// Whether a raw pixel lies on the sensor. Pixel (0,0) is the centre of the top-left pixel,
@@ -106,12 +98,7 @@ mod tests {
     fn undistort_inverts_distort() {
         let mut cam = Camera::pinhole(520.9, 521.0, 325.1, 249.7, 640, 480);
         cam.distortion = Some([0.2312, -0.7849, -0.0033, -0.0001, 0.9172]);
-        for &(x, y, z) in &[
-            (0.3, -0.2, 1.5),
-            (-0.5, 0.4, 2.0),
-            (0.0, 0.0, 1.0),
-            (0.6, 0.45, 1.1),
-        ] {
+        for &(x, y, z) in &[(0.3, -0.2, 1.5), (-0.5, 0.4, 2.0), (0.0, 0.0, 1.0), (0.6, 0.45, 1.1)] {
             let p = Point3::new(x, y, z);
             let px = cam.project(&p).unwrap();
             let back = cam.back_project(px.x, px.y, z);

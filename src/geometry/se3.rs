@@ -111,16 +111,8 @@ mod tests {
         let kf = from_se2(3.0, 1.0, 30f64.to_radians());
         let rel = from_se2(0.4, -0.2, -10f64.to_radians());
         let cam = kf * rel;
-        assert!(
-            (cam.translation.x - 3.446).abs() < 1e-3,
-            "{}",
-            cam.translation.x
-        );
-        assert!(
-            (cam.translation.y - 1.027).abs() < 1e-3,
-            "{}",
-            cam.translation.y
-        );
+        assert!((cam.translation.x - 3.446).abs() < 1e-3, "{}", cam.translation.x);
+        assert!((cam.translation.y - 1.027).abs() < 1e-3, "{}", cam.translation.y);
         assert!((cam.rotation.angle().to_degrees() - 20.0).abs() < 1e-9);
     }
 

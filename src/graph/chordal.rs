@@ -40,11 +40,7 @@ impl RotationalPose<2> for Pose2 {
     }
     fn from_nearest_rotation(m: &Matrix2<f64>, t: &Vector2<f64>) -> Self {
         // argmax_θ tr(R(θ)ᵀ M) in closed form.
-        Pose2::new(
-            t.x,
-            t.y,
-            (m[(1, 0)] - m[(0, 1)]).atan2(m[(0, 0)] + m[(1, 1)]),
-        )
+        Pose2::new(t.x, t.y, (m[(1, 0)] - m[(0, 1)]).atan2(m[(0, 0)] + m[(1, 1)]))
     }
 }
 
@@ -97,14 +93,10 @@ where
         }
     };
     let factors = graph.between_factors();
-    let pairs: Vec<(usize, usize)> = factors
-        .iter()
-        .filter_map(|f| Some((unknown(f.i)?, unknown(f.j)?)))
-        .collect();
-    let kappa_tau: Vec<_> = factors
-        .iter()
-        .map(|f| G::isotropic_weights(f.information.matrix()))
-        .collect();
+    let pairs: Vec<(usize, usize)> =
+        factors.iter().filter_map(|f| Some((unknown(f.i)?, unknown(f.j)?))).collect();
+    let kappa_tau: Vec<_> =
+        factors.iter().map(|f| G::isotropic_weights(f.information.matrix())).collect();
 
     // --- rotations
     let mut sys = BlockSparseSystem::<R>::new(n - 1, pairs.iter().copied(), R)?;

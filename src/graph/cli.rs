@@ -81,12 +81,7 @@ fn evaluate<G: ChordalPose<D>, const D: usize>(
     for b in graph.between_factors() {
         let (ti, tj) = (&values[b.i], &values[b.j]);
         cost += 0.5 * b.chi2(ti, tj);
-        f += G::chordal_cost(
-            ti,
-            tj,
-            &b.measured,
-            &G::isotropic_weights(b.information.matrix()),
-        );
+        f += G::chordal_cost(ti, tj, &b.measured, &G::isotropic_weights(b.information.matrix()));
     }
     for p in graph.priors() {
         cost += 0.5 * p.chi2(&values[p.var]);
@@ -151,17 +146,11 @@ pub fn optimize_command(
 ) -> Result<OptimizeSummary, CommandError> {
     let graph = read_g2o(&opts.input)?;
     let result = run_file(&graph, opts, opts.output.is_some())?;
-    let io = |e: std::io::Error| CommandError::Io {
-        path: "<stdout>".into(),
-        message: e.to_string(),
-    };
+    let io =
+        |e: std::io::Error| CommandError::Io { path: "<stdout>".into(), message: e.to_string() };
     for h in &result.history {
-        writeln!(
-            out,
-            "iteration {:>3}  cost {:.6e}  lambda {:.3e}",
-            h.iteration, h.cost, h.lambda
-        )
-        .map_err(io)?;
+        writeln!(out, "iteration {:>3}  cost {:.6e}  lambda {:.3e}", h.iteration, h.cost, h.lambda)
+            .map_err(io)?;
     }
     if let (Some(path), Some(text)) = (&opts.output, &result.g2o_text) {
         std::fs::write(path, text).map_err(|e| CommandError::Io {
@@ -169,10 +158,8 @@ pub fn optimize_command(
             message: e.to_string(),
         })?;
     }
-    let json = serde_json::to_string(&result.summary).map_err(|e| CommandError::Io {
-        path: "<json>".into(),
-        message: e.to_string(),
-    })?;
+    let json = serde_json::to_string(&result.summary)
+        .map_err(|e| CommandError::Io { path: "<json>".into(), message: e.to_string() })?;
     writeln!(out, "{json}").map_err(io)?;
     Ok(result.summary)
 }

@@ -39,18 +39,9 @@ pub enum G2oError {
     #[error("line {line}: unsupported record type {tag:?}")]
     UnsupportedTag { line: usize, tag: String },
     #[error("line {line}: {tag} needs {expected} fields, found {found}")]
-    FieldCount {
-        line: usize,
-        tag: String,
-        expected: usize,
-        found: usize,
-    },
+    FieldCount { line: usize, tag: String, expected: usize, found: usize },
     #[error("line {line}: field {field} ({text:?}) is not a number")]
-    BadNumber {
-        line: usize,
-        field: usize,
-        text: String,
-    },
+    BadNumber { line: usize, field: usize, text: String },
     #[error("line {line}: mixes 2-D and 3-D records")]
     MixedDimensions { line: usize },
     #[error("line {line}: quaternion has zero or non-finite norm")]

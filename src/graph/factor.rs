@@ -30,9 +30,7 @@ impl<const D: usize> Information<D> {
         if !(sigma.is_finite() && sigma > 0.0) {
             return None;
         }
-        Some(Information(
-            SMatrix::<f64, D, D>::identity() / (sigma * sigma),
-        ))
+        Some(Information(SMatrix::<f64, D, D>::identity() / (sigma * sigma)))
     }
 
     /// `diag(σ)⁻²`.

@@ -29,12 +29,7 @@ pub const DEFAULT_PRIOR_SIGMA: f64 = 1e-3;
 
 impl<G: PoseVariable<D>, const D: usize> Default for PoseGraph<G, D> {
     fn default() -> Self {
-        Self {
-            ids: Vec::new(),
-            index: HashMap::new(),
-            between: Vec::new(),
-            priors: Vec::new(),
-        }
+        Self { ids: Vec::new(), index: HashMap::new(), between: Vec::new(), priors: Vec::new() }
     }
 }
 
@@ -55,10 +50,7 @@ impl<G: PoseVariable<D>, const D: usize> PoseGraph<G, D> {
     }
 
     fn lookup(&self, id: u64) -> Result<usize, GraphError> {
-        self.index
-            .get(&id)
-            .copied()
-            .ok_or(GraphError::UnknownVariable(id))
+        self.index.get(&id).copied().ok_or(GraphError::UnknownVariable(id))
     }
 
     /// Adds `Z ≈ T_from⁻¹ · T_to`.
@@ -74,13 +66,7 @@ impl<G: PoseVariable<D>, const D: usize> PoseGraph<G, D> {
             return Err(GraphError::SelfLoop(from));
         }
         let (i, j) = (self.lookup(from)?, self.lookup(to)?);
-        self.between.push(BetweenFactor {
-            i,
-            j,
-            measured,
-            information,
-            kind,
-        });
+        self.between.push(BetweenFactor { i, j, measured, information, kind });
         Ok(self.between.len() - 1)
     }
 
@@ -91,11 +77,7 @@ impl<G: PoseVariable<D>, const D: usize> PoseGraph<G, D> {
         information: Information<D>,
     ) -> Result<(), GraphError> {
         let var = self.lookup(id)?;
-        self.priors.push(PriorFactor {
-            var,
-            value,
-            information,
-        });
+        self.priors.push(PriorFactor { var, value, information });
         Ok(())
     }
 
@@ -146,10 +128,7 @@ impl<G: PoseVariable<D>, const D: usize> PoseGraph<G, D> {
         for v in 0..self.ids.len() {
             let root = uf.find(v);
             if !anchored[root] {
-                return Err(GraphError::Disconnected {
-                    components,
-                    example: self.ids[v],
-                });
+                return Err(GraphError::Disconnected { components, example: self.ids[v] });
             }
         }
         let _ = first_prior;
@@ -165,10 +144,7 @@ struct UnionFind {
 
 impl UnionFind {
     fn new(n: usize) -> Self {
-        Self {
-            parent: (0..n).collect(),
-            size: vec![1; n],
-        }
+        Self { parent: (0..n).collect(), size: vec![1; n] }
     }
 
     fn find(&mut self, mut x: usize) -> usize {
@@ -192,8 +168,6 @@ impl UnionFind {
     }
 
     fn components(&mut self) -> usize {
-        (0..self.parent.len())
-            .filter(|&x| self.find(x) == x)
-            .count()
+        (0..self.parent.len()).filter(|&x| self.find(x) == x).count()
     }
 }

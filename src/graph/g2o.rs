@@ -81,17 +81,11 @@ impl G2oRecord<6> for Pose3 {
         if !(n.is_finite() && n > 1e-12) {
             return Err(G2oError::BadQuaternion { line });
         }
-        Ok(se3::from_position_quaternion(
-            [v[0], v[1], v[2]],
-            [v[3], v[4], v[5], v[6]],
-        ))
+        Ok(se3::from_position_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]]))
     }
     fn format_pose(&self) -> String {
         let (p, q) = se3::to_position_quaternion(self);
-        format!(
-            "{} {} {} {} {} {} {}",
-            p[0], p[1], p[2], q[0], q[1], q[2], q[3]
-        )
+        format!("{} {} {} {} {} {} {}", p[0], p[1], p[2], q[0], q[1], q[2], q[3])
     }
 }
 
@@ -100,24 +94,17 @@ fn numbers(fields: &[&str], line: usize, first_field: usize) -> Result<Vec<f64>,
         .iter()
         .enumerate()
         .map(|(k, s)| {
-            s.parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| G2oError::BadNumber {
-                    line,
-                    field: first_field + k,
-                    text: (*s).to_string(),
-                })
+            s.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| G2oError::BadNumber {
+                line,
+                field: first_field + k,
+                text: (*s).to_string(),
+            })
         })
         .collect()
 }
 
 fn parse_id(s: &str, line: usize, field: usize) -> Result<u64, G2oError> {
-    s.parse::<u64>().map_err(|_| G2oError::BadNumber {
-        line,
-        field,
-        text: s.to_string(),
-    })
+    s.parse::<u64>().map_err(|_| G2oError::BadNumber { line, field, text: s.to_string() })
 }
 
 fn check_fields(tokens: &[&str], expected: usize, line: usize) -> Result<(), G2oError> {
@@ -167,12 +154,7 @@ fn parse_edge<G: G2oRecord<D>, const D: usize>(
         line,
         source: GraphError::InvalidInformation { factor: index },
     })?;
-    Ok(G2oEdge {
-        from,
-        to,
-        measured,
-        information,
-    })
+    Ok(G2oEdge { from, to, measured, information })
 }
 
 #[derive(PartialEq, Clone, Copy)]
@@ -185,16 +167,10 @@ enum Dim {
 /// Parses g2o text. Blank lines and `#` comments are skipped; unknown record types are errors.
 pub fn parse_g2o(text: &str) -> Result<G2oGraph, G2oError> {
     let mut dim = Dim::Unknown;
-    let mut planar = G2oFile::<Pose2, 3> {
-        vertices: Vec::new(),
-        edges: Vec::new(),
-        fixed: Vec::new(),
-    };
-    let mut spatial = G2oFile::<Pose3, 6> {
-        vertices: Vec::new(),
-        edges: Vec::new(),
-        fixed: Vec::new(),
-    };
+    let mut planar =
+        G2oFile::<Pose2, 3> { vertices: Vec::new(), edges: Vec::new(), fixed: Vec::new() };
+    let mut spatial =
+        G2oFile::<Pose3, 6> { vertices: Vec::new(), edges: Vec::new(), fixed: Vec::new() };
     let mut fixed = Vec::new();
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
@@ -211,10 +187,7 @@ pub fn parse_g2o(text: &str) -> Result<G2oGraph, G2oError> {
                 continue;
             }
             _ => {
-                return Err(G2oError::UnsupportedTag {
-                    line,
-                    tag: tag.to_string(),
-                });
+                return Err(G2oError::UnsupportedTag { line, tag: tag.to_string() });
             }
         };
         if dim != Dim::Unknown && dim != want {
@@ -249,10 +222,8 @@ pub fn parse_g2o(text: &str) -> Result<G2oGraph, G2oError> {
 
 /// Reads and parses a g2o file.
 pub fn read_g2o(path: &Path) -> Result<G2oGraph, G2oError> {
-    let text = std::fs::read_to_string(path).map_err(|e| G2oError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| G2oError::Io { path: path.display().to_string(), message: e.to_string() })?;
     parse_g2o(&text)
 }
 
@@ -274,36 +245,23 @@ impl<G: G2oRecord<D>, const D: usize> G2oFile<G, D> {
         let mut known: HashMap<u64, G> = HashMap::new();
         for (line, (id, pose)) in self.vertices.iter().enumerate() {
             if known.insert(*id, *pose).is_some() {
-                return Err(G2oError::DuplicateVertex {
-                    line: line + 1,
-                    id: *id,
-                });
+                return Err(G2oError::DuplicateVertex { line: line + 1, id: *id });
             }
         }
         for &id in &ids {
-            graph
-                .add_variable(id)
-                .map_err(|source| G2oError::Graph { line: 0, source })?;
+            graph.add_variable(id).map_err(|source| G2oError::Graph { line: 0, source })?;
         }
         for (k, e) in self.edges.iter().enumerate() {
-            let kind = if e.from.abs_diff(e.to) == 1 {
-                EdgeKind::Odometry
-            } else {
-                EdgeKind::Loop
-            };
+            let kind = if e.from.abs_diff(e.to) == 1 { EdgeKind::Odometry } else { EdgeKind::Loop };
             graph
                 .add_between(e.from, e.to, e.measured, e.information, kind)
-                .map_err(|source| G2oError::Graph {
-                    line: k + 1,
-                    source,
-                })?;
+                .map_err(|source| G2oError::Graph { line: k + 1, source })?;
         }
         let initial = self.initial_estimate(&ids, known);
         if let Some(&anchor) = self.fixed.first().or(ids.first()) {
-            let index = graph.index_of(anchor).ok_or(G2oError::Graph {
-                line: 0,
-                source: GraphError::UnknownVariable(anchor),
-            })?;
+            let index = graph
+                .index_of(anchor)
+                .ok_or(G2oError::Graph { line: 0, source: GraphError::UnknownVariable(anchor) })?;
             let info = Information::isotropic(prior_sigma).ok_or(G2oError::Graph {
                 line: 0,
                 source: GraphError::InvalidInformation { factor: 0 },
@@ -324,17 +282,9 @@ impl<G: G2oRecord<D>, const D: usize> G2oFile<G, D> {
         let mut adjacency: HashMap<u64, Vec<(u64, G)>> = HashMap::new();
         for e in &self.edges {
             by_pair.entry((e.from, e.to)).or_insert(e.measured);
-            by_pair
-                .entry((e.to, e.from))
-                .or_insert(e.measured.inverse());
-            adjacency
-                .entry(e.from)
-                .or_default()
-                .push((e.to, e.measured));
-            adjacency
-                .entry(e.to)
-                .or_default()
-                .push((e.from, e.measured.inverse()));
+            by_pair.entry((e.to, e.from)).or_insert(e.measured.inverse());
+            adjacency.entry(e.from).or_default().push((e.to, e.measured));
+            adjacency.entry(e.to).or_default().push((e.from, e.measured.inverse()));
         }
         for w in ids.windows(2) {
             if known.contains_key(&w[1]) {
@@ -344,11 +294,8 @@ impl<G: G2oRecord<D>, const D: usize> G2oFile<G, D> {
                 known.insert(w[1], a.compose(z));
             }
         }
-        let mut queue: VecDeque<u64> = ids
-            .iter()
-            .copied()
-            .filter(|i| known.contains_key(i))
-            .collect();
+        let mut queue: VecDeque<u64> =
+            ids.iter().copied().filter(|i| known.contains_key(i)).collect();
         while let Some(a) = queue.pop_front() {
             let Some(ta) = known.get(&a).copied() else {
                 continue;
@@ -360,9 +307,7 @@ impl<G: G2oRecord<D>, const D: usize> G2oFile<G, D> {
                 }
             }
         }
-        ids.iter()
-            .map(|i| known.get(i).copied().unwrap_or_else(G::identity))
-            .collect()
+        ids.iter().map(|i| known.get(i).copied().unwrap_or_else(G::identity)).collect()
     }
 }
 
@@ -376,14 +321,8 @@ pub fn write_g2o<G: G2oRecord<D>, const D: usize>(graph: &PoseGraph<G, D>, value
     }
     for f in graph.between_factors() {
         let m = f.information.matrix();
-        let _ = write!(
-            out,
-            "{} {} {} {}",
-            G::EDGE_TAG,
-            ids[f.i],
-            ids[f.j],
-            f.measured.format_pose()
-        );
+        let _ =
+            write!(out, "{} {} {} {}", G::EDGE_TAG, ids[f.i], ids[f.j], f.measured.format_pose());
         for r in 0..D {
             for c in r..D {
                 let _ = write!(out, " {}", m[(r, c)]);

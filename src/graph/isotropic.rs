@@ -74,10 +74,7 @@ fn rot2(theta: f64) -> Matrix2<f64> {
 impl ChordalPose<3> for Pose2 {
     fn isotropic_weights(info: &SMatrix<f64, 3, 3>) -> IsotropicWeights {
         let tt: Matrix2<f64> = info.fixed_view::<2, 2>(0, 0).into_owned();
-        IsotropicWeights {
-            kappa: info[(2, 2)],
-            tau: 2.0 / trace_of_inverse(&tt),
-        }
+        IsotropicWeights { kappa: info[(2, 2)], tau: 2.0 / trace_of_inverse(&tt) }
     }
 
     fn chordal_cost(ti: &Self, tj: &Self, z: &Self, w: &IsotropicWeights) -> f64 {
@@ -99,10 +96,8 @@ impl ChordalPose<3> for Pose2 {
         let mut jj = SMatrix::<f64, 6, 3>::zeros();
         let dri = -(ri * g * rz);
         let drj = rj * g;
-        ji.fixed_view_mut::<4, 1>(0, 2)
-            .copy_from_slice(dri.as_slice());
-        jj.fixed_view_mut::<4, 1>(0, 2)
-            .copy_from_slice(drj.as_slice());
+        ji.fixed_view_mut::<4, 1>(0, 2).copy_from_slice(dri.as_slice());
+        jj.fixed_view_mut::<4, 1>(0, 2).copy_from_slice(drj.as_slice());
         ji.fixed_view_mut::<2, 2>(4, 0).copy_from(&(-ri));
         jj.fixed_view_mut::<2, 2>(4, 0).copy_from(&rj);
         ji.fixed_view_mut::<2, 1>(4, 2).copy_from(&(-(ri * g * tz)));
@@ -146,10 +141,8 @@ impl ChordalPose<6> for Pose3 {
             let gk = hat(&Vector3::ith(k, 1.0));
             let dri = -(ri * gk * rz);
             let drj = rj * gk;
-            ji.fixed_view_mut::<9, 1>(0, 3 + k)
-                .copy_from_slice(dri.as_slice());
-            jj.fixed_view_mut::<9, 1>(0, 3 + k)
-                .copy_from_slice(drj.as_slice());
+            ji.fixed_view_mut::<9, 1>(0, 3 + k).copy_from_slice(dri.as_slice());
+            jj.fixed_view_mut::<9, 1>(0, 3 + k).copy_from_slice(drj.as_slice());
         }
         ji.fixed_view_mut::<3, 3>(9, 0).copy_from(&(-ri));
         jj.fixed_view_mut::<3, 3>(9, 0).copy_from(&rj);
@@ -162,10 +155,7 @@ impl ChordalPose<6> for Pose3 {
 
 impl ChordalPose<1> for Line1 {
     fn isotropic_weights(info: &SMatrix<f64, 1, 1>) -> IsotropicWeights {
-        IsotropicWeights {
-            kappa: 0.0,
-            tau: info[(0, 0)],
-        }
+        IsotropicWeights { kappa: 0.0, tau: info[(0, 0)] }
     }
 
     fn chordal_cost(ti: &Self, tj: &Self, z: &Self, w: &IsotropicWeights) -> f64 {

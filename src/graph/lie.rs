@@ -94,11 +94,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 
 impl Pose2 {
     pub fn new(x: f64, y: f64, theta: f64) -> Pose2 {
-        Pose2 {
-            x,
-            y,
-            theta: wrap_angle(theta),
-        }
+        Pose2 { x, y, theta: wrap_angle(theta) }
     }
 }
 
@@ -114,27 +110,15 @@ fn se2_v_coefficients(theta: f64) -> (f64, f64) {
 
 impl PoseVariable<3> for Pose2 {
     fn identity() -> Self {
-        Pose2 {
-            x: 0.0,
-            y: 0.0,
-            theta: 0.0,
-        }
+        Pose2 { x: 0.0, y: 0.0, theta: 0.0 }
     }
     fn compose(&self, o: &Self) -> Self {
         let (s, c) = self.theta.sin_cos();
-        Pose2::new(
-            self.x + c * o.x - s * o.y,
-            self.y + s * o.x + c * o.y,
-            self.theta + o.theta,
-        )
+        Pose2::new(self.x + c * o.x - s * o.y, self.y + s * o.x + c * o.y, self.theta + o.theta)
     }
     fn inverse(&self) -> Self {
         let (s, c) = self.theta.sin_cos();
-        Pose2::new(
-            -(c * self.x + s * self.y),
-            s * self.x - c * self.y,
-            -self.theta,
-        )
+        Pose2::new(-(c * self.x + s * self.y), s * self.x - c * self.y, -self.theta)
     }
     fn exp(xi: &SVector<f64, 3>) -> Self {
         let (a, b) = se2_v_coefficients(xi[2]);
@@ -157,12 +141,7 @@ impl PoseVariable<3> for Pose2 {
         // J_r⁻¹ = [A⁻¹ −A⁻¹b; 0 1].
         let (r1, r2, th) = (xi[0], xi[1], xi[2]);
         let (a, bb, b1, b2) = if th.abs() < 1e-6 {
-            (
-                1.0,
-                th / 2.0,
-                -r2 / 2.0 + th * r1 / 6.0,
-                r1 / 2.0 + th * r2 / 6.0,
-            )
+            (1.0, th / 2.0, -r2 / 2.0 + th * r1 / 6.0, r1 / 2.0 + th * r2 / 6.0)
         } else {
             let (s, c) = th.sin_cos();
             let t2 = th * th;
@@ -194,11 +173,7 @@ pub type Pose3 = crate::geometry::Pose;
 fn se3_q(rho: &Vector3<f64>, phi: &Vector3<f64>) -> Matrix3<f64> {
     let th2 = phi.norm_squared();
     let (c1, c2, c3) = if th2 < 1e-8 {
-        (
-            1.0 / 6.0 - th2 / 120.0,
-            1.0 / 24.0 - th2 / 720.0,
-            1.0 / 120.0 - th2 / 2520.0,
-        )
+        (1.0 / 6.0 - th2 / 120.0, 1.0 / 24.0 - th2 / 720.0, 1.0 / 120.0 - th2 / 2520.0)
     } else {
         let th = th2.sqrt();
         let (s, c) = th.sin_cos();
@@ -255,8 +230,7 @@ impl PoseVariable<6> for Pose3 {
         let mut m = Matrix6::zeros();
         m.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
         m.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-        m.fixed_view_mut::<3, 3>(0, 3)
-            .copy_from(&(se3::hat(&t) * r));
+        m.fixed_view_mut::<3, 3>(0, 3).copy_from(&(se3::hat(&t) * r));
         m
     }
 }

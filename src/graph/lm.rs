@@ -104,9 +104,7 @@ impl<G> Solution<G> {
     }
 
     pub fn down_weighted_loops(&self) -> impl Iterator<Item = &FactorReport> {
-        self.factors
-            .iter()
-            .filter(|f| f.kind == EdgeKind::Loop && f.down_weighted())
+        self.factors.iter().filter(|f| f.kind == EdgeKind::Loop && f.down_weighted())
     }
 }
 
@@ -126,19 +124,10 @@ impl<'g, G: ChordalPose<D>, const D: usize> Problem<'g, G, D> {
         let system =
             BlockSparseSystem::<D>::new(graph.len(), factors.iter().map(|f| (f.i, f.j)), 1)?;
         let slots = factors.iter().map(|f| system.slot(f.i, f.j)).collect();
-        let weights = factors
-            .iter()
-            .map(|f| G::isotropic_weights(f.information.matrix()))
-            .collect();
+        let weights =
+            factors.iter().map(|f| G::isotropic_weights(f.information.matrix())).collect();
         let gradient = vec![0.0; system.dim()];
-        Ok(Self {
-            graph,
-            options,
-            slots,
-            weights,
-            system,
-            gradient,
-        })
+        Ok(Self { graph, options, slots, weights, system, gradient })
     }
 
     fn kernel(&self, kind: EdgeKind) -> RobustKernel {
@@ -166,12 +155,7 @@ impl<'g, G: ChordalPose<D>, const D: usize> Problem<'g, G, D> {
                 self.kernel(kind).cost(self.model_chi2(k, values))
             })
             .sum();
-        let priors: f64 = self
-            .graph
-            .priors()
-            .iter()
-            .map(|p| p.chi2(&values[p.var]))
-            .sum();
+        let priors: f64 = self.graph.priors().iter().map(|p| p.chi2(&values[p.var])).sum();
         0.5 * (between + priors)
     }
 
@@ -266,10 +250,7 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
     options: &LmOptions,
 ) -> Result<Solution<G>, GraphError> {
     if initial.len() != graph.len() {
-        return Err(GraphError::InitialEstimateSize {
-            expected: graph.len(),
-            got: initial.len(),
-        });
+        return Err(GraphError::InitialEstimateSize { expected: graph.len(), got: initial.len() });
     }
     graph.check_well_posed()?;
     let mut problem = Problem::new(graph, *options)?;
@@ -280,12 +261,7 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
     }
     let mut lambda = options.initial_lambda;
     let mut nu = 2.0;
-    let mut history = vec![IterationRecord {
-        iteration: 0,
-        cost,
-        lambda,
-        rejected_steps: 0,
-    }];
+    let mut history = vec![IterationRecord { iteration: 0, cost, lambda, rejected_steps: 0 }];
     let mut converged = false;
     let mut factorization_failures = 0usize;
     'outer: while history.len() <= options.max_iterations {
@@ -307,11 +283,7 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
             let candidate = retract_all(&values, &delta);
             let new_cost = problem.cost(&candidate);
             let actual = cost - new_cost;
-            let rho = if predicted > 0.0 {
-                actual / predicted
-            } else {
-                -1.0
-            };
+            let rho = if predicted > 0.0 { actual / predicted } else { -1.0 };
             if new_cost.is_finite() && actual >= 0.0 && rho > 0.0 {
                 values = candidate;
                 lambda *= (1.0_f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
@@ -343,13 +315,7 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
         }
     }
     let factors = problem.report(&values);
-    Ok(Solution {
-        values,
-        history,
-        cost,
-        converged,
-        factors,
-    })
+    Ok(Solution { values, history, cost, converged, factors })
 }
 
 /// The undamped Gauss–Newton information matrix `JᵀΩJ` (geodesic model, file weights) at
@@ -360,10 +326,7 @@ pub fn information_matrix<G: ChordalPose<D>, const D: usize>(
     values: &[G],
 ) -> Result<DMatrix<f64>, GraphError> {
     if values.len() != graph.len() {
-        return Err(GraphError::InitialEstimateSize {
-            expected: graph.len(),
-            got: values.len(),
-        });
+        return Err(GraphError::InitialEstimateSize { expected: graph.len(), got: values.len() });
     }
     if graph.is_empty() {
         return Err(GraphError::Empty);

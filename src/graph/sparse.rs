@@ -128,11 +128,7 @@ impl<const B: usize> BlockSparseSystem<B> {
             return None;
         }
         let rows = &self.lower_rows[self.lower_ptr[c]..self.lower_ptr[c + 1]];
-        rows.binary_search(&r).ok().map(|k| OffDiagonalSlot {
-            row_block: r,
-            col_block: c,
-            k,
-        })
+        rows.binary_search(&r).ok().map(|k| OffDiagonalSlot { row_block: r, col_block: c, k })
     }
 
     pub(crate) fn clear(&mut self) {

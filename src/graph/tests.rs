@@ -15,11 +15,7 @@ fn data_dir() -> PathBuf {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
     let dir = base.join("posegraph");
-    assert!(
-        dir.is_dir(),
-        "pose-graph data missing at {} (set LIFEMAP_DATA)",
-        dir.display()
-    );
+    assert!(dir.is_dir(), "pose-graph data missing at {} (set LIFEMAP_DATA)", dir.display());
     dir
 }
 
@@ -34,11 +30,7 @@ fn line_graph(n: u64, edges: &[(u64, u64, f64, f64)], prior: Option<f64>) -> Pos
         g.add_variable(id).unwrap();
     }
     for &(a, b, z, s) in edges {
-        let kind = if b == a + 1 {
-            EdgeKind::Odometry
-        } else {
-            EdgeKind::Loop
-        };
+        let kind = if b == a + 1 { EdgeKind::Odometry } else { EdgeKind::Loop };
         g.add_between(a, b, Line1(z), info1(s), kind).unwrap();
     }
     if let Some(s) = prior {
@@ -49,12 +41,7 @@ fn line_graph(n: u64, edges: &[(u64, u64, f64, f64)], prior: Option<f64>) -> Pos
 
 fn solve_line(g: &PoseGraph1) -> Vec<f64> {
     let init = vec![Line1(0.0); g.len()];
-    optimize(g, &init, &LmOptions::default())
-        .unwrap()
-        .values
-        .iter()
-        .map(|v| v.0)
-        .collect()
+    optimize(g, &init, &LmOptions::default()).unwrap().values.iter().map(|v| v.0).collect()
 }
 
 // ---------------------------------------------------------------- known answers (1-D)
@@ -63,12 +50,7 @@ fn solve_line(g: &PoseGraph1) -> Vec<f64> {
 fn textbook_chain_spreads_the_loop_gap() {
     // 4 poses, unit odometry (weight 1), loop "end is 2.7 from start" with weight 3.
     let w3 = 1.0 / 3f64.sqrt();
-    let edges = [
-        (0, 1, 1.0, 1.0),
-        (1, 2, 1.0, 1.0),
-        (2, 3, 1.0, 1.0),
-        (0, 3, 2.7, w3),
-    ];
+    let edges = [(0, 1, 1.0, 1.0), (1, 2, 1.0, 1.0), (2, 3, 1.0, 1.0), (0, 3, 2.7, w3)];
     let x = solve_line(&line_graph(4, &edges, Some(1e-6)));
     for (got, want) in x.iter().zip([0.0, 0.91, 1.82, 2.73]) {
         assert!((got - want).abs() < 1e-6, "{x:?}");
@@ -79,32 +61,22 @@ fn textbook_chain_spreads_the_loop_gap() {
 
 fn cycle_absorption(sigmas: [f64; 6]) -> Vec<f64> {
     // Six edges around a cycle; the measurements disagree by 1.0 in total.
-    let mut edges: Vec<(u64, u64, f64, f64)> = (0..5)
-        .map(|k| (k, k + 1, 1.0, sigmas[k as usize]))
-        .collect();
+    let mut edges: Vec<(u64, u64, f64, f64)> =
+        (0..5).map(|k| (k, k + 1, 1.0, sigmas[k as usize])).collect();
     edges.push((5, 0, -4.0, sigmas[5])); // consistent would be −5
     let g = line_graph(6, &edges, Some(1e-4));
     let x = solve_line(&g);
-    g.between_factors()
-        .iter()
-        .map(|f| (f.measured.0 - (x[f.j] - x[f.i])).abs())
-        .collect()
+    g.between_factors().iter().map(|f| (f.measured.0 - (x[f.j] - x[f.i])).abs()).collect()
 }
 
 #[test]
 fn residual_spreads_in_proportion_to_variance() {
     let a = cycle_absorption([1.0, 1.0, 1.0, 3.0, 1.0, 1.0]);
-    for (k, want) in [0.071, 0.071, 0.071, 0.643, 0.071, 0.071]
-        .iter()
-        .enumerate()
-    {
+    for (k, want) in [0.071, 0.071, 0.071, 0.643, 0.071, 0.071].iter().enumerate() {
         assert!((a[k] - want).abs() < 1e-3, "{a:?}");
     }
     let b = cycle_absorption([1.0, 2.0, 1.0, 3.0, 1.0, 1.0]);
-    for (k, want) in [0.059, 0.235, 0.059, 0.529, 0.059, 0.059]
-        .iter()
-        .enumerate()
-    {
+    for (k, want) in [0.059, 0.235, 0.059, 0.529, 0.059, 0.059].iter().enumerate() {
         assert!((b[k] - want).abs() < 1e-3, "{b:?}");
     }
     assert!((a.iter().sum::<f64>() - 1.0).abs() < 1e-6);
@@ -143,13 +115,7 @@ fn relative_only_graph_has_rank_n_minus_one() {
 fn disconnected_graph_is_a_typed_error() {
     let g = line_graph(4, &[(0, 1, 1.0, 0.1), (2, 3, 1.0, 0.1)], Some(1e-3));
     let err = optimize(&g, &[Line1(0.0); 4], &LmOptions::default()).unwrap_err();
-    assert_eq!(
-        err,
-        GraphError::Disconnected {
-            components: 2,
-            example: 2
-        }
-    );
+    assert_eq!(err, GraphError::Disconnected { components: 2, example: 2 });
     let err = chordal_initialization::<Pose2, 3, 2>(&PoseGraph2::new()).unwrap_err();
     assert_eq!(err, GraphError::Empty);
 }
@@ -254,49 +220,26 @@ fn parse_errors_carry_line_numbers() {
     let bad = "VERTEX_SE2 0 0 0 0\n\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n";
     assert_eq!(
         parse_g2o(bad).unwrap_err(),
-        G2oError::FieldCount {
-            line: 3,
-            tag: "EDGE_SE2".into(),
-            expected: 11,
-            found: 10
-        }
+        G2oError::FieldCount { line: 3, tag: "EDGE_SE2".into(), expected: 11, found: 10 }
     );
     let nan = "VERTEX_SE2 0 0 zero 0\n";
-    assert!(matches!(
-        parse_g2o(nan).unwrap_err(),
-        G2oError::BadNumber {
-            line: 1,
-            field: 3,
-            ..
-        }
-    ));
+    assert!(matches!(parse_g2o(nan).unwrap_err(), G2oError::BadNumber { line: 1, field: 3, .. }));
     let mixed = "VERTEX_SE2 0 0 0 0\nVERTEX_SE3:QUAT 1 0 0 0 0 0 0 1\n";
-    assert_eq!(
-        parse_g2o(mixed).unwrap_err(),
-        G2oError::MixedDimensions { line: 2 }
-    );
+    assert_eq!(parse_g2o(mixed).unwrap_err(), G2oError::MixedDimensions { line: 2 });
     assert!(matches!(
         parse_g2o("VERTEX_XY 0 1 2\n").unwrap_err(),
         G2oError::UnsupportedTag { line: 1, .. }
     ));
     let indefinite = "EDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\n";
-    assert!(matches!(
-        parse_g2o(indefinite).unwrap_err(),
-        G2oError::Graph { line: 1, .. }
-    ));
+    assert!(matches!(parse_g2o(indefinite).unwrap_err(), G2oError::Graph { line: 1, .. }));
     let bad_q = "VERTEX_SE3:QUAT 1 0 0 0 0 0 0 0\n";
-    assert_eq!(
-        parse_g2o(bad_q).unwrap_err(),
-        G2oError::BadQuaternion { line: 1 }
-    );
+    assert_eq!(parse_g2o(bad_q).unwrap_err(), G2oError::BadQuaternion { line: 1 });
 }
 
 #[test]
 fn edges_only_file_starts_on_the_odometry_chain_and_fix_sets_the_gauge() {
     let text = "# comment\nEDGE_SE2 0 1 1 0 1.5707963267948966 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\nEDGE_SE2 0 2 1 1 1.5707963267948966 1 0 0 1 0 1\nFIX 1\n";
-    let G2oGraph::Planar(file) = parse_g2o(text).unwrap() else {
-        panic!("dimension")
-    };
+    let G2oGraph::Planar(file) = parse_g2o(text).unwrap() else { panic!("dimension") };
     let (graph, init) = file.to_problem(1e-3).unwrap();
     assert_eq!(graph.len(), 3);
     assert!((init[2].x - 1.0).abs() < 1e-12 && (init[2].y - 1.0).abs() < 1e-12);
@@ -318,18 +261,13 @@ fn square_with_false_loop() -> (PoseGraph2, Vec<Pose2>, usize) {
         g.add_variable(id).unwrap();
     }
     for id in 0..n - 1 {
-        g.add_between(id, id + 1, step, info, EdgeKind::Odometry)
-            .unwrap();
+        g.add_between(id, id + 1, step, info, EdgeKind::Odometry).unwrap();
     }
     for id in 0..n - 4 {
-        g.add_between(id, id + 4, Pose2::identity(), info, EdgeKind::Loop)
-            .unwrap();
+        g.add_between(id, id + 4, Pose2::identity(), info, EdgeKind::Loop).unwrap();
     }
-    let false_loop = g
-        .add_between(1, 7, Pose2::new(0.3, 2.0, 1.0), info, EdgeKind::Loop)
-        .unwrap();
-    g.add_prior(0, Pose2::identity(), Information::isotropic(1e-3).unwrap())
-        .unwrap();
+    let false_loop = g.add_between(1, 7, Pose2::new(0.3, 2.0, 1.0), info, EdgeKind::Loop).unwrap();
+    g.add_prior(0, Pose2::identity(), Information::isotropic(1e-3).unwrap()).unwrap();
     let mut init = vec![Pose2::identity()];
     for k in 1..n as usize {
         init.push(init[k - 1].compose(&step));
@@ -341,19 +279,9 @@ fn square_with_false_loop() -> (PoseGraph2, Vec<Pose2>, usize) {
 fn dcs_down_weights_only_the_false_loop() {
     let (g, init, false_loop) = square_with_false_loop();
     let plain = optimize(&g, &init, &LmOptions::default()).unwrap();
-    let tallest = plain
-        .factors
-        .iter()
-        .max_by(|a, b| a.chi2.total_cmp(&b.chi2))
-        .unwrap();
-    assert_eq!(
-        tallest.factor, false_loop,
-        "the false loop is the tall red bar"
-    );
-    let options = LmOptions {
-        loop_kernel: RobustKernel::Dcs(1.0),
-        ..LmOptions::default()
-    };
+    let tallest = plain.factors.iter().max_by(|a, b| a.chi2.total_cmp(&b.chi2)).unwrap();
+    assert_eq!(tallest.factor, false_loop, "the false loop is the tall red bar");
+    let options = LmOptions { loop_kernel: RobustKernel::Dcs(1.0), ..LmOptions::default() };
     let robust = optimize(&g, &init, &options).unwrap();
     let flagged: Vec<usize> = robust.down_weighted_loops().map(|f| f.factor).collect();
     assert_eq!(flagged, vec![false_loop]);
@@ -365,10 +293,7 @@ fn dcs_down_weights_only_the_false_loop() {
         .map(|f| f.chi2)
         .fold(0.0, f64::max);
     assert!(worst_inlier < 1e-3, "{worst_inlier}");
-    let cauchy = LmOptions {
-        loop_kernel: RobustKernel::Cauchy(1.0),
-        ..LmOptions::default()
-    };
+    let cauchy = LmOptions { loop_kernel: RobustKernel::Cauchy(1.0), ..LmOptions::default() };
     let c = optimize(&g, &init, &cauchy).unwrap();
     assert!(c.factors[false_loop].robust_weight < 0.01);
 }
@@ -380,14 +305,7 @@ fn chordal_initialisation_is_exact_on_noiseless_3d_graph() {
     let truth: Vec<Pose3> = (0..8)
         .map(|k| {
             let a = k as f64;
-            pose3(&[
-                a.cos() * 3.0,
-                a.sin() * 2.0,
-                0.3 * a,
-                0.2 * a,
-                -0.4 * a.sin(),
-                0.9 * a,
-            ])
+            pose3(&[a.cos() * 3.0, a.sin() * 2.0, 0.3 * a, 0.2 * a, -0.4 * a.sin(), 0.9 * a])
         })
         .collect();
     let mut g = PoseGraph3::new();
@@ -395,28 +313,12 @@ fn chordal_initialisation_is_exact_on_noiseless_3d_graph() {
         g.add_variable(k).unwrap();
     }
     let info = Information::from_sigmas(&[0.1, 0.1, 0.1, 0.02, 0.02, 0.02]).unwrap();
-    for (a, b) in [
-        (0, 1),
-        (1, 2),
-        (2, 3),
-        (3, 4),
-        (4, 5),
-        (5, 6),
-        (6, 7),
-        (7, 0),
-        (2, 6),
-        (1, 5),
-    ] {
+    for (a, b) in [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (7, 0), (2, 6), (1, 5)] {
         let z = truth[a].inverse() * truth[b];
-        let kind = if b == a + 1 {
-            EdgeKind::Odometry
-        } else {
-            EdgeKind::Loop
-        };
+        let kind = if b == a + 1 { EdgeKind::Odometry } else { EdgeKind::Loop };
         g.add_between(a as u64, b as u64, z, info, kind).unwrap();
     }
-    g.add_prior(0, truth[0], Information::isotropic(1e-3).unwrap())
-        .unwrap();
+    g.add_prior(0, truth[0], Information::isotropic(1e-3).unwrap()).unwrap();
     let init = chordal_initialization::<Pose3, 6, 3>(&g).unwrap();
     for (e, t) in init.iter().zip(&truth) {
         let (dr, dt) = se3::pose_error(e, t);
@@ -444,17 +346,9 @@ fn check_dataset(name: &str, gtsam_cost: f64, gtsam_f: f64, certified: bool) {
     let iso = optimize_command(&opts, &mut Vec::new()).unwrap();
     let rel = (iso.sesync_objective - gtsam_f) / gtsam_f;
     if certified {
-        assert!(
-            rel.abs() < 2e-4,
-            "{name}: F {} vs {gtsam_f}",
-            iso.sesync_objective
-        );
+        assert!(rel.abs() < 2e-4, "{name}: F {} vs {gtsam_f}", iso.sesync_objective);
     } else {
-        assert!(
-            rel < 2e-4,
-            "{name}: F {} vs {gtsam_f}",
-            iso.sesync_objective
-        );
+        assert!(rel < 2e-4, "{name}: F {} vs {gtsam_f}", iso.sesync_objective);
     }
 }
 

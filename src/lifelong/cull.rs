@@ -112,25 +112,17 @@ pub fn plan_cull<V: CullView>(
     policy: &CullPolicy,
 ) -> Result<CullPlan, LifelongError> {
     policy.validate()?;
-    let mut overlay = Overlay {
-        view,
-        decrements: BTreeMap::new(),
-        removed_witnesses: HashMap::new(),
-    };
+    let mut overlay =
+        Overlay { view, decrements: BTreeMap::new(), removed_witnesses: HashMap::new() };
     let mut seen = HashSet::with_capacity(candidates.len());
     let mut plan = CullPlan::default();
     for &kf in candidates {
         if !seen.insert(kf) {
             continue;
         }
-        let points = view
-            .points_of(kf)
-            .ok_or(LifelongError::UnknownKeyframe(kf))?;
+        let points = view.points_of(kf).ok_or(LifelongError::UnknownKeyframe(kf))?;
         if let Some(point) = points.iter().find(|&p| view.observers(p) == 0) {
-            return Err(LifelongError::InconsistentCount {
-                point,
-                keyframe: kf,
-            });
+            return Err(LifelongError::InconsistentCount { point, keyframe: kf });
         }
         let measured = measure_redundancy(&points, &overlay, policy);
         let witness = view.witness_of(kf);

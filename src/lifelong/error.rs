@@ -15,10 +15,7 @@ pub enum LifelongError {
     /// The incrementally maintained counts disagree with the observations: a keyframe observes a
     /// point whose count does not include it. The store is corrupt; nothing should be applied.
     #[error("point {point} is observed by keyframe {keyframe} but its observer count is 0")]
-    InconsistentCount {
-        point: PointId,
-        keyframe: KeyframeId,
-    },
+    InconsistentCount { point: PointId, keyframe: KeyframeId },
     /// A policy, grid or configuration parameter is out of range.
     #[error("invalid parameter: {0}")]
     InvalidParameter(String),

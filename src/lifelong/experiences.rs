@@ -54,10 +54,7 @@ impl ExperienceBook {
             NoveltyDecision::NewPlace | NoveltyDecision::NewExperience { .. } => {
                 let id = ExperienceId(self.next_id);
                 self.next_id += 1;
-                self.places.entry(place).or_default().push(Experience {
-                    id,
-                    keyframes: vec![kf],
-                });
+                self.places.entry(place).or_default().push(Experience { id, keyframes: vec![kf] });
                 Some(id)
             }
             NoveltyDecision::Extend { experience, .. } => {

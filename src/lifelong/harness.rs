@@ -138,10 +138,7 @@ pub fn run_growth<M: LifelongMap>(
     options: &GrowthOptions,
 ) -> Result<GrowthReport, HarnessError<M::Error>> {
     let mut laps = Vec::with_capacity(options.laps);
-    let mut samples = vec![GrowthSample {
-        distance_m: 0.0,
-        keyframes: map.size().keyframes,
-    }];
+    let mut samples = vec![GrowthSample { distance_m: 0.0, keyframes: map.size().keyframes }];
     let mut attempts = Vec::new();
     let mut point_offset: u64 = 0;
     let mut lap_start_distance = 0.0;
@@ -181,21 +178,15 @@ pub fn run_growth<M: LifelongMap>(
                 report.reloc_attempts += 1;
                 report.reloc_successes += u64::from(success);
                 let t = pose.translation.vector;
-                attempts.push(RelocAttempt {
-                    x: t.x,
-                    y: t.y,
-                    success,
-                });
+                attempts.push(RelocAttempt { x: t.x, y: t.y, success });
             }
             let outcome = map.insert(&pk).map_err(HarnessError::Map)?;
             report.keyframes_seen += 1;
             report.stored += u64::from(outcome.stored);
             report.new_experiences += u64::from(outcome.new_experience);
             report.culled += u64::from(outcome.culled);
-            samples.push(GrowthSample {
-                distance_m: pk.distance_m,
-                keyframes: map.size().keyframes,
-            });
+            samples
+                .push(GrowthSample { distance_m: pk.distance_m, keyframes: map.size().keyframes });
         }
         point_offset += lap.session.points.len() as u64;
         lap_start_distance += lap.session.keyframes.last().map_or(0.0, |k| k.distance);
@@ -283,12 +274,9 @@ impl LifelongMap for ReferenceLifelongMap {
 
     fn insert(&mut self, kf: &PatrolKeyframe<'_>) -> Result<InsertOutcome, LifelongError> {
         let place = self.grid.place_of(&kf.map_pose)?;
-        let oracle = AppearanceOracle {
-            appearance_of: &self.appearance_of,
-        };
+        let oracle = AppearanceOracle { appearance_of: &self.appearance_of };
         let decision =
-            self.gate
-                .decide(self.book.experiences_at(&place), &oracle, &kf.appearance)?;
+            self.gate.decide(self.book.experiences_at(&place), &oracle, &kf.appearance)?;
         if !decision.stores_keyframe() {
             self.book.record(place, KeyframeId(-1), &decision);
             return Ok(InsertOutcome::default());
@@ -300,8 +288,7 @@ impl LifelongMap for ReferenceLifelongMap {
             self.appearance_of.insert(e, kf.appearance);
         }
         let witness = WitnessKey { place, experience };
-        self.map
-            .add_keyframe(id, PointSet::from_observations(&kf.points), Some(witness))?;
+        self.map.add_keyframe(id, PointSet::from_observations(&kf.points), Some(witness))?;
         let members = self.place_keyframes.entry(place).or_default();
         members.push(id);
         let plan = plan_cull(&self.map, members, &self.cull)?;

@@ -92,18 +92,14 @@ impl InMemoryMap {
         if let Some(key) = witness {
             *self.witnesses.entry(key).or_insert(0) += 1;
         }
-        self.keyframes
-            .insert(kf, StoredKeyframe { points, witness });
+        self.keyframes.insert(kf, StoredKeyframe { points, witness });
         Ok(())
     }
 
     /// Delete a keyframe outright (e.g. its session was deleted), dropping points left without
     /// observers. Returns the dropped points, sorted.
     pub fn delete_keyframe(&mut self, kf: KeyframeId) -> Result<Vec<PointId>, LifelongError> {
-        let stored = self
-            .keyframes
-            .remove(&kf)
-            .ok_or(LifelongError::UnknownKeyframe(kf))?;
+        let stored = self.keyframes.remove(&kf).ok_or(LifelongError::UnknownKeyframe(kf))?;
         let mut dropped = Vec::new();
         for p in stored.points.iter() {
             if self.decrement(p, 1) == 0 {
@@ -132,11 +128,7 @@ impl InMemoryMap {
 
     /// Apply a plan (as the store's single transaction would): all or nothing.
     pub fn apply(&mut self, plan: &CullPlan) -> Result<(), LifelongError> {
-        if let Some(&kf) = plan
-            .remove
-            .iter()
-            .find(|kf| !self.keyframes.contains_key(kf))
-        {
+        if let Some(&kf) = plan.remove.iter().find(|kf| !self.keyframes.contains_key(kf)) {
             return Err(LifelongError::UnknownKeyframe(kf));
         }
         for kf in &plan.remove {

@@ -59,15 +59,9 @@ pub enum NoveltyDecision {
     },
     /// `experience` verified it but has fewer than `keyframes_per_experience` keyframes: store the
     /// keyframe and add it to that experience.
-    Extend {
-        experience: ExperienceId,
-        verification: Verification,
-    },
+    Extend { experience: ExperienceId, verification: Verification },
     /// `experience` verified it and is fully represented: record a visit, do not store it.
-    Revisit {
-        experience: ExperienceId,
-        verification: Verification,
-    },
+    Revisit { experience: ExperienceId, verification: Verification },
 }
 
 impl NoveltyDecision {
@@ -78,10 +72,7 @@ impl NoveltyDecision {
 
     /// Whether the decision creates an experience (`novel_experiences` in a batch outcome).
     pub fn adds_experience(&self) -> bool {
-        matches!(
-            self,
-            NoveltyDecision::NewPlace | NoveltyDecision::NewExperience { .. }
-        )
+        matches!(self, NoveltyDecision::NewPlace | NoveltyDecision::NewExperience { .. })
     }
 }
 
@@ -98,10 +89,7 @@ pub struct NoveltyPolicy {
 
 impl Default for NoveltyPolicy {
     fn default() -> Self {
-        NoveltyPolicy {
-            min_verified: 1,
-            keyframes_per_experience: 1,
-        }
+        NoveltyPolicy { min_verified: 1, keyframes_per_experience: 1 }
     }
 }
 
@@ -169,18 +157,10 @@ impl NoveltyGate {
                 verified: 0,
             });
         };
-        Ok(
-            if experience.keyframes.len() < self.policy.keyframes_per_experience {
-                NoveltyDecision::Extend {
-                    experience: experience.id,
-                    verification,
-                }
-            } else {
-                NoveltyDecision::Revisit {
-                    experience: experience.id,
-                    verification,
-                }
-            },
-        )
+        Ok(if experience.keyframes.len() < self.policy.keyframes_per_experience {
+            NoveltyDecision::Extend { experience: experience.id, verification }
+        } else {
+            NoveltyDecision::Revisit { experience: experience.id, verification }
+        })
     }
 }

@@ -98,11 +98,8 @@ impl PatrolLoop {
                 config.target_lap_length_m
             )));
         }
-        let mut sim = SimConfig {
-            seed: config.seed,
-            drift: DriftConfig::none(),
-            ..SimConfig::default()
-        };
+        let mut sim =
+            SimConfig { seed: config.seed, drift: DriftConfig::none(), ..SimConfig::default() };
         sim.route.laps = 1;
         sim.route.stagger_starts = false;
         sim.route.keyframe_spacing = config.keyframe_spacing_m;
@@ -169,25 +166,13 @@ impl PatrolLoop {
     /// Simulate lap `lap` (deterministic in the seed and the lap number).
     pub fn lap(&self, lap: usize) -> Result<PatrolLap, LifelongError> {
         let appearance = self.appearance_of(lap);
-        let scene = self
-            .scenes
-            .iter()
-            .find(|s| s.appearance == appearance)
-            .ok_or_else(|| {
-                LifelongError::InvalidParameter(format!("no scene for appearance {appearance}"))
-            })?;
+        let scene = self.scenes.iter().find(|s| s.appearance == appearance).ok_or_else(|| {
+            LifelongError::InvalidParameter(format!("no scene for appearance {appearance}"))
+        })?;
         let session = simulate_session(&self.sim, &self.world, scene, &self.route, lap);
-        let map_poses = session
-            .keyframes
-            .iter()
-            .map(|k| self.map_from_world * k.ground_truth)
-            .collect();
-        Ok(PatrolLap {
-            lap,
-            appearance,
-            session,
-            map_poses,
-        })
+        let map_poses =
+            session.keyframes.iter().map(|k| self.map_from_world * k.ground_truth).collect();
+        Ok(PatrolLap { lap, appearance, session, map_poses })
     }
 }
 

@@ -52,20 +52,14 @@ impl TryFrom<PlaceGridSettings> for PlaceGrid {
 
 impl From<PlaceGrid> for PlaceGridSettings {
     fn from(g: PlaceGrid) -> Self {
-        PlaceGridSettings {
-            cell_size: g.cell_size,
-            heading_bins: g.heading_bins,
-        }
+        PlaceGridSettings { cell_size: g.cell_size, heading_bins: g.heading_bins }
     }
 }
 
 impl Default for PlaceGrid {
     /// 2 m × 2 m cells and 8 heading bins of 45°.
     fn default() -> Self {
-        PlaceGrid {
-            cell_size: 2.0,
-            heading_bins: 8,
-        }
+        PlaceGrid { cell_size: 2.0, heading_bins: 8 }
     }
 }
 
@@ -82,14 +76,9 @@ impl PlaceGrid {
             )));
         }
         if heading_bins == 0 {
-            return Err(LifelongError::InvalidParameter(
-                "heading_bins must be at least 1".into(),
-            ));
+            return Err(LifelongError::InvalidParameter("heading_bins must be at least 1".into()));
         }
-        Ok(PlaceGrid {
-            cell_size,
-            heading_bins,
-        })
+        Ok(PlaceGrid { cell_size, heading_bins })
     }
 
     pub fn cell_size(&self) -> f64 {
@@ -111,11 +100,7 @@ impl PlaceGrid {
         let heading = camera_heading(&axis)?;
         let t = map_from_camera.translation.vector;
         let (cell_x, cell_y) = self.cell_of(t.x, t.y)?;
-        Ok(PlaceKey {
-            cell_x,
-            cell_y,
-            heading_bin: self.heading_bin(heading),
-        })
+        Ok(PlaceKey { cell_x, cell_y, heading_bin: self.heading_bin(heading) })
     }
 
     /// The floor cell containing `(x, y)`.

@@ -17,11 +17,7 @@ impl Redundancy {
     /// `redundant / points`; 0 for a keyframe without map points (nothing shows it is redundant,
     /// and it still serves retrieval).
     pub fn fraction(&self) -> f64 {
-        if self.points == 0 {
-            0.0
-        } else {
-            self.redundant as f64 / self.points as f64
-        }
+        if self.points == 0 { 0.0 } else { self.redundant as f64 / self.points as f64 }
     }
 
     /// "At least `threshold` of its points": compared in counts with a 1e-9 slack so that e.g.
@@ -43,10 +39,7 @@ pub fn measure_redundancy(
         .iter()
         .filter(|&p| counts.observers(p).saturating_sub(1) >= policy.min_other_observers)
         .count();
-    Redundancy {
-        points: points.len(),
-        redundant,
-    }
+    Redundancy { points: points.len(), redundant }
 }
 
 /// The redundancy fraction of a keyframe's points (see [`measure_redundancy`]).

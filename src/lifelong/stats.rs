@@ -30,11 +30,7 @@ pub fn experiences_per_place(counts: impl IntoIterator<Item = u32>) -> CountHist
         max: buckets.keys().next_back().copied().unwrap_or(0),
         buckets: buckets.into_iter().collect(),
         items,
-        mean: if items == 0 {
-            0.0
-        } else {
-            sum as f64 / items as f64
-        },
+        mean: if items == 0 { 0.0 } else { sum as f64 / items as f64 },
     }
 }
 
@@ -59,11 +55,7 @@ pub struct Log2Histogram {
 
 /// Bucket index of a length: 0 for 0, else `1 + floor(log2 len)`.
 fn log2_bucket(len: u64) -> usize {
-    if len == 0 {
-        0
-    } else {
-        1 + (63 - len.leading_zeros()) as usize
-    }
+    if len == 0 { 0 } else { 1 + (63 - len.leading_zeros()) as usize }
 }
 
 fn log2_bounds(bucket: usize) -> (u64, u64) {
@@ -89,11 +81,7 @@ pub fn posting_lengths(lengths: impl IntoIterator<Item = u64>) -> Log2Histogram 
         (Some(f), Some(l)) => (f..=l)
             .map(|b| {
                 let (lo, hi) = log2_bounds(b);
-                Log2Bucket {
-                    lo,
-                    hi,
-                    count: counts[b],
-                }
+                Log2Bucket { lo, hi, count: counts[b] }
             })
             .collect(),
         _ => Vec::new(),
@@ -103,11 +91,7 @@ pub fn posting_lengths(lengths: impl IntoIterator<Item = u64>) -> Log2Histogram 
         lists,
         total,
         max,
-        mean: if lists == 0 {
-            0.0
-        } else {
-            total as f64 / lists as f64
-        },
+        mean: if lists == 0 { 0.0 } else { total as f64 / lists as f64 },
     }
 }
 
@@ -190,9 +174,7 @@ pub fn keyframes_vs_distance(
     max_points: usize,
 ) -> Result<GrowthCurve, LifelongError> {
     if samples.iter().any(|s| !s.distance_m.is_finite())
-        || samples
-            .windows(2)
-            .any(|w| w[1].distance_m < w[0].distance_m)
+        || samples.windows(2).any(|w| w[1].distance_m < w[0].distance_m)
     {
         return Err(LifelongError::InvalidInput(
             "growth samples must have finite, non-decreasing distances".into(),
@@ -207,25 +189,15 @@ pub fn keyframes_vs_distance(
     };
     let rate = |a: &GrowthSample, b: &GrowthSample| {
         let d = b.distance_m - a.distance_m;
-        if d > 0.0 {
-            (b.keyframes as f64 - a.keyframes as f64) / d
-        } else {
-            0.0
-        }
+        if d > 0.0 { (b.keyframes as f64 - a.keyframes as f64) / d } else { 0.0 }
     };
     let quarter = last.distance_m - 0.25 * (last.distance_m - first.distance_m);
-    let recent_start = samples
-        .iter()
-        .rev()
-        .find(|s| s.distance_m <= quarter)
-        .unwrap_or(first);
+    let recent_start = samples.iter().rev().find(|s| s.distance_m <= quarter).unwrap_or(first);
     let keep = max_points.max(2);
     let picked = if samples.len() <= keep {
         samples.to_vec()
     } else {
-        (0..keep)
-            .map(|i| samples[i * (samples.len() - 1) / (keep - 1)])
-            .collect()
+        (0..keep).map(|i| samples[i * (samples.len() - 1) / (keep - 1)]).collect()
     };
     Ok(GrowthCurve {
         samples: picked,

@@ -17,14 +17,7 @@ fn kf(i: i64) -> KeyframeId {
 }
 
 fn place(x: i32) -> WitnessKey {
-    WitnessKey {
-        place: PlaceKey {
-            cell_x: x,
-            cell_y: 0,
-            heading_bin: 0,
-        },
-        experience: None,
-    }
+    WitnessKey { place: PlaceKey { cell_x: x, cell_y: 0, heading_bin: 0 }, experience: None }
 }
 
 /// The textbook six keyframes, each at its own place except KF1..KF3, which share one.
@@ -40,12 +33,8 @@ fn textbook() -> InMemoryMap {
     let places = [0, 1, 1, 1, 2, 3];
     let mut map = InMemoryMap::new();
     for (i, s) in sets.iter().enumerate() {
-        map.add_keyframe(
-            kf(i as i64),
-            s.iter().copied().collect(),
-            Some(place(places[i])),
-        )
-        .unwrap();
+        map.add_keyframe(kf(i as i64), s.iter().copied().collect(), Some(place(places[i])))
+            .unwrap();
     }
     map
 }
@@ -104,39 +93,21 @@ fn the_last_witness_of_a_place_is_never_culled() {
     let mut lonely = InMemoryMap::new();
     for i in 0..6 {
         let pts = map.points_of(kf(i)).unwrap().into_owned();
-        lonely
-            .add_keyframe(kf(i), pts, Some(place(i as i32)))
-            .unwrap();
+        lonely.add_keyframe(kf(i), pts, Some(place(i as i32))).unwrap();
     }
-    let plan = lonely
-        .cull(&[kf(2)], &CullPolicy::default(), false)
-        .unwrap();
+    let plan = lonely.cull(&[kf(2)], &CullPolicy::default(), false).unwrap();
     assert!(plan.remove.is_empty());
-    assert_eq!(
-        plan.report[0].decision,
-        CullDecision::Keep(KeepReason::LastWitness)
-    );
+    assert_eq!(plan.report[0].decision, CullDecision::Keep(KeepReason::LastWitness));
     // Unplaced keyframes are kept unless the policy allows culling them.
     let mut unplaced = InMemoryMap::new();
     for i in 0..6 {
         let pts = map.points_of(kf(i)).unwrap().into_owned();
         unplaced.add_keyframe(kf(i), pts, None).unwrap();
     }
-    let keep = unplaced
-        .cull(&[kf(2)], &CullPolicy::default(), true)
-        .unwrap();
-    assert_eq!(
-        keep.report[0].decision,
-        CullDecision::Keep(KeepReason::Unplaced)
-    );
-    let policy = CullPolicy {
-        cull_unplaced: true,
-        ..CullPolicy::default()
-    };
-    assert_eq!(
-        unplaced.cull(&[kf(2)], &policy, true).unwrap().remove,
-        vec![kf(2)]
-    );
+    let keep = unplaced.cull(&[kf(2)], &CullPolicy::default(), true).unwrap();
+    assert_eq!(keep.report[0].decision, CullDecision::Keep(KeepReason::Unplaced));
+    let policy = CullPolicy { cull_unplaced: true, ..CullPolicy::default() };
+    assert_eq!(unplaced.cull(&[kf(2)], &policy, true).unwrap().remove, vec![kf(2)]);
     // Unknown candidates fail without a plan.
     assert!(matches!(
         map.cull(&[kf(9)], &CullPolicy::default(), false),
@@ -150,8 +121,7 @@ fn mutually_redundant_keyframes_are_not_both_removed() {
     // the rest see only 2 others per point.
     let mut map = InMemoryMap::new();
     for i in 0..5 {
-        map.add_keyframe(kf(i), (1..=10).collect(), Some(place(0)))
-            .unwrap();
+        map.add_keyframe(kf(i), (1..=10).collect(), Some(place(0))).unwrap();
     }
     let all: Vec<KeyframeId> = (0..5).map(kf).collect();
     let plan = map.cull(&all, &CullPolicy::default(), false).unwrap();
@@ -166,17 +136,12 @@ fn points_below_min_observers_are_deleted_and_detached() {
     // by others — it is not; KF1 is (1 has 3 others). With min_point_observers 4, point 1 (3
     // observers after KF1 goes) is deleted and cleared from the remaining keyframes.
     let mut map = InMemoryMap::new();
-    map.add_keyframe(kf(0), [1, 2].into_iter().collect(), Some(place(0)))
-        .unwrap();
+    map.add_keyframe(kf(0), [1, 2].into_iter().collect(), Some(place(0))).unwrap();
     for i in 1..4 {
-        map.add_keyframe(kf(i), [1].into_iter().collect(), Some(place(0)))
-            .unwrap();
+        map.add_keyframe(kf(i), [1].into_iter().collect(), Some(place(0))).unwrap();
     }
-    let policy = CullPolicy {
-        min_other_observers: 1,
-        min_point_observers: 4,
-        ..CullPolicy::default()
-    };
+    let policy =
+        CullPolicy { min_other_observers: 1, min_point_observers: 4, ..CullPolicy::default() };
     let plan = map.cull(&[kf(1)], &policy, false).unwrap();
     assert_eq!(plan.remove, vec![kf(1)]);
     assert_eq!(plan.delete_points, vec![1]);
@@ -188,18 +153,9 @@ fn points_below_min_observers_are_deleted_and_detached() {
 fn bad_policies_and_corrupt_counts_are_rejected() {
     let map = textbook();
     for policy in [
-        CullPolicy {
-            redundancy_threshold: 0.0,
-            ..CullPolicy::default()
-        },
-        CullPolicy {
-            redundancy_threshold: f64::NAN,
-            ..CullPolicy::default()
-        },
-        CullPolicy {
-            min_point_observers: 0,
-            ..CullPolicy::default()
-        },
+        CullPolicy { redundancy_threshold: 0.0, ..CullPolicy::default() },
+        CullPolicy { redundancy_threshold: f64::NAN, ..CullPolicy::default() },
+        CullPolicy { min_point_observers: 0, ..CullPolicy::default() },
     ] {
         assert!(matches!(
             plan_cull(&map, &[kf(0)], &policy),
@@ -296,10 +252,7 @@ proptest! {
 impl InMemoryMap {
     /// The maintained witness counts of every key the map's keyframes carry.
     fn ids_witness_table(&self) -> HashMap<WitnessKey, u32> {
-        self.recount_witnesses()
-            .keys()
-            .map(|k| (*k, self.witnesses(k)))
-            .collect()
+        self.recount_witnesses().keys().map(|k| (*k, self.witnesses(k))).collect()
     }
 }
 
@@ -322,31 +275,10 @@ fn camera_at(x: f64, y: f64, heading: f64) -> Pose {
 fn place_keys_of_known_poses() {
     let g = PlaceGrid::default();
     let key = |x, y, h: f64| g.place_of(&camera_at(x, y, h.to_radians())).unwrap();
-    assert_eq!(
-        key(0.0, 0.0, 0.0),
-        PlaceKey {
-            cell_x: 0,
-            cell_y: 0,
-            heading_bin: 0
-        }
-    );
+    assert_eq!(key(0.0, 0.0, 0.0), PlaceKey { cell_x: 0, cell_y: 0, heading_bin: 0 });
     assert_eq!(key(1.999, 3.9, 0.0).cell_x, 0);
-    assert_eq!(
-        key(2.0, 4.0, 0.0),
-        PlaceKey {
-            cell_x: 1,
-            cell_y: 2,
-            heading_bin: 0
-        }
-    );
-    assert_eq!(
-        key(-0.001, -2.0, 0.0),
-        PlaceKey {
-            cell_x: -1,
-            cell_y: -1,
-            heading_bin: 0
-        }
-    );
+    assert_eq!(key(2.0, 4.0, 0.0), PlaceKey { cell_x: 1, cell_y: 2, heading_bin: 0 });
+    assert_eq!(key(-0.001, -2.0, 0.0), PlaceKey { cell_x: -1, cell_y: -1, heading_bin: 0 });
     // Bins are centred: 0 covers [-22.5°, 22.5°).
     assert_eq!(key(0.0, 0.0, -22.5).heading_bin, 0);
     assert_eq!(key(0.0, 0.0, 22.4).heading_bin, 0);
@@ -371,10 +303,7 @@ fn place_keys_of_known_poses() {
         Translation3::new(0.0, 0.0, 3.0),
         UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
     );
-    assert!(matches!(
-        g.place_of(&down),
-        Err(LifelongError::VerticalOpticalAxis)
-    ));
+    assert!(matches!(g.place_of(&down), Err(LifelongError::VerticalOpticalAxis)));
     assert!(matches!(
         g.place_of(&camera_at(f64::NAN, 0.0, 0.0)),
         Err(LifelongError::UnplaceablePosition { .. })
@@ -384,9 +313,7 @@ fn place_keys_of_known_poses() {
 }
 
 fn camera_heading_deg(p: &Pose) -> f64 {
-    place::camera_heading(&(p.rotation * Vector3::z()))
-        .unwrap()
-        .to_degrees()
+    place::camera_heading(&(p.rotation * Vector3::z())).unwrap().to_degrees()
 }
 
 // ---------------------------------------------------------------- novelty gate
@@ -448,10 +375,7 @@ fn day_night_day_sessions_add_experiences_only_for_the_new_appearance() {
     // Same appearance again: nothing new, nothing stored.
     assert_eq!(session(&mut book, &mut labels, &mut next, "day"), (0, 0));
     // Night: the day experiences do not verify, one new experience per place visited.
-    assert_eq!(
-        session(&mut book, &mut labels, &mut next, "night"),
-        (20, 20)
-    );
+    assert_eq!(session(&mut book, &mut labels, &mut next, "night"), (20, 20));
     assert_eq!(book.experience_count(), 40);
     // Day again: verified by the day experiences.
     assert_eq!(session(&mut book, &mut labels, &mut next, "day"), (0, 0));
@@ -461,12 +385,8 @@ fn day_night_day_sessions_add_experiences_only_for_the_new_appearance() {
 
 #[test]
 fn gate_needs_min_verified_and_extends_thin_experiences() {
-    let labels: HashMap<ExperienceId, &'static str> = [
-        (ExperienceId(1), "day"),
-        (ExperienceId(2), "night"),
-        (ExperienceId(3), "day"),
-    ]
-    .into();
+    let labels: HashMap<ExperienceId, &'static str> =
+        [(ExperienceId(1), "day"), (ExperienceId(2), "night"), (ExperienceId(3), "day")].into();
     let exps = |n: usize| -> Vec<Experience> {
         (1..=3)
             .map(|i| Experience {
@@ -489,51 +409,24 @@ fn gate_needs_min_verified_and_extends_thin_experiences() {
     let one = NoveltyPolicy::default();
     assert!(matches!(
         decide(one, &exps(1), "day"),
-        NoveltyDecision::Revisit {
-            experience: ExperienceId(1),
-            ..
-        }
+        NoveltyDecision::Revisit { experience: ExperienceId(1), .. }
     ));
     assert!(matches!(
         decide(one, &exps(1), "dusk"),
-        NoveltyDecision::NewExperience {
-            tried: 3,
-            verified: 0
-        }
+        NoveltyDecision::NewExperience { tried: 3, verified: 0 }
     ));
     assert_eq!(decide(one, &[], "day"), NoveltyDecision::NewPlace);
     // Churchill & Newman's N = 3: only two day experiences verify, so it is new.
-    let three = NoveltyPolicy {
-        min_verified: 3,
-        ..one
-    };
+    let three = NoveltyPolicy { min_verified: 3, ..one };
     assert!(matches!(
         decide(three, &exps(1), "day"),
-        NoveltyDecision::NewExperience {
-            tried: 3,
-            verified: 2
-        }
+        NoveltyDecision::NewExperience { tried: 3, verified: 2 }
     ));
-    let two_kf = NoveltyPolicy {
-        keyframes_per_experience: 2,
-        ..one
-    };
+    let two_kf = NoveltyPolicy { keyframes_per_experience: 2, ..one };
     let d = decide(two_kf, &exps(1), "night");
-    assert!(matches!(
-        d,
-        NoveltyDecision::Extend {
-            experience: ExperienceId(2),
-            ..
-        }
-    ));
+    assert!(matches!(d, NoveltyDecision::Extend { experience: ExperienceId(2), .. }));
     assert!(d.stores_keyframe() && !d.adds_experience());
-    assert!(
-        NoveltyGate::new(NoveltyPolicy {
-            min_verified: 0,
-            ..one
-        })
-        .is_err()
-    );
+    assert!(NoveltyGate::new(NoveltyPolicy { min_verified: 0, ..one }).is_err());
 }
 
 // ---------------------------------------------------------------- stats
@@ -575,10 +468,7 @@ fn break_even_and_cost_fit() {
 fn growth_curve_detects_a_bounded_map() {
     // 1 keyframe per metre for 300 m, then flat for 100 m.
     let samples: Vec<stats::GrowthSample> = (0..=400)
-        .map(|d| stats::GrowthSample {
-            distance_m: d as f64,
-            keyframes: d.min(300),
-        })
+        .map(|d| stats::GrowthSample { distance_m: d as f64, keyframes: d.min(300) })
         .collect();
     let g = stats::keyframes_vs_distance(&samples, 50).unwrap();
     assert_eq!(g.samples.len(), 50);
@@ -594,19 +484,12 @@ fn growth_curve_detects_a_bounded_map() {
 fn region_success_rates() {
     let a = |x, y, success| stats::RelocAttempt { x, y, success };
     let r = stats::region_success(
-        &[
-            a(1.0, 1.0, true),
-            a(4.9, 0.1, false),
-            a(5.0, 0.0, true),
-            a(-0.1, 0.0, true),
-        ],
+        &[a(1.0, 1.0, true), a(4.9, 0.1, false), a(5.0, 0.0, true), a(-0.1, 0.0, true)],
         5.0,
     )
     .unwrap();
-    let cells: Vec<(i32, i32, u64, u64)> = r
-        .iter()
-        .map(|c| (c.cell_x, c.cell_y, c.attempts, c.successes))
-        .collect();
+    let cells: Vec<(i32, i32, u64, u64)> =
+        r.iter().map(|c| (c.cell_x, c.cell_y, c.attempts, c.successes)).collect();
     assert_eq!(cells, vec![(-1, 0, 1, 1), (0, 0, 2, 1), (1, 0, 1, 1)]);
     assert_eq!(r[1].rate, 0.5);
     // Wilson interval of 1/2: [0.0945, 0.9055].
@@ -620,11 +503,7 @@ fn region_success_rates() {
 #[test]
 fn default_patrol_is_a_200_m_loop_with_half_metre_keyframes() {
     let patrol = PatrolLoop::new(&PatrolConfig::default()).unwrap();
-    assert!(
-        (patrol.lap_length() - 200.0).abs() < 2.0,
-        "{}",
-        patrol.lap_length()
-    );
+    assert!((patrol.lap_length() - 200.0).abs() < 2.0, "{}", patrol.lap_length());
     assert_eq!(patrol.sim_config().route.keyframe_spacing, 0.5);
     assert_eq!(patrol.appearance_of(0), Appearance::Day);
     assert_eq!(patrol.appearance_of(1), Appearance::Night);
@@ -663,11 +542,7 @@ fn oracle_growth_stops_after_one_lap_per_appearance() {
         NoveltyGate::default(),
         CullPolicy::default(),
     );
-    let options = GrowthOptions {
-        laps: 4,
-        relocalize_every: 5,
-        ..GrowthOptions::default()
-    };
+    let options = GrowthOptions { laps: 4, relocalize_every: 5, ..GrowthOptions::default() };
     let report = run_growth(&patrol, &mut map, &options).unwrap();
     let stored: Vec<u64> = report.laps.iter().map(|l| l.stored).collect();
     let places = report.laps[0].size_after.places;
@@ -681,10 +556,7 @@ fn oracle_growth_stops_after_one_lap_per_appearance() {
     // With the oracle every relocalization from lap 2 on succeeds. In lap 1 (the first night)
     // only those at a place this lap already taught its night experience do.
     let first_night = &report.laps[1];
-    assert!(
-        first_night.reloc_successes < first_night.reloc_attempts,
-        "{first_night:?}"
-    );
+    assert!(first_night.reloc_successes < first_night.reloc_attempts, "{first_night:?}");
     for l in &report.laps[2..] {
         assert_eq!(l.reloc_successes, l.reloc_attempts);
         assert!(l.reloc_attempts > 0);

@@ -30,10 +30,7 @@ pub struct DescriptorSet<'a> {
 
 impl<'a> DescriptorSet<'a> {
     pub fn new(descriptors: &'a [Descriptor]) -> DescriptorSet<'a> {
-        DescriptorSet {
-            descriptors,
-            angles: None,
-        }
+        DescriptorSet { descriptors, angles: None }
     }
 
     /// With one angle per descriptor.
@@ -47,10 +44,7 @@ impl<'a> DescriptorSet<'a> {
                 angles: angles.len(),
             });
         }
-        Ok(DescriptorSet {
-            descriptors,
-            angles: Some(angles),
-        })
+        Ok(DescriptorSet { descriptors, angles: Some(angles) })
     }
 
     pub fn len(&self) -> usize {
@@ -82,11 +76,7 @@ pub struct MatchOptions {
 
 impl Default for MatchOptions {
     fn default() -> Self {
-        MatchOptions {
-            ratio: 0.75,
-            max_distance: TH_LOW,
-            check_orientation: true,
-        }
+        MatchOptions { ratio: 0.75, max_distance: TH_LOW, check_orientation: true }
     }
 }
 
@@ -165,11 +155,7 @@ fn finish(
     match (o.check_orientation, query.angles, map.angles) {
         (true, Some(qa), Some(ma)) => {
             let keep = rotation_consistent(&matches, qa, ma);
-            matches
-                .into_iter()
-                .zip(keep)
-                .filter_map(|(m, k)| k.then_some(m))
-                .collect()
+            matches.into_iter().zip(keep).filter_map(|(m, k)| k.then_some(m)).collect()
         }
         _ => matches,
     }
@@ -273,12 +259,7 @@ mod tests {
     use crate::estimation::rng::SplitMix64;
 
     fn random_descriptor(rng: &mut SplitMix64) -> Descriptor {
-        Descriptor::from_words([
-            rng.next_u64(),
-            rng.next_u64(),
-            rng.next_u64(),
-            rng.next_u64(),
-        ])
+        Descriptor::from_words([rng.next_u64(), rng.next_u64(), rng.next_u64(), rng.next_u64()])
     }
 
     fn flipped(d: &Descriptor, bits: usize, rng: &mut SplitMix64) -> Descriptor {
@@ -347,47 +328,22 @@ mod tests {
                 flipped_bits += 1;
             }
         }
-        let o = MatchOptions {
-            check_orientation: false,
-            ..MatchOptions::default()
-        };
+        let o = MatchOptions { check_orientation: false, ..MatchOptions::default() };
         let m = match_brute_force(&DescriptorSet::new(&[q1]), &DescriptorSet::new(&map), &o);
-        assert!(
-            m.is_empty(),
-            "equidistant query must fail the ratio test: {m:?}"
-        );
+        assert!(m.is_empty(), "equidistant query must fail the ratio test: {m:?}");
         // Two queries near a: only the closer one keeps it (one-to-one).
         let q2 = flipped(&a, 3, &mut rng);
-        let m = match_brute_force(
-            &DescriptorSet::new(&[q0, q2]),
-            &DescriptorSet::new(&[a]),
-            &o,
-        );
-        assert_eq!(
-            m,
-            vec![Match {
-                query: 1,
-                map: 0,
-                distance: 3
-            }]
-        );
+        let m = match_brute_force(&DescriptorSet::new(&[q0, q2]), &DescriptorSet::new(&[a]), &o);
+        assert_eq!(m, vec![Match { query: 1, map: 0, distance: 3 }]);
         // Distance cap.
         let far = flipped(&a, 60, &mut rng);
         assert!(
             match_brute_force(&DescriptorSet::new(&[far]), &DescriptorSet::new(&[a]), &o)
                 .is_empty()
         );
-        let loose = MatchOptions {
-            max_distance: TH_HIGH,
-            ..o
-        };
+        let loose = MatchOptions { max_distance: TH_HIGH, ..o };
         assert_eq!(
-            match_brute_force(
-                &DescriptorSet::new(&[far]),
-                &DescriptorSet::new(&[a]),
-                &loose
-            )
-            .len(),
+            match_brute_force(&DescriptorSet::new(&[far]), &DescriptorSet::new(&[a]), &loose).len(),
             1
         );
     }
@@ -399,26 +355,18 @@ mod tests {
         let o = MatchOptions::default();
         let brute = match_brute_force(&qs, &ms, &o);
         let qfv = vec![(7u32, (0..query.len() as u32).collect::<Vec<_>>())];
-        let mfv = vec![
-            (2u32, vec![]),
-            (7u32, (0..map.len() as u32).collect::<Vec<_>>()),
-            (9, vec![0]),
-        ];
+        let mfv =
+            vec![(2u32, vec![]), (7u32, (0..map.len() as u32).collect::<Vec<_>>()), (9, vec![0])];
         let restricted = match_by_feature_vectors(&qs, &qfv, &ms, &mfv, &o).unwrap();
         assert_eq!(brute, restricted);
         // A real partition can only lose matches (pairs split across nodes), never invent them.
-        let qfv: Vec<(u32, Vec<u32>)> = (0..4)
-            .map(|n| (n, (0..query.len() as u32).filter(|i| i % 4 == n).collect()))
-            .collect();
-        let mfv: Vec<(u32, Vec<u32>)> = (0..4)
-            .map(|n| (n, (0..map.len() as u32).filter(|i| i % 4 == n).collect()))
-            .collect();
+        let qfv: Vec<(u32, Vec<u32>)> =
+            (0..4).map(|n| (n, (0..query.len() as u32).filter(|i| i % 4 == n).collect())).collect();
+        let mfv: Vec<(u32, Vec<u32>)> =
+            (0..4).map(|n| (n, (0..map.len() as u32).filter(|i| i % 4 == n).collect())).collect();
         let part = match_by_feature_vectors(&qs, &qfv, &ms, &mfv, &o).unwrap();
         assert!(
-            !part.is_empty()
-                && part
-                    .iter()
-                    .all(|m| brute.contains(m) && m.query % 4 == m.map % 4)
+            !part.is_empty() && part.iter().all(|m| brute.contains(m) && m.query % 4 == m.map % 4)
         );
     }
 
@@ -445,9 +393,7 @@ mod tests {
     fn rotation_histogram_removes_inconsistent_matches() {
         let (query, map, truth) = planted(400, 200, 0, 4);
         let mut rng = SplitMix64::new(5);
-        let map_angles: Vec<f32> = (0..map.len())
-            .map(|_| rng.range(0.0, 360.0) as f32)
-            .collect();
+        let map_angles: Vec<f32> = (0..map.len()).map(|_| rng.range(0.0, 360.0) as f32).collect();
         // True matches: query keypoints rotated by −40° ± 4° w.r.t. the map's; every 10th query
         // gets a random angle (an inconsistent match).
         let mut query_angles = vec![0f32; query.len()];
@@ -468,18 +414,11 @@ mod tests {
         assert_eq!(kept_consistent, 180, "all consistent matches survive");
         // Inconsistent ones survive only if they happen to land in the kept bins (≤ 3 of 30).
         let kept_bad = m.iter().filter(|m| m.query % 10 == 0).count();
-        assert!(
-            kept_bad <= 5,
-            "{kept_bad} of {} inconsistent matches kept",
-            inconsistent.len()
-        );
+        assert!(kept_bad <= 5, "{kept_bad} of {} inconsistent matches kept", inconsistent.len());
         let unchecked = match_brute_force(
             &qs,
             &ms,
-            &MatchOptions {
-                check_orientation: false,
-                ..MatchOptions::default()
-            },
+            &MatchOptions { check_orientation: false, ..MatchOptions::default() },
         );
         assert_eq!(unchecked.len(), 200);
     }

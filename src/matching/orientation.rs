@@ -20,10 +20,7 @@ pub fn rotation_consistent(
     map_angles: &[f32],
 ) -> Vec<bool> {
     let bin_of = |m: &Match| -> Option<usize> {
-        let (a, b) = (
-            *query_angles.get(m.query as usize)?,
-            *map_angles.get(m.map as usize)?,
-        );
+        let (a, b) = (*query_angles.get(m.query as usize)?, *map_angles.get(m.map as usize)?);
         if a < 0.0 || b < 0.0 || !a.is_finite() || !b.is_finite() {
             return None;
         }
@@ -37,9 +34,7 @@ pub fn rotation_consistent(
         hist[*b] += 1;
     }
     let keep_bins = three_maxima(&hist);
-    bins.iter()
-        .map(|b| b.is_none_or(|b| keep_bins[b]))
-        .collect()
+    bins.iter().map(|b| b.is_none_or(|b| keep_bins[b])).collect()
 }
 
 /// The (up to) three fullest bins; the 2nd and 3rd only if they hold ≥ 10 % of the first.
@@ -85,18 +80,7 @@ mod tests {
 
     #[test]
     fn wraparound_near_360_lands_in_bin_zero() {
-        let m = [
-            Match {
-                query: 0,
-                map: 0,
-                distance: 0,
-            },
-            Match {
-                query: 1,
-                map: 1,
-                distance: 0,
-            },
-        ];
+        let m = [Match { query: 0, map: 0, distance: 0 }, Match { query: 1, map: 1, distance: 0 }];
         // 359° and 1° are the same rotation: both in bin 0.
         let keep = rotation_consistent(&m, &[1.0, 0.0], &[0.0, 1.0]);
         assert_eq!(keep, vec![true, true]);

@@ -44,12 +44,7 @@ mod tests {
     #[test]
     fn pattern_fits_in_the_31_patch_and_reach_is_right() {
         assert_eq!(BIT_PATTERN_31.len(), 256);
-        assert!(
-            BIT_PATTERN_31
-                .iter()
-                .flatten()
-                .all(|&v| (-13..=12).contains(&v))
-        );
+        assert!(BIT_PATTERN_31.iter().flatten().all(|&v| (-13..=12).contains(&v)));
         // First and last rows as in OpenCV's orb.cpp.
         assert_eq!(BIT_PATTERN_31[0], [8, -3, 9, 5]);
         assert_eq!(BIT_PATTERN_31[255], [-1, -6, 0, -11]);

@@ -46,30 +46,10 @@ impl Node {
         let mx = r.x0 + ((r.x1 - r.x0) / 2.0).ceil();
         let my = r.y0 + ((r.y1 - r.y0) / 2.0).ceil();
         let quads = [
-            Region {
-                x0: r.x0,
-                y0: r.y0,
-                x1: mx,
-                y1: my,
-            },
-            Region {
-                x0: mx,
-                y0: r.y0,
-                x1: r.x1,
-                y1: my,
-            },
-            Region {
-                x0: r.x0,
-                y0: my,
-                x1: mx,
-                y1: r.y1,
-            },
-            Region {
-                x0: mx,
-                y0: my,
-                x1: r.x1,
-                y1: r.y1,
-            },
+            Region { x0: r.x0, y0: r.y0, x1: mx, y1: my },
+            Region { x0: mx, y0: r.y0, x1: r.x1, y1: my },
+            Region { x0: r.x0, y0: my, x1: mx, y1: r.y1 },
+            Region { x0: mx, y0: my, x1: r.x1, y1: r.y1 },
         ];
         let mut children: [Vec<u32>; 4] = Default::default();
         for &m in &self.members {
@@ -85,11 +65,10 @@ impl Node {
     }
 
     fn best(&self, cands: &[Candidate]) -> Option<u32> {
-        self.members.iter().copied().max_by(|&a, &b| {
-            cands[a as usize]
-                .response
-                .total_cmp(&cands[b as usize].response)
-        })
+        self.members
+            .iter()
+            .copied()
+            .max_by(|&a, &b| cands[a as usize].response.total_cmp(&cands[b as usize].response))
     }
 }
 
@@ -158,11 +137,7 @@ pub fn distribute_quadtree(cands: &[Candidate], region: Region, target: usize) -
                     break;
                 };
                 for child in node.split(cands) {
-                    if child.splittable() {
-                        heap.push(BySize(child))
-                    } else {
-                        done.push(child)
-                    }
+                    if child.splittable() { heap.push(BySize(child)) } else { done.push(child) }
                 }
             }
             done.extend(heap.into_iter().map(|b| b.0));
@@ -172,22 +147,14 @@ pub fn distribute_quadtree(cands: &[Candidate], region: Region, target: usize) -
         nodes = nodes
             .into_iter()
             .flat_map(|n| -> Box<dyn Iterator<Item = Node>> {
-                if n.splittable() {
-                    Box::new(n.split(cands))
-                } else {
-                    Box::new(std::iter::once(n))
-                }
+                if n.splittable() { Box::new(n.split(cands)) } else { Box::new(std::iter::once(n)) }
             })
             .collect();
         if nodes.len() == before {
             break;
         }
     }
-    nodes
-        .iter()
-        .filter_map(|n| n.best(cands))
-        .map(|i| i as usize)
-        .collect()
+    nodes.iter().filter_map(|n| n.best(cands)).map(|i| i as usize).collect()
 }
 
 #[cfg(test)]
@@ -207,12 +174,7 @@ mod tests {
     #[test]
     fn keeps_about_target_and_each_index_once() {
         let c = grid_cands(40, 10.0);
-        let region = Region {
-            x0: 0.0,
-            y0: 0.0,
-            x1: 400.0,
-            y1: 400.0,
-        };
+        let region = Region { x0: 0.0, y0: 0.0, x1: 400.0, y1: 400.0 };
         for target in [1, 7, 100, 333, 1600, 5000] {
             let kept = distribute_quadtree(&c, region, target);
             let mut s = kept.clone();
@@ -232,23 +194,14 @@ mod tests {
     fn dense_cluster_does_not_take_all_features() {
         // 1000 strong points packed in one corner, 100 weak ones spread out.
         let mut c: Vec<Candidate> = (0..1000)
-            .map(|i| Candidate {
-                x: (i % 40) as f32,
-                y: (i / 40) as f32,
-                response: 100.0,
-            })
+            .map(|i| Candidate { x: (i % 40) as f32, y: (i / 40) as f32, response: 100.0 })
             .collect();
         c.extend((0..100).map(|i| Candidate {
             x: 100.0 + (i % 10) as f32 * 30.0,
             y: 100.0 + (i / 10) as f32 * 30.0,
             response: 1.0,
         }));
-        let region = Region {
-            x0: 0.0,
-            y0: 0.0,
-            x1: 400.0,
-            y1: 400.0,
-        };
+        let region = Region { x0: 0.0, y0: 0.0, x1: 400.0, y1: 400.0 };
         let kept = distribute_quadtree(&c, region, 100);
         let weak = kept.iter().filter(|&&i| i >= 1000).count();
         // Strongest-first selection would keep none of them.
@@ -258,32 +211,11 @@ mod tests {
     #[test]
     fn best_response_wins_inside_a_cell() {
         let c = vec![
-            Candidate {
-                x: 1.0,
-                y: 1.0,
-                response: 0.5,
-            },
-            Candidate {
-                x: 2.0,
-                y: 2.0,
-                response: 2.0,
-            },
-            Candidate {
-                x: 3.0,
-                y: 1.0,
-                response: 1.0,
-            },
+            Candidate { x: 1.0, y: 1.0, response: 0.5 },
+            Candidate { x: 2.0, y: 2.0, response: 2.0 },
+            Candidate { x: 3.0, y: 1.0, response: 1.0 },
         ];
-        let kept = distribute_quadtree(
-            &c,
-            Region {
-                x0: 0.0,
-                y0: 0.0,
-                x1: 100.0,
-                y1: 100.0,
-            },
-            1,
-        );
+        let kept = distribute_quadtree(&c, Region { x0: 0.0, y0: 0.0, x1: 100.0, y1: 100.0 }, 1);
         assert_eq!(kept, vec![1]);
     }
 }

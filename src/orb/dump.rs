@@ -63,19 +63,11 @@ pub fn decode_dump(bytes: &[u8]) -> Result<Features, OrbError> {
     let f32_at = |c: &[u8], i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
     let keypoints = kps
         .chunks_exact(KEYPOINT_BYTES)
-        .map(|c| Keypoint {
-            x: f32_at(c, 0),
-            y: f32_at(c, 4),
-            octave: c[8],
-            angle: f32_at(c, 9),
-        })
+        .map(|c| Keypoint { x: f32_at(c, 0), y: f32_at(c, 4), octave: c[8], angle: f32_at(c, 9) })
         .collect();
     let descriptors = Descriptor::vec_from_bytes(descs)
         .ok_or_else(|| err("descriptor block not a multiple of 32".into()))?;
-    Ok(Features {
-        keypoints,
-        descriptors,
-    })
+    Ok(Features { keypoints, descriptors })
 }
 
 pub fn write_dump(path: impl AsRef<Path>, f: &Features) -> Result<(), OrbError> {
@@ -94,10 +86,7 @@ pub fn read_dump(path: impl AsRef<Path>) -> Result<Features, OrbError> {
 /// Is this file a colour/intensity image worth extracting from? PNG/JPEG, and not a depth map
 /// by the naming used in `shared/data` (`depth/…`, `*_depth.png`, `*.depth.png`).
 fn is_intensity_image(path: &Path) -> bool {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let is_image = matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg"));
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
     let in_depth_dir = path.components().any(|c| c.as_os_str() == "depth");
@@ -184,11 +173,7 @@ pub fn dump_dataset_features(
     let mut summary = FeatureDump::default();
     for (path, features) in all {
         let rel = path.strip_prefix(data_root).map_err(|_| {
-            OrbError::Dump(format!(
-                "{} is outside {}",
-                path.display(),
-                data_root.display()
-            ))
+            OrbError::Dump(format!("{} is outside {}", path.display(), data_root.display()))
         })?;
         let target = out_root.join(rel).with_extension("bin");
         write_dump(&target, &features)?;
@@ -207,18 +192,8 @@ mod tests {
     fn dump_round_trips_and_rejects_truncation() {
         let f = Features {
             keypoints: vec![
-                Keypoint {
-                    x: 1.5,
-                    y: 2.25,
-                    octave: 3,
-                    angle: 359.5,
-                },
-                Keypoint {
-                    x: 600.0,
-                    y: 0.0,
-                    octave: 0,
-                    angle: 0.0,
-                },
+                Keypoint { x: 1.5, y: 2.25, octave: 3, angle: 359.5 },
+                Keypoint { x: 600.0, y: 0.0, octave: 0, angle: 0.0 },
             ],
             descriptors: vec![Descriptor([7; 32]), Descriptor([0xA5; 32])],
         };
@@ -229,10 +204,7 @@ mod tests {
         assert_eq!(decode_dump(&bytes).unwrap(), f);
         assert!(decode_dump(&bytes[..bytes.len() - 1]).is_err());
         assert!(decode_dump(&[1, 0]).is_err());
-        assert_eq!(
-            decode_dump(&0u32.to_le_bytes()).unwrap(),
-            Features::default()
-        );
+        assert_eq!(decode_dump(&0u32.to_le_bytes()).unwrap(), Features::default());
     }
 
     proptest::proptest! {
@@ -253,9 +225,7 @@ mod tests {
     #[test]
     fn depth_maps_are_not_feature_sources() {
         assert!(is_intensity_image(Path::new("a/rgb/1.png")));
-        assert!(is_intensity_image(Path::new(
-            "a/seq-01/frame-000000.color.jpg"
-        )));
+        assert!(is_intensity_image(Path::new("a/seq-01/frame-000000.color.jpg")));
         assert!(!is_intensity_image(Path::new("a/depth/1.png")));
         assert!(!is_intensity_image(Path::new("a/1_depth.png")));
         assert!(!is_intensity_image(Path::new("a/frame-000000.depth.png")));

@@ -23,11 +23,7 @@ pub enum OrbError {
     )]
     NotEightBit { path: PathBuf, bits: u16 },
     #[error("image buffer of {len} bytes does not match {width}×{height}")]
-    BadBuffer {
-        width: usize,
-        height: usize,
-        len: usize,
-    },
+    BadBuffer { width: usize, height: usize, len: usize },
     #[error("invalid ORB configuration: {0}")]
     Config(String),
     #[error("malformed feature dump: {0}")]
@@ -36,9 +32,6 @@ pub enum OrbError {
 
 impl OrbError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        OrbError::Io {
-            path: path.into(),
-            source,
-        }
+        OrbError::Io { path: path.into(), source }
     }
 }

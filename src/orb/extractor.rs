@@ -120,11 +120,7 @@ impl OrbExtractor {
         config.validate()?;
         let features_per_level =
             features_per_level(config.n_features, config.scale_factor, config.n_levels);
-        Ok(OrbExtractor {
-            config,
-            features_per_level,
-            umax: disc_half_widths(),
-        })
+        Ok(OrbExtractor { config, features_per_level, umax: disc_half_widths() })
     }
 
     pub fn config(&self) -> &OrbConfig {
@@ -140,12 +136,8 @@ impl OrbExtractor {
     /// Extracts ORB features. Images smaller than a patch (≈ 2·19 px) give no features.
     pub fn extract(&self, image: &GrayImage) -> Features {
         let min_side = 2 * EDGE_THRESHOLD + 1;
-        let pyramid = build_pyramid(
-            image,
-            self.config.n_levels,
-            self.config.scale_factor,
-            min_side,
-        );
+        let pyramid =
+            build_pyramid(image, self.config.n_levels, self.config.scale_factor, min_side);
         let mut out = Features::default();
         for (level, lvl) in pyramid.iter().enumerate() {
             self.extract_level(lvl, level, self.features_per_level[level], &mut out);
@@ -197,12 +189,7 @@ impl OrbExtractor {
             let (x, y) = (usize::from(c.x), usize::from(c.y));
             let angle = intensity_centroid_angle(img, x, y, &self.umax);
             let (x0, y0) = lvl.to_level0(f32::from(c.x), f32::from(c.y));
-            out.keypoints.push(Keypoint {
-                x: x0,
-                y: y0,
-                octave: level as u8,
-                angle,
-            });
+            out.keypoints.push(Keypoint { x: x0, y: y0, octave: level as u8, angle });
             out.descriptors.push(rbrief(&smoothed, x, y, angle));
         }
     }
@@ -215,12 +202,8 @@ impl OrbExtractor {
         let (w, h) = (img.width(), img.height());
         // Scores one pixel beyond the detection area so suppression sees full neighbourhoods.
         let map = score_map(img, EDGE_THRESHOLD - 1, self.config.fast_min_threshold);
-        let (x0, x1, y0, y1) = (
-            EDGE_THRESHOLD,
-            w - EDGE_THRESHOLD,
-            EDGE_THRESHOLD,
-            h - EDGE_THRESHOLD,
-        );
+        let (x0, x1, y0, y1) =
+            (EDGE_THRESHOLD, w - EDGE_THRESHOLD, EDGE_THRESHOLD, h - EDGE_THRESHOLD);
         let cells = |len: usize| {
             let n = (len / self.config.cell_size).max(1);
             (n, len.div_ceil(n))
@@ -236,14 +219,7 @@ impl OrbExtractor {
                 cell.clear();
                 map.local_maxima(cx0, cx1, cy0, cy1, self.config.fast_threshold, &mut cell);
                 if cell.is_empty() {
-                    map.local_maxima(
-                        cx0,
-                        cx1,
-                        cy0,
-                        cy1,
-                        self.config.fast_min_threshold,
-                        &mut cell,
-                    );
+                    map.local_maxima(cx0, cx1, cy0, cy1, self.config.fast_min_threshold, &mut cell);
                 }
                 corners.extend_from_slice(&cell);
             }
@@ -282,26 +258,11 @@ mod tests {
     #[test]
     fn invalid_configs_are_rejected() {
         let bad = [
-            OrbConfig {
-                n_features: 0,
-                ..OrbConfig::default()
-            },
-            OrbConfig {
-                scale_factor: 1.0,
-                ..OrbConfig::default()
-            },
-            OrbConfig {
-                n_levels: 0,
-                ..OrbConfig::default()
-            },
-            OrbConfig {
-                fast_min_threshold: 30,
-                ..OrbConfig::default()
-            },
-            OrbConfig {
-                harris_block: 6,
-                ..OrbConfig::default()
-            },
+            OrbConfig { n_features: 0, ..OrbConfig::default() },
+            OrbConfig { scale_factor: 1.0, ..OrbConfig::default() },
+            OrbConfig { n_levels: 0, ..OrbConfig::default() },
+            OrbConfig { fast_min_threshold: 30, ..OrbConfig::default() },
+            OrbConfig { harris_block: 6, ..OrbConfig::default() },
         ];
         for c in bad {
             assert!(OrbExtractor::new(c.clone()).is_err(), "{c:?}");

@@ -74,11 +74,7 @@ impl ScoreMap {
                     && s > down[1]
                     && s > down[2]
                 {
-                    out.push(Corner {
-                        x: x as u16,
-                        y: y as u16,
-                        fast_score: s,
-                    });
+                    out.push(Corner { x: x as u16, y: y as u16, fast_score: s });
                 }
             }
         }
@@ -99,11 +95,7 @@ pub fn score_map(img: &GrayImage, border: usize, min_threshold: u8) -> ScoreMap 
     let mut scores = vec![0u8; w * h];
     let border = border.max(3);
     if w <= 2 * border || h <= 2 * border {
-        return ScoreMap {
-            width: w,
-            height: h,
-            scores,
-        };
+        return ScoreMap { width: w, height: h, scores };
     }
     let data = img.data();
     let offsets: [isize; 16] = CIRCLE.map(|(dx, dy)| dy * w as isize + dx);
@@ -140,11 +132,7 @@ pub fn score_map(img: &GrayImage, border: usize, min_threshold: u8) -> ScoreMap 
             scores[i] = corner_score(&diff).clamp(0, 255) as u8;
         }
     }
-    ScoreMap {
-        width: w,
-        height: h,
-        scores,
-    }
+    ScoreMap { width: w, height: h, scores }
 }
 
 /// Whether 9 contiguous circle pixels are all brighter than `p + t` or all darker than `p − t`.
@@ -236,14 +224,7 @@ mod tests {
         let map = score_map(&img, 3, 7);
         let mut corners = Vec::new();
         map.local_maxima(3, 38, 3, 38, 20, &mut corners);
-        assert_eq!(
-            corners,
-            vec![Corner {
-                x: 20,
-                y: 20,
-                fast_score: 189
-            }]
-        );
+        assert_eq!(corners, vec![Corner { x: 20, y: 20, fast_score: 189 }]);
         // Above the score, the threshold test fails.
         corners.clear();
         map.local_maxima(3, 38, 3, 38, 190, &mut corners);

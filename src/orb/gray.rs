@@ -23,26 +23,14 @@ impl GrayImage {
     /// Wraps a row-major buffer; fails if `data.len() != width * height`.
     pub fn from_raw(width: usize, height: usize, data: Vec<u8>) -> Result<Self, OrbError> {
         if width.checked_mul(height) != Some(data.len()) {
-            return Err(OrbError::BadBuffer {
-                width,
-                height,
-                len: data.len(),
-            });
+            return Err(OrbError::BadBuffer { width, height, len: data.len() });
         }
-        Ok(GrayImage {
-            width,
-            height,
-            data,
-        })
+        Ok(GrayImage { width, height, data })
     }
 
     /// An image filled with `value`.
     pub fn filled(width: usize, height: usize, value: u8) -> Self {
-        GrayImage {
-            width,
-            height,
-            data: vec![value; width * height],
-        }
+        GrayImage { width, height, data: vec![value; width * height] }
     }
 
     /// Decodes a PNG or JPEG file. Colour images are converted with OpenCV's `COLOR_RGB2GRAY`
@@ -51,10 +39,7 @@ impl GrayImage {
     /// rejected rather than silently rescaled.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, OrbError> {
         let path = path.as_ref();
-        let decode_err = |source| OrbError::Decode {
-            path: path.to_path_buf(),
-            source,
-        };
+        let decode_err = |source| OrbError::Decode { path: path.to_path_buf(), source };
         let reader = image::ImageReader::open(path)
             .map_err(|e| OrbError::io(path, e))?
             .with_guessed_format()
@@ -62,19 +47,14 @@ impl GrayImage {
         let img = reader.decode().map_err(decode_err)?;
         let bits = img.color().bits_per_pixel() / u16::from(img.color().channel_count());
         if bits != 8 {
-            return Err(OrbError::NotEightBit {
-                path: path.to_path_buf(),
-                bits,
-            });
+            return Err(OrbError::NotEightBit { path: path.to_path_buf(), bits });
         }
         let (width, height) = (img.width() as usize, img.height() as usize);
         let data = match img {
             image::DynamicImage::ImageLuma8(g) => g.into_raw(),
-            other => other
-                .to_rgb8()
-                .pixels()
-                .map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2]))
-                .collect(),
+            other => {
+                other.to_rgb8().pixels().map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2])).collect()
+            }
         };
         GrayImage::from_raw(width, height, data)
     }
@@ -120,11 +100,7 @@ impl GrayImage {
                 data[x * w + (self.height - 1 - y)] = self.get(x, y);
             }
         }
-        GrayImage {
-            width: w,
-            height: h,
-            data,
-        }
+        GrayImage { width: w, height: h, data }
     }
 }
 

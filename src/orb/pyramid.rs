@@ -25,10 +25,7 @@ impl PyramidLevel {
     /// (which is biased by up to `(s − 1)/2` pixels: 1.3 px at level 7).
     #[inline]
     pub fn to_level0(&self, u: f32, v: f32) -> (f32, f32) {
-        (
-            (u + 0.5) * self.scale_x - 0.5,
-            (v + 0.5) * self.scale_y - 0.5,
-        )
+        ((u + 0.5) * self.scale_x - 0.5, (v + 0.5) * self.scale_y - 0.5)
     }
 }
 
@@ -41,11 +38,7 @@ pub fn build_pyramid(
 ) -> Vec<PyramidLevel> {
     let (w0, h0) = (image.width() as f32, image.height() as f32);
     let mut out: Vec<PyramidLevel> = Vec::with_capacity(levels);
-    out.push(PyramidLevel {
-        image: image.clone(),
-        scale_x: 1.0,
-        scale_y: 1.0,
-    });
+    out.push(PyramidLevel { image: image.clone(), scale_x: 1.0, scale_y: 1.0 });
     let mut scale = 1.0f64;
     for _ in 1..levels {
         scale *= f64::from(scale_factor);
@@ -56,11 +49,7 @@ pub fn build_pyramid(
         }
         let Some(prev) = out.last() else { break };
         let image = resize_bilinear(&prev.image, w, h);
-        out.push(PyramidLevel {
-            image,
-            scale_x: w0 / w as f32,
-            scale_y: h0 / h as f32,
-        });
+        out.push(PyramidLevel { image, scale_x: w0 / w as f32, scale_y: h0 / h as f32 });
     }
     out
 }
@@ -126,10 +115,7 @@ mod tests {
         let img = GrayImage::filled(640, 480, 77);
         let pyr = build_pyramid(&img, 8, 1.2, 40);
         assert_eq!(pyr.len(), 8);
-        let sizes: Vec<_> = pyr
-            .iter()
-            .map(|l| (l.image.width(), l.image.height()))
-            .collect();
+        let sizes: Vec<_> = pyr.iter().map(|l| (l.image.width(), l.image.height())).collect();
         // cvRound(640 / 1.2^l), cvRound(480 / 1.2^l) as in ORB-SLAM.
         assert_eq!(sizes[1], (533, 400));
         assert_eq!(sizes[7], (179, 134));
@@ -139,9 +125,8 @@ mod tests {
     #[test]
     fn horizontal_ramp_is_resampled_linearly() {
         // I(x) = 2x, resized 100 -> 50 samples at x = 2d + 0.5: I = 4d + 1.
-        let data: Vec<u8> = (0..10)
-            .flat_map(|_| (0..100u32).map(|x| (2 * x).min(255) as u8))
-            .collect();
+        let data: Vec<u8> =
+            (0..10).flat_map(|_| (0..100u32).map(|x| (2 * x).min(255) as u8)).collect();
         let img = GrayImage::from_raw(100, 10, data).unwrap();
         let r = resize_bilinear(&img, 50, 5);
         for d in 1..49 {

@@ -66,10 +66,7 @@ pub fn gaussian_7x7_sigma2(img: &GrayImage) -> GrayImage {
                 let s = &src[x - RADIUS..=x + RADIUS];
                 s.iter().zip(&k).map(|(&p, &q)| u32::from(p) * q).sum()
             } else {
-                (-r..=r)
-                    .zip(&k)
-                    .map(|(o, &q)| u32::from(src[reflect101(xi + o, w)]) * q)
-                    .sum()
+                (-r..=r).zip(&k).map(|(o, &q)| u32::from(src[reflect101(xi + o, w)]) * q).sum()
             };
             *out = acc as u16;
         }

@@ -10,11 +10,7 @@ fn data_dir() -> PathBuf {
     let dir = std::env::var_os("LIFEMAP_DATA")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
-    assert!(
-        dir.is_dir(),
-        "shared data not found at {} (set LIFEMAP_DATA)",
-        dir.display()
-    );
+    assert!(dir.is_dir(), "shared data not found at {} (set LIFEMAP_DATA)", dir.display());
     dir
 }
 
@@ -68,22 +64,13 @@ fn decodes_png_and_jpeg_and_rejects_depth_maps() {
     assert_eq!((small.width(), small.height()), (160, 120));
     // Real images are not constant.
     for img in [&png, &jpg] {
-        let (lo, hi) = img
-            .data()
-            .iter()
-            .fold((255u8, 0u8), |(l, h), &p| (l.min(p), h.max(p)));
+        let (lo, hi) = img.data().iter().fold((255u8, 0u8), |(l, h), &p| (l.min(p), h.max(p)));
         assert!(hi - lo > 100, "suspicious dynamic range {lo}..{hi}");
     }
     let depth =
         GrayImage::open(data_dir().join("tum_fr2_desk/slambook2_ch7_rgbd_pair/1_depth.png"));
-    assert!(
-        matches!(depth, Err(OrbError::NotEightBit { bits: 16, .. })),
-        "{depth:?}"
-    );
-    assert!(matches!(
-        GrayImage::open(data_dir().join("no/such.png")),
-        Err(OrbError::Io { .. })
-    ));
+    assert!(matches!(depth, Err(OrbError::NotEightBit { bits: 16, .. })), "{depth:?}");
+    assert!(matches!(GrayImage::open(data_dir().join("no/such.png")), Err(OrbError::Io { .. })));
 }
 
 #[test]
@@ -95,10 +82,7 @@ fn about_1000_features_in_bounds_on_a_tum_frame() {
     assert!((950..=1000).contains(&f.len()), "{} features", f.len());
     let mut per_level = [0usize; 8];
     for k in &f.keypoints {
-        assert!(
-            k.x >= 0.0 && k.y >= 0.0 && k.x <= 639.0 && k.y <= 479.0,
-            "{k:?}"
-        );
+        assert!(k.x >= 0.0 && k.y >= 0.0 && k.x <= 639.0 && k.y <= 479.0, "{k:?}");
         // Detection margin at level 0 is EDGE_THRESHOLD pixels.
         assert!(
             k.x >= EDGE_THRESHOLD as f32 - 0.5 && k.x <= (640 - EDGE_THRESHOLD) as f32,
@@ -108,19 +92,13 @@ fn about_1000_features_in_bounds_on_a_tum_frame() {
         per_level[usize::from(k.octave)] += 1;
     }
     for (l, (&got, &budget)) in per_level.iter().zip(ex.features_per_level()).enumerate() {
-        assert!(
-            got <= budget && got * 10 >= budget * 9,
-            "level {l}: {got} of {budget}"
-        );
+        assert!(got <= budget && got * 10 >= budget * 9, "level {l}: {got} of {budget}");
     }
     // Levels come out in order, as in ORB-SLAM.
     assert!(f.keypoints.windows(2).all(|w| w[0].octave <= w[1].octave));
     // Descriptors are informative: not constant, bits roughly balanced.
-    let ones: u32 = f
-        .descriptors
-        .iter()
-        .map(|d| d.words().iter().map(|w| w.count_ones()).sum::<u32>())
-        .sum();
+    let ones: u32 =
+        f.descriptors.iter().map(|d| d.words().iter().map(|w| w.count_ones()).sum::<u32>()).sum();
     let frac = f64::from(ones) / (256.0 * f.len() as f64);
     assert!((0.35..0.65).contains(&frac), "bit balance {frac}");
     // Spatially spread: every quarter of the image holds ≥ 10 % of the features.
@@ -152,21 +130,12 @@ fn descriptors_are_invariant_to_a_90_degree_rotation() {
         if let Some((kb, db)) = hit {
             found += 1;
             let dang = (kb.angle - ka.angle - 90.0).rem_euclid(360.0);
-            assert!(
-                dang.min(360.0 - dang) < 0.5,
-                "angle {} vs {}",
-                ka.angle,
-                kb.angle
-            );
+            assert!(dang.min(360.0 - dang) < 0.5, "angle {} vs {}", ka.angle, kb.angle);
             dists.push(da.distance(db));
         }
     }
     // The quadtree cells differ between the two orientations, so only most keypoints recur.
-    assert!(
-        found * 2 >= fa.len(),
-        "only {found} of {} keypoints recur",
-        fa.len()
-    );
+    assert!(found * 2 >= fa.len(), "only {found} of {} keypoints recur", fa.len());
     dists.sort_unstable();
     let median = dists[dists.len() / 2];
     let p90 = dists[dists.len() * 9 / 10];
@@ -209,15 +178,8 @@ fn consecutive_rgbd_frames_match_by_the_hundreds() {
     let b = ex.extract(&open("tum_fr2_desk/slambook2_ch7_rgbd_pair/2.png"));
     let m = mutual_ratio_matches(&a.descriptors, &b.descriptors);
     let close = mutual_close_matches(&a.descriptors, &b.descriptors);
-    eprintln!(
-        "ch7 pair: {} mutual ratio matches, {close} mutual ≤ 50",
-        m.len()
-    );
-    assert!(
-        m.len() >= 100 && close >= 200,
-        "{} ratio / {close} close matches",
-        m.len()
-    );
+    eprintln!("ch7 pair: {} mutual ratio matches, {close} mutual ≤ 50", m.len());
+    assert!(m.len() >= 100 && close >= 200, "{} ratio / {close} close matches", m.len());
     // Motion between the frames is small (4° / 14 cm, see README): ratio-test matches move
     // consistently little, which random matches (median ≈ 250 px in a 640×480 image) do not.
     let mut shifts: Vec<f32> = m
@@ -255,11 +217,7 @@ fn dataset_helper_lists_intensity_images_only() {
     let imgs = dataset_images(&dir).unwrap();
     // 20 rgb + 10 loop + 2 ch7 colour images; the two ch7 depth maps are excluded.
     assert_eq!(imgs.len(), 32, "{imgs:?}");
-    let ex = OrbExtractor::new(OrbConfig {
-        n_features: 100,
-        ..OrbConfig::default()
-    })
-    .unwrap();
+    let ex = OrbExtractor::new(OrbConfig { n_features: 100, ..OrbConfig::default() }).unwrap();
     let ch7 = descriptors_of_dataset(&ex, &[dir.join("slambook2_ch7_rgbd_pair")], 2).unwrap();
     assert_eq!(ch7.len(), 2);
     assert!(ch7.iter().all(|(_, f)| (90..=100).contains(&f.len())));

@@ -58,11 +58,7 @@ impl Default for RelocConfig {
             grouping: GroupingParams::default(),
             group_neighbours: 10,
             levels_up: DEFAULT_LEVELS_UP,
-            matching: MatchOptions {
-                ratio: 0.75,
-                max_distance: TH_LOW,
-                check_orientation: true,
-            },
+            matching: MatchOptions { ratio: 0.75, max_distance: TH_LOW, check_orientation: true },
             brute_force_below: 30,
             threshold_px: 6.0,
             alpha: 1e-3,
@@ -108,15 +104,12 @@ impl RelocConfig {
 
 /// Malformed input (HTTP 400 / 422 territory). "Not here" is never an error: it is a
 /// [`super::RelocOutcome`] with a status.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Error)]
 pub enum RelocError {
     #[error("invalid relocalizer configuration: {0}")]
     InvalidConfig(String),
     #[error("query has {keypoints} keypoints but {descriptors} descriptors")]
-    LengthMismatch {
-        keypoints: usize,
-        descriptors: usize,
-    },
+    LengthMismatch { keypoints: usize, descriptors: usize },
     #[error("invalid camera: {0}")]
     InvalidCamera(String),
     #[error("invalid prior: {0}")]

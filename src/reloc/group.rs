@@ -29,10 +29,6 @@ pub(crate) struct PlacePoints {
 }
 
 impl PlacePoints {
-    pub fn len(&self) -> usize {
-        self.ids.len()
-    }
-
     /// Gather the points of `members` (only keyframes in the map frame contribute).
     pub fn gather(
         map: &impl MapView,
@@ -67,11 +63,9 @@ impl PlacePoints {
                     if index_of.contains_key(pid) {
                         continue;
                     }
-                    let (Some(pos), Some(d), Some(key)) = (
-                        map.point_in_map(*pid),
-                        view.descriptors.get(k),
-                        view.keypoints.get(k),
-                    ) else {
+                    let (Some(pos), Some(d), Some(key)) =
+                        (map.point_in_map(*pid), view.descriptors.get(k), view.keypoints.get(k))
+                    else {
                         continue;
                     };
                     let idx = out.ids.len() as u32;
@@ -112,11 +106,7 @@ impl PlacePoints {
             return Ok(by_node);
         }
         let brute = match_brute_force(&q, &m, options);
-        Ok(if brute.len() > by_node.len() {
-            brute
-        } else {
-            by_node
-        })
+        Ok(if brute.len() > by_node.len() { brute } else { by_node })
     }
 }
 

@@ -55,17 +55,9 @@ pub enum MapError {
     #[error(
         "keyframe {id}: {keypoints} keypoints, {descriptors} descriptors, {per_keypoint} per-keypoint entries"
     )]
-    LengthMismatch {
-        id: KeyframeId,
-        keypoints: usize,
-        descriptors: usize,
-        per_keypoint: usize,
-    },
+    LengthMismatch { id: KeyframeId, keypoints: usize, descriptors: usize, per_keypoint: usize },
     #[error("keyframe {keyframe} observes unknown map point {point}")]
-    UnknownPoint {
-        keyframe: KeyframeId,
-        point: MapPointId,
-    },
+    UnknownPoint { keyframe: KeyframeId, point: MapPointId },
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
     #[error(transparent)]
@@ -146,10 +138,7 @@ impl InMemoryMap {
     }
 
     fn session(&self, s: SessionHandle) -> Result<Option<Pose>, MapError> {
-        self.sessions
-            .get(s.0)
-            .copied()
-            .ok_or(MapError::UnknownSession(s.0))
+        self.sessions.get(s.0).copied().ok_or(MapError::UnknownSession(s.0))
     }
 
     /// Add a map point at `position` in the session frame.
@@ -166,13 +155,7 @@ impl InMemoryMap {
         if self.points.contains_key(&id) {
             return Err(MapError::DuplicatePoint(id));
         }
-        self.points.insert(
-            id,
-            StoredPoint {
-                session: session.0,
-                position_session: position,
-            },
-        );
+        self.points.insert(id, StoredPoint { session: session.0, position_session: position });
         Ok(())
     }
 
@@ -195,16 +178,8 @@ impl InMemoryMap {
         if self.keyframes.contains_key(&kf.id) {
             return Err(MapError::DuplicateKeyframe(kf.id));
         }
-        if let Some(&point) = kf
-            .points
-            .iter()
-            .flatten()
-            .find(|p| !self.points.contains_key(p))
-        {
-            return Err(MapError::UnknownPoint {
-                keyframe: kf.id,
-                point,
-            });
+        if let Some(&point) = kf.points.iter().flatten().find(|p| !self.points.contains_key(p)) {
+            return Err(MapError::UnknownPoint { keyframe: kf.id, point });
         }
         let observed: Vec<MapPointId> = kf.points.iter().flatten().copied().collect();
         self.covisibility.add_keyframe(kf.id, observed)?;
@@ -264,13 +239,7 @@ impl InMemoryMap {
         }
         self.add_keyframe(
             session,
-            KeyframeInput {
-                id,
-                t_session_keyframe,
-                keypoints,
-                descriptors,
-                points,
-            },
+            KeyframeInput { id, t_session_keyframe, keypoints, descriptors, points },
             vocab,
         )?;
         Ok(next)
@@ -284,11 +253,7 @@ impl InMemoryMap {
     ) -> Result<(), MapError> {
         self.session(session)?;
         self.sessions[session.0] = Some(t_map_session);
-        for kf in self
-            .keyframes
-            .values_mut()
-            .filter(|k| k.session == session.0)
-        {
+        for kf in self.keyframes.values_mut().filter(|k| k.session == session.0) {
             kf.t_map_keyframe = Some(t_map_session * kf.t_session_keyframe);
         }
         Ok(())

@@ -34,7 +34,7 @@ pub mod sim_map;
 #[cfg(test)]
 mod tests;
 
-pub use bench::{RelocBenchConfig, RelocBenchReport, bench_reloc};
+pub use bench::{ClassCounts, RelocBenchConfig, RelocBenchReport, SizeReport, bench_reloc};
 pub use config::{RelocConfig, RelocError};
 pub use map::{
     COVISIBILITY_MIN_SHARED, InMemoryMap, KeyframeInput, KeyframeView, MapError, MapView,

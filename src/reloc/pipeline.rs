@@ -205,12 +205,8 @@ impl Relocalizer {
             timings.ransac += micros(t);
 
             let t = Instant::now();
-            let ransac_inliers: Vec<usize> = found
-                .inliers
-                .iter()
-                .enumerate()
-                .filter_map(|(k, &b)| b.then_some(k))
-                .collect();
+            let ransac_inliers: Vec<usize> =
+                found.inliers.iter().enumerate().filter_map(|(k, &b)| b.then_some(k)).collect();
             let refine = RefineOptions {
                 loss: RobustLoss::Cauchy(0.5 * c.threshold_px),
                 ..RefineOptions::default()
@@ -231,6 +227,12 @@ impl Relocalizer {
             });
         }
 
+        if std::env::var_os("RELOC_DEBUG").is_some() {
+            for h in &hypotheses {
+                let p = h.t_map_camera.translation.vector;
+                eprintln!("   hyp kf {} {}/{} at ({:.2},{:.2}) yaw {:.1}", h.keyframe, h.inliers, h.correspondences, p.x, p.y, (h.t_map_camera.rotation * nalgebra::Vector3::z()).y.atan2((h.t_map_camera.rotation * nalgebra::Vector3::z()).x).to_degrees());
+            }
+        }
         // 4. Inlier gate, Bonferroni-corrected over every pose hypothesis of every place.
         let gate = InlierGate::from_camera(&query.camera, c.threshold_px)?
             .with_alpha(c.alpha)?
@@ -243,14 +245,9 @@ impl Relocalizer {
         let passes_gate = |k: usize| fap[k] < c.alpha;
         let accepted = |k: usize| passes_gate(k) && hypotheses[k].inliers >= c.min_inliers;
         let strongest = |filter: &dyn Fn(usize) -> bool| {
-            (0..hypotheses.len())
-                .filter(|&k| filter(k))
-                .max_by(|&a, &b| {
-                    hypotheses[a]
-                        .inliers
-                        .cmp(&hypotheses[b].inliers)
-                        .then(fap[b].total_cmp(&fap[a]))
-                })
+            (0..hypotheses.len()).filter(|&k| filter(k)).max_by(|&a, &b| {
+                hypotheses[a].inliers.cmp(&hypotheses[b].inliers).then(fap[b].total_cmp(&fap[a]))
+            })
         };
         let Some(best) = strongest(&accepted) else {
             if let Some(k) = strongest(&|_| true) {
@@ -342,10 +339,7 @@ fn report(outcome: &mut RelocOutcome, h: &Hypothesis, fap: f64) {
     outcome.inliers = h.inliers;
     outcome.correspondences = h.correspondences;
     outcome.false_accept_probability = fap;
-    outcome.ransac = RansacSummary {
-        iterations: h.iterations,
-        budget: h.budget,
-    };
+    outcome.ransac = RansacSummary { iterations: h.iterations, budget: h.budget };
 }
 
 fn finish(mut outcome: RelocOutcome, mut timings: StageTimings, start: Instant) -> RelocOutcome {
@@ -362,18 +356,13 @@ fn validate_query(q: &Query) -> Result<(), RelocError> {
         });
     }
     let cam = &q.camera;
-    let finite = [cam.fx, cam.fy, cam.cx, cam.cy]
-        .iter()
-        .all(|v| v.is_finite());
+    let finite = [cam.fx, cam.fy, cam.cx, cam.cy].iter().all(|v| v.is_finite());
     if !(finite && cam.fx > 0.0 && cam.fy > 0.0 && cam.width > 0 && cam.height > 0) {
         return Err(RelocError::InvalidCamera(
             "focal lengths and image size must be positive and finite".into(),
         ));
     }
-    if q.keypoints
-        .iter()
-        .any(|k| !(k.x.is_finite() && k.y.is_finite()))
-    {
+    if q.keypoints.iter().any(|k| !(k.x.is_finite() && k.y.is_finite())) {
         return Err(RelocError::InvalidCamera("non-finite keypoint".into()));
     }
     Ok(())

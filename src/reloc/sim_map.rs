@@ -39,11 +39,7 @@ pub fn add_sim_session(
                 t_session_keyframe: kf.pose,
                 keypoints: kf.keypoints.clone(),
                 descriptors: kf.descriptors.clone(),
-                points: kf
-                    .landmarks
-                    .iter()
-                    .map(|l| l.map(|p| point_id(s, p)))
-                    .collect(),
+                points: kf.landmarks.iter().map(|l| l.map(|p| point_id(s, p))).collect(),
             },
             vocab,
         )?;

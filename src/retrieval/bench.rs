@@ -148,10 +148,8 @@ pub fn load_feature_dumps(dir: &Path) -> Result<Vec<Vec<Descriptor>>, BenchError
 }
 
 fn collect_bins(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), BenchError> {
-    let io = |e: std::io::Error| BenchError::Features {
-        path: dir.to_owned(),
-        reason: e.to_string(),
-    };
+    let io =
+        |e: std::io::Error| BenchError::Features { path: dir.to_owned(), reason: e.to_string() };
     for entry in std::fs::read_dir(dir).map_err(io)? {
         let path = entry.map_err(io)?.path();
         if path.is_dir() {
@@ -164,10 +162,7 @@ fn collect_bins(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), BenchError> {
 }
 
 fn read_dump(path: &Path) -> Result<Vec<Descriptor>, BenchError> {
-    let bad = |reason: String| BenchError::Features {
-        path: path.to_owned(),
-        reason,
-    };
+    let bad = |reason: String| BenchError::Features { path: path.to_owned(), reason };
     let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
     let n_bytes: [u8; 4] = bytes
         .get(..4)
@@ -177,10 +172,7 @@ fn read_dump(path: &Path) -> Result<Vec<Descriptor>, BenchError> {
     let start = 4 + n * 13;
     let end = start + n * 32;
     if bytes.len() != end {
-        return Err(bad(format!(
-            "{} bytes, expected {end} for {n} features",
-            bytes.len()
-        )));
+        return Err(bad(format!("{} bytes, expected {end} for {n} features", bytes.len())));
     }
     Descriptor::vec_from_bytes(&bytes[start..end]).ok_or_else(|| bad("descriptor block".into()))
 }
@@ -193,10 +185,7 @@ fn train_timed(
     docs: &[Vec<Descriptor>],
     seed: u64,
 ) -> Result<(Vocabulary, TrainTiming), BenchError> {
-    let params = TrainParams {
-        seed,
-        ..TrainParams::default()
-    };
+    let params = TrainParams { seed, ..TrainParams::default() };
     let t = Instant::now();
     let vocab = train(docs, &params)?;
     let timing = TrainTiming {
@@ -245,11 +234,7 @@ pub fn run_bow_bench(config: &BowBenchConfig) -> Result<BowBenchReport, BenchErr
     // Database keyframes as in ANCHORS.md (~1000 features per image): the full-size images
     // when there are enough of them (the 160×120 corridor images have ~300).
     let full_size: Vec<Vec<Descriptor>> = base.iter().filter(|d| d.len() >= 900).cloned().collect();
-    let base = if full_size.len() >= 20 {
-        full_size
-    } else {
-        base
-    };
+    let base = if full_size.len() >= 20 { full_size } else { base };
     let source = format!("{source}; database/queries from {} images", base.len());
     let (transform_ms_per_1000, transform_with_features_ms_per_1000) =
         time_transforms(&vocab, &base);
@@ -354,10 +339,8 @@ fn time_queries(
     }
     let transform_seconds = seconds_since(t);
     let t = Instant::now();
-    let index = InvertedIndex::rebuild(
-        Scoring::L1,
-        bows.iter().enumerate().map(|(j, b)| (j as u64, b)),
-    )?;
+    let index =
+        InvertedIndex::rebuild(Scoring::L1, bows.iter().enumerate().map(|(j, b)| (j as u64, b)))?;
     let rebuild_seconds = seconds_since(t);
     drop(bows);
     let memory_per_keyframe_bytes = index.memory_per_keyframe();
@@ -375,10 +358,7 @@ fn time_queries(
     index.compact();
     // Fresh flips of the base images (a different seed stream than the database's).
     let qbows = noisy_bows(vocab, base, 0, config.queries, config.seed ^ 0xA5A5_A5A5);
-    let params = QueryParams {
-        top_k: 10,
-        min_score: MinScore::None,
-    };
+    let params = QueryParams { top_k: 10, min_score: MinScore::None };
     let mut scratch = QueryScratch::default();
     // Warm-up: sizes the scratch accumulators and faults in their pages.
     if let Some(q) = qbows.first() {
@@ -392,9 +372,7 @@ fn time_queries(
         let r = index.query(q, &params, &mut scratch);
         times.push(seconds_since(t) * 1e3);
         touched.push(r.postings_touched);
-        if r.candidates
-            .first()
-            .is_some_and(|c| c.keyframe as usize % base.len() == j % base.len())
+        if r.candidates.first().is_some_and(|c| c.keyframe as usize % base.len() == j % base.len())
         {
             correct += 1;
         }

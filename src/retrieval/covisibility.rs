@@ -40,10 +40,7 @@ pub struct CovisibilityGraph {
 
 impl CovisibilityGraph {
     pub fn new(min_shared_points: u32) -> Self {
-        Self {
-            min_shared_points,
-            ..Self::default()
-        }
+        Self { min_shared_points, ..Self::default() }
     }
 
     pub fn len(&self) -> usize {
@@ -91,18 +88,8 @@ impl CovisibilityGraph {
         }
         let obs = self.observers.entry(point).or_default();
         for &other in obs.iter() {
-            *self
-                .shared
-                .entry(keyframe)
-                .or_default()
-                .entry(other)
-                .or_insert(0) += 1;
-            *self
-                .shared
-                .entry(other)
-                .or_default()
-                .entry(keyframe)
-                .or_insert(0) += 1;
+            *self.shared.entry(keyframe).or_default().entry(other).or_insert(0) += 1;
+            *self.shared.entry(other).or_default().entry(keyframe).or_insert(0) += 1;
         }
         obs.push(keyframe);
         Ok(())
@@ -110,10 +97,8 @@ impl CovisibilityGraph {
 
     /// Removes a keyframe (e.g. culled) and all its edges.
     pub fn remove_keyframe(&mut self, keyframe: KeyframeId) -> Result<(), CovisibilityError> {
-        let pts = self
-            .points_of
-            .remove(&keyframe)
-            .ok_or(CovisibilityError::UnknownKeyframe(keyframe))?;
+        let pts =
+            self.points_of.remove(&keyframe).ok_or(CovisibilityError::UnknownKeyframe(keyframe))?;
         for p in pts {
             if let Some(obs) = self.observers.get_mut(&p) {
                 obs.retain(|&k| k != keyframe);
@@ -134,11 +119,7 @@ impl CovisibilityGraph {
 
     /// Map points both keyframes observe.
     pub fn shared_points(&self, a: KeyframeId, b: KeyframeId) -> u32 {
-        self.shared
-            .get(&a)
-            .and_then(|e| e.get(&b))
-            .copied()
-            .unwrap_or(0)
+        self.shared.get(&a).and_then(|e| e.get(&b)).copied().unwrap_or(0)
     }
 
     /// Neighbours with at least `min_shared_points` shared points, heaviest first (ties by id).
@@ -160,12 +141,7 @@ impl CovisibilityGraph {
 
 impl Covisibility for CovisibilityGraph {
     fn best_covisible(&self, keyframe: KeyframeId, n: usize, out: &mut Vec<KeyframeId>) {
-        out.extend(
-            self.neighbours(keyframe)
-                .into_iter()
-                .take(n)
-                .map(|(k, _)| k),
-        );
+        out.extend(self.neighbours(keyframe).into_iter().take(n).map(|(k, _)| k));
     }
 }
 
@@ -186,17 +162,11 @@ mod tests {
         g.add_observation(3, 12).expect("known");
         g.add_observation(3, 12).expect("idempotent");
         assert_eq!(g.shared_points(1, 3), 2);
-        assert_eq!(
-            g.add_keyframe(1, []),
-            Err(CovisibilityError::DuplicateKeyframe(1))
-        );
+        assert_eq!(g.add_keyframe(1, []), Err(CovisibilityError::DuplicateKeyframe(1)));
         g.remove_keyframe(1).expect("known");
         assert_eq!(g.shared_points(2, 1), 0);
         assert_eq!(g.neighbours(2), vec![(3, 3)]);
-        assert_eq!(
-            g.remove_keyframe(1),
-            Err(CovisibilityError::UnknownKeyframe(1))
-        );
+        assert_eq!(g.remove_keyframe(1), Err(CovisibilityError::UnknownKeyframe(1)));
         let mut out = Vec::new();
         g.best_covisible(3, 10, &mut out);
         assert_eq!(out, vec![2]);

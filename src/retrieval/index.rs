@@ -145,10 +145,7 @@ impl InvertedIndex {
             let (words, weights): (Box<[WordId]>, Box<[f32]>) = if norm > 0.0 {
                 (
                     bow.words().collect(),
-                    bow.entries()
-                        .iter()
-                        .map(|&(_, v)| (v / norm) as f32)
-                        .collect(),
+                    bow.entries().iter().map(|&(_, v)| (v / norm) as f32).collect(),
                 )
             } else {
                 (Box::default(), Box::default())
@@ -156,11 +153,7 @@ impl InvertedIndex {
             if let Some(&w) = words.last() {
                 n_words = n_words.max(w as usize + 1);
             }
-            index.slots.push(Slot {
-                keyframe,
-                state: SlotState::Live,
-                words,
-            });
+            index.slots.push(Slot { keyframe, state: SlotState::Live, words });
             staged.push(weights);
         }
         let mut counts = vec![0u32; n_words];
@@ -169,10 +162,7 @@ impl InvertedIndex {
                 counts[w as usize] += 1;
             }
         }
-        index.postings = counts
-            .iter()
-            .map(|&c| Vec::with_capacity(c as usize))
-            .collect();
+        index.postings = counts.iter().map(|&c| Vec::with_capacity(c as usize)).collect();
         fill_postings(&mut index.postings, &index.slots, &staged);
         index.total_postings = counts.iter().map(|&c| c as usize).sum();
         index.live_per_word = counts;
@@ -221,20 +211,13 @@ impl InvertedIndex {
         }
         if norm > 0.0 {
             for &(w, v) in bow.entries() {
-                self.postings[w as usize].push(Posting {
-                    slot,
-                    weight: (v / norm) as f32,
-                });
+                self.postings[w as usize].push(Posting { slot, weight: (v / norm) as f32 });
                 self.live_per_word[w as usize] += 1;
             }
         }
         let words = if norm > 0.0 { words } else { Box::default() };
         self.total_postings += words.len();
-        let entry = Slot {
-            keyframe,
-            state: SlotState::Live,
-            words,
-        };
+        let entry = Slot { keyframe, state: SlotState::Live, words };
         if slot as usize == self.slots.len() {
             self.slots.push(entry);
         } else {
@@ -246,10 +229,7 @@ impl InvertedIndex {
 
     /// Removes a keyframe (culling). Its postings are purged lazily.
     pub fn remove(&mut self, keyframe: KeyframeId) -> Result<(), IndexError> {
-        let slot = self
-            .slot_of
-            .remove(&keyframe)
-            .ok_or(IndexError::UnknownKeyframe(keyframe))?;
+        let slot = self.slot_of.remove(&keyframe).ok_or(IndexError::UnknownKeyframe(keyframe))?;
         let s = &mut self.slots[slot as usize];
         s.state = SlotState::Dead;
         for &w in s.words.iter() {
@@ -294,10 +274,7 @@ impl InvertedIndex {
         }
         let norm = scoring.norm(query);
         if norm == 0.0 {
-            return ScanSummary {
-                achievable: 0.0,
-                postings_touched: 0,
-            };
+            return ScanSummary { achievable: 0.0, postings_touched: 0 };
         }
         let mut touched_postings = 0usize;
         let mut present = Vec::with_capacity(query.len());
@@ -339,11 +316,8 @@ impl InvertedIndex {
 
     /// Heap bytes held by the index (capacities, not lengths; hash map estimated).
     pub fn memory_bytes(&self) -> usize {
-        let postings: usize = self
-            .postings
-            .iter()
-            .map(|l| l.capacity() * std::mem::size_of::<Posting>())
-            .sum();
+        let postings: usize =
+            self.postings.iter().map(|l| l.capacity() * std::mem::size_of::<Posting>()).sum();
         let lists = self.postings.capacity() * std::mem::size_of::<Vec<Posting>>()
             + self.live_per_word.capacity() * 4;
         let slots = self.slots.capacity() * std::mem::size_of::<Slot>()
@@ -362,9 +336,7 @@ impl InvertedIndex {
 /// Appends every staged posting to its word's list; threads own disjoint word ranges, and each
 /// reads the (sorted) word list of every slot from its range's start.
 fn fill_postings(postings: &mut [Vec<Posting>], slots: &[Slot], staged: &[Box<[f32]>]) {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .clamp(1, 8);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 8);
     let per = postings.len().div_ceil(threads).max(1);
     std::thread::scope(|scope| {
         for (part, lists) in postings.chunks_mut(per).enumerate() {
@@ -377,10 +349,7 @@ fn fill_postings(postings: &mut [Vec<Posting>], slots: &[Slot], staged: &[Box<[f
                         if w >= hi {
                             break;
                         }
-                        lists[(w - lo) as usize].push(Posting {
-                            slot: slot as u32,
-                            weight,
-                        });
+                        lists[(w - lo) as usize].push(Posting { slot: slot as u32, weight });
                     }
                 }
             });

@@ -52,10 +52,7 @@ pub struct QueryParams {
 
 impl Default for QueryParams {
     fn default() -> Self {
-        Self {
-            top_k: 10,
-            min_score: MinScore::default(),
-        }
+        Self { top_k: 10, min_score: MinScore::default() }
     }
 }
 
@@ -86,17 +83,11 @@ pub struct QueryResult {
 }
 
 fn by_score_desc(a: &Candidate, b: &Candidate) -> std::cmp::Ordering {
-    b.score
-        .total_cmp(&a.score)
-        .then(a.keyframe.cmp(&b.keyframe))
+    b.score.total_cmp(&a.score).then(a.keyframe.cmp(&b.keyframe))
 }
 
 fn to_candidate(h: &Hit) -> Candidate {
-    Candidate {
-        keyframe: h.keyframe,
-        score: h.score,
-        common_words: h.common_words,
-    }
+    Candidate { keyframe: h.keyframe, score: h.score, common_words: h.common_words }
 }
 
 /// ORB-SLAM relocalisation grouping parameters (`KeyFrameDatabase::DetectRelocalizationCandidates`).
@@ -199,12 +190,7 @@ impl InvertedIndex {
         scratch: &mut QueryScratch,
     ) -> GroupedResult {
         let summary = self.scan(bow, scratch);
-        let max_common = scratch
-            .hits
-            .iter()
-            .map(|h| h.common_words)
-            .max()
-            .unwrap_or(0);
+        let max_common = scratch.hits.iter().map(|h| h.common_words).max().unwrap_or(0);
         let min_common = params.min_common_words_ratio * max_common as f32;
         let threshold = params.min_score.threshold(summary.achievable);
         let scored: HashMap<KeyframeId, f32> = scratch
@@ -218,12 +204,8 @@ impl InvertedIndex {
         for (&kf, &score) in &scored {
             neighbours.clear();
             covisibility.best_covisible(kf, params.neighbours, &mut neighbours);
-            let mut group = PlaceCandidate {
-                keyframe: kf,
-                score,
-                group_score: score,
-                group_size: 1,
-            };
+            let mut group =
+                PlaceCandidate { keyframe: kf, score, group_score: score, group_size: 1 };
             for n in &neighbours {
                 if let Some(&s) = scored.get(n) {
                     group.group_score += s;
@@ -241,9 +223,7 @@ impl InvertedIndex {
         groups.retain(|g| g.group_score >= keep);
         // One entry per representative keyframe: its strongest group.
         groups.sort_unstable_by(|a, b| {
-            a.keyframe
-                .cmp(&b.keyframe)
-                .then(b.group_score.total_cmp(&a.group_score))
+            a.keyframe.cmp(&b.keyframe).then(b.group_score.total_cmp(&a.group_score))
         });
         groups.dedup_by_key(|g| g.keyframe);
         groups.sort_unstable_by(|a, b| {

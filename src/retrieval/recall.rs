@@ -44,10 +44,7 @@ pub struct PoseTolerance {
 
 impl Default for PoseTolerance {
     fn default() -> Self {
-        Self {
-            max_distance_m: 2.0,
-            max_angle_deg: 30.0,
-        }
+        Self { max_distance_m: 2.0, max_angle_deg: 30.0 }
     }
 }
 
@@ -97,10 +94,7 @@ impl RecallConfig {
         Self {
             sim,
             mapping_session: 0,
-            vocabulary: TrainParams {
-                depth: 4,
-                ..TrainParams::default()
-            },
+            vocabulary: TrainParams { depth: 4, ..TrainParams::default() },
             scoring: Scoring::L1,
             tolerance: PoseTolerance::default(),
             top_k: 10,
@@ -189,16 +183,9 @@ impl Hits {
 
     fn recall(&self) -> RecallAtK {
         let share = |n: usize| {
-            if self.queries == 0 {
-                0.0
-            } else {
-                n as f64 / self.queries as f64
-            }
+            if self.queries == 0 { 0.0 } else { n as f64 / self.queries as f64 }
         };
-        RecallAtK {
-            top1: share(self.top1),
-            top_k: share(self.top_k),
-        }
+        RecallAtK { top1: share(self.top1), top_k: share(self.top_k) }
     }
 }
 
@@ -211,13 +198,10 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
     let output = simulate(&config.sim)?;
     let simulate_seconds = started.elapsed().as_secs_f64();
     let session =
-        output
-            .sessions
-            .get(config.mapping_session)
-            .ok_or(RecallError::NoSuchSession {
-                index: config.mapping_session,
-                sessions: output.sessions.len(),
-            })?;
+        output.sessions.get(config.mapping_session).ok_or(RecallError::NoSuchSession {
+            index: config.mapping_session,
+            sessions: output.sessions.len(),
+        })?;
     let keyframes = &session.keyframes;
 
     let started = Instant::now();
@@ -240,10 +224,7 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
     }
     let index_seconds = started.elapsed().as_secs_f64();
 
-    let plain_params = QueryParams {
-        top_k: config.top_k,
-        min_score: MinScore::None,
-    };
+    let plain_params = QueryParams { top_k: config.top_k, min_score: MinScore::None };
     let mut scratch = QueryScratch::default();
     let mut plain = Hits::default();
     let mut grouped = Hits::default();
@@ -254,19 +235,13 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
     for query in output.queries.iter().filter(|q| q.in_map) {
         in_map_queries += 1;
         let correct = |id: KeyframeId| {
-            keyframes.get(id as usize).is_some_and(|k| {
-                config
-                    .tolerance
-                    .accepts(&k.ground_truth, &query.ground_truth)
-            })
+            keyframes
+                .get(id as usize)
+                .is_some_and(|k| config.tolerance.accepts(&k.ground_truth, &query.ground_truth))
         };
         let correct_keyframes = keyframes
             .iter()
-            .filter(|k| {
-                config
-                    .tolerance
-                    .accepts(&k.ground_truth, &query.ground_truth)
-            })
+            .filter(|k| config.tolerance.accepts(&k.ground_truth, &query.ground_truth))
             .count();
         if correct_keyframes == 0 {
             continue;
@@ -278,11 +253,8 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
         let places = index.query_grouped(&bow, &config.grouping, &covisibility, &mut scratch);
         query_seconds += started.elapsed().as_secs_f64();
 
-        let plain_answers: Vec<bool> = ranked
-            .candidates
-            .iter()
-            .map(|c| correct(c.keyframe))
-            .collect();
+        let plain_answers: Vec<bool> =
+            ranked.candidates.iter().map(|c| correct(c.keyframe)).collect();
         let grouped_answers: Vec<bool> =
             places.places.iter().map(|p| correct(p.keyframe)).collect();
         plain.add(plain_answers.iter().copied(), config.top_k);
@@ -309,11 +281,7 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
         k: config.top_k,
         in_map_queries,
         answerable_queries: plain.queries,
-        chance_top1: if plain.queries == 0 {
-            0.0
-        } else {
-            chance_sum / plain.queries as f64
-        },
+        chance_top1: if plain.queries == 0 { 0.0 } else { chance_sum / plain.queries as f64 },
         plain: plain.recall(),
         grouped: grouped.recall(),
         per_appearance: per_appearance
@@ -328,11 +296,7 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
         simulate_seconds,
         train_seconds,
         index_seconds,
-        query_ms: if plain.queries == 0 {
-            0.0
-        } else {
-            1e3 * query_seconds / plain.queries as f64
-        },
+        query_ms: if plain.queries == 0 { 0.0 } else { 1e3 * query_seconds / plain.queries as f64 },
     })
 }
 

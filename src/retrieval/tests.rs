@@ -24,23 +24,15 @@ fn textbook_tf_idf_cosine() {
     assert!(close(idf.weight(1), 1.5f64.ln(), 1e-15));
     let q = idf.apply(&BowVector::from_counts(&[4, 2, 4, 1]));
     let s: Vec<f64> = db.iter().map(|p| Scoring::Cosine.score(&q, p)).collect();
-    assert!(
-        close(s[0], 4.0 / 21f64.sqrt(), 1e-12) && close(s[0], 0.873, 5e-4),
-        "{s:?}"
-    );
+    assert!(close(s[0], 4.0 / 21f64.sqrt(), 1e-12) && close(s[0], 0.873, 5e-4), "{s:?}");
     assert!(close(s[1], 0.463, 5e-4), "{s:?}");
     assert!(close(s[2], 0.9915, 5e-5), "{s:?}");
 
     // Same ranking through the index.
-    let index = InvertedIndex::rebuild(
-        Scoring::Cosine,
-        db.iter().enumerate().map(|(i, v)| (i as u64, v)),
-    )
-    .expect("distinct ids");
-    let params = QueryParams {
-        top_k: 3,
-        min_score: MinScore::None,
-    };
+    let index =
+        InvertedIndex::rebuild(Scoring::Cosine, db.iter().enumerate().map(|(i, v)| (i as u64, v)))
+            .expect("distinct ids");
+    let params = QueryParams { top_k: 3, min_score: MinScore::None };
     let r = index.query_once(&q, &params);
     let ids: Vec<u64> = r.candidates.iter().map(|c| c.keyframe).collect();
     assert_eq!(ids, vec![2, 0, 1]);
@@ -52,20 +44,12 @@ fn textbook_tf_idf_cosine() {
 #[test]
 fn margin_example() {
     let (_, db) = tf_idf_places(&[[6, 5, 0, 0], [6, 9, 3, 4], [6, 0, 0, 5]]);
-    let index = InvertedIndex::rebuild(
-        Scoring::Cosine,
-        db.iter().enumerate().map(|(i, v)| (i as u64, v)),
-    )
-    .expect("distinct ids");
-    let params = QueryParams {
-        top_k: 3,
-        min_score: MinScore::None,
-    };
+    let index =
+        InvertedIndex::rebuild(Scoring::Cosine, db.iter().enumerate().map(|(i, v)| (i as u64, v)))
+            .expect("distinct ids");
+    let params = QueryParams { top_k: 3, min_score: MinScore::None };
     // Query = A: scores 1.000 (A), 0.705 (B), 0.000 (C shares only the idf-0 word floor).
-    let brute: Vec<f64> = db
-        .iter()
-        .map(|p| Scoring::Cosine.score(&db[0], p))
-        .collect();
+    let brute: Vec<f64> = db.iter().map(|p| Scoring::Cosine.score(&db[0], p)).collect();
     assert!(close(brute[0], 1.0, 1e-12) && close(brute[1], 0.705, 5e-4) && brute[2] == 0.0);
     let r = index.query_once(&db[0], &params);
     assert_eq!(r.candidates.len(), 2, "C shares no weighted word");
@@ -88,40 +72,26 @@ fn l1_score_is_dbow2_formula() {
     assert!(close(Scoring::L1.score(&a, &a), 1.0, 1e-12));
     // L2: 1 − √(1 − cos).
     let cos = Scoring::Cosine.score(&a, &b);
-    assert!(close(
-        Scoring::L2.score(&a, &b),
-        1.0 - (1.0 - cos).sqrt(),
-        1e-12
-    ));
+    assert!(close(Scoring::L2.score(&a, &b), 1.0 - (1.0 - cos).sqrt(), 1e-12));
 }
 
 #[test]
 fn achievable_score_counts_only_words_present_in_the_database() {
     let mut index = InvertedIndex::new(Scoring::L1);
-    index
-        .insert(7, &BowVector::from_pairs(vec![(0, 0.9), (1, 0.1)]))
-        .expect("new");
+    index.insert(7, &BowVector::from_pairs(vec![(0, 0.9), (1, 0.1)])).expect("new");
     // Query mass 0.25 on word 1 (present) and 0.75 on word 5 (absent).
     let q = BowVector::from_pairs(vec![(1, 0.25), (5, 0.75)]);
     let r = index.query_once(&q, &QueryParams::default());
     assert!(close(f64::from(r.achievable_score), 0.25, 1e-6));
     // A keyframe equal to the query restricted to the present words reaches it.
-    index
-        .insert(8, &BowVector::from_pairs(vec![(1, 1.0)]))
-        .expect("new");
+    index.insert(8, &BowVector::from_pairs(vec![(1, 1.0)])).expect("new");
     let r = index.query_once(&q, &QueryParams::default());
     assert!(close(f64::from(r.candidates[0].score), 0.25, 1e-6));
     assert_eq!(r.candidates[0].keyframe, 8);
     // Keyframe 7 scores min(0.25, 0.1) = 0.1; the relative rule (0.9 × 0.25) drops it.
-    let strict = QueryParams {
-        top_k: 10,
-        min_score: MinScore::RelativeToAchievable(0.9),
-    };
+    let strict = QueryParams { top_k: 10, min_score: MinScore::RelativeToAchievable(0.9) };
     let r = index.query_once(&q, &strict);
-    assert_eq!(
-        r.candidates.iter().map(|c| c.keyframe).collect::<Vec<_>>(),
-        vec![8]
-    );
+    assert_eq!(r.candidates.iter().map(|c| c.keyframe).collect::<Vec<_>>(), vec![8]);
     // Once the keyframes holding word 1 are removed, nothing is achievable.
     index.remove(7).expect("known");
     index.remove(8).expect("known");
@@ -146,11 +116,7 @@ fn an_aliased_keyframe_without_covisible_support_loses_to_a_covisible_group() {
     let q = BowVector::from_pairs((0..10).map(|w| (w, 0.1)).collect());
     let shaped = |low: f64| {
         let high = (1.0 - 5.0 * low) / 5.0;
-        BowVector::from_pairs(
-            (0..10)
-                .map(|w| (w, if w < 5 { low } else { high }))
-                .collect(),
-        )
+        BowVector::from_pairs((0..10).map(|w| (w, if w < 5 { low } else { high })).collect())
     };
     let (x, a, b, c) = (100, 1, 2, 3);
     let mut index = InvertedIndex::new(Scoring::L1);
@@ -165,10 +131,7 @@ fn an_aliased_keyframe_without_covisible_support_loses_to_a_covisible_group() {
     covis.add_keyframe(x, 5000..5100).expect("new");
 
     let top = index.query_once(&q, &QueryParams::default());
-    assert_eq!(
-        top.candidates[0].keyframe, x,
-        "raw top-1 is the aliased keyframe"
-    );
+    assert_eq!(top.candidates[0].keyframe, x, "raw top-1 is the aliased keyframe");
     assert!(close(f64::from(top.candidates[0].score), 0.8, 1e-6));
 
     let mut scratch = QueryScratch::default();
@@ -186,29 +149,12 @@ fn grouping_requires_enough_common_words() {
     let q = BowVector::from_pairs((0..10).map(|w| (w, 0.1)).collect());
     let mut index = InvertedIndex::new(Scoring::L1);
     // Shares 10 words (weak values) vs 7 words (strong): 7 < 0.8 × 10 is not scored.
-    index
-        .insert(
-            1,
-            &BowVector::from_pairs((0..10).map(|w| (w, 0.1)).collect()),
-        )
-        .expect("new");
-    index
-        .insert(
-            2,
-            &BowVector::from_pairs((0..7).map(|w| (w, 1.0)).collect()),
-        )
-        .expect("new");
+    index.insert(1, &BowVector::from_pairs((0..10).map(|w| (w, 0.1)).collect())).expect("new");
+    index.insert(2, &BowVector::from_pairs((0..7).map(|w| (w, 1.0)).collect())).expect("new");
     let covis = CovisibilityGraph::new(15);
-    let g = index.query_grouped(
-        &q,
-        &GroupingParams::default(),
-        &covis,
-        &mut QueryScratch::default(),
-    );
-    assert_eq!(
-        g.places.iter().map(|p| p.keyframe).collect::<Vec<_>>(),
-        vec![1]
-    );
+    let g =
+        index.query_grouped(&q, &GroupingParams::default(), &covis, &mut QueryScratch::default());
+    assert_eq!(g.places.iter().map(|p| p.keyframe).collect::<Vec<_>>(), vec![1]);
 }
 
 fn bow_strategy() -> impl Strategy<Value = BowVector> {

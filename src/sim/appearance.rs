@@ -103,47 +103,19 @@ impl Scene {
         let mut start = 0;
         while start < landmarks.len() {
             let g = landmarks[start].group;
-            let end = start
-                + landmarks[start..]
-                    .iter()
-                    .take_while(|l| l.group == g)
-                    .count();
+            let end = start + landmarks[start..].iter().take_while(|l| l.group == g).count();
             let members = &landmarks[start..end];
-            let sum = members
-                .iter()
-                .fold(Vector3::zeros(), |acc, l| acc + l.position.coords);
+            let sum = members.iter().fold(Vector3::zeros(), |acc, l| acc + l.position.coords);
             let centre = Point3::from(sum / members.len() as f64);
-            let radius = members
-                .iter()
-                .map(|l| (l.position - centre).norm())
-                .fold(0.0, f64::max);
+            let radius = members.iter().map(|l| (l.position - centre).norm()).fold(0.0, f64::max);
             let n = members[0].normal;
-            let facing = members
-                .iter()
-                .all(|l| (l.normal - n).norm() < 1e-12)
-                .then(|| {
-                    (
-                        n,
-                        members
-                            .iter()
-                            .map(|l| n.dot(&l.position.coords))
-                            .fold(f64::INFINITY, f64::min),
-                    )
-                });
-            groups.push(Group {
-                centre,
-                radius,
-                facing,
-                start,
-                end,
+            let facing = members.iter().all(|l| (l.normal - n).norm() < 1e-12).then(|| {
+                (n, members.iter().map(|l| n.dot(&l.position.coords)).fold(f64::INFINITY, f64::min))
             });
+            groups.push(Group { centre, radius, facing, start, end });
             start = end;
         }
-        Scene {
-            appearance,
-            landmarks,
-            groups,
-        }
+        Scene { appearance, landmarks, groups }
     }
 
     /// The landmark with this id, if it exists under this appearance.
@@ -153,11 +125,7 @@ impl Scene {
 
     /// Index from landmark id to position in `landmarks`.
     pub fn index(&self) -> HashMap<LandmarkId, usize> {
-        self.landmarks
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (l.id, i))
-            .collect()
+        self.landmarks.iter().enumerate().map(|(i, l)| (l.id, i)).collect()
     }
 }
 
@@ -201,15 +169,10 @@ fn pallets_moved(
             let rack = world.rack(rack_id);
             let along = rack.pose * Vector3::x();
             let shift = rng.range(0.5, 1.0) * if rng.chance(0.5) { 1.0 } else { -1.0 };
-            let block_x0 = world
-                .layout
-                .blocks
-                .iter()
-                .find(|b| b.kind == rack.block)
-                .map_or(0.0, |b| b.x0);
+            let block_x0 =
+                world.layout.blocks.iter().find(|b| b.kind == rack.block).map_or(0.0, |b| b.x0);
             let mut p = l.position + along * shift;
-            p.x =
-                p.x.clamp(block_x0 + 0.02, block_x0 + world.layout.length() - 0.02);
+            p.x = p.x.clamp(block_x0 + 0.02, block_x0 + world.layout.length() - 0.02);
             moved.position = p;
         }
         out.push(moved);
@@ -264,10 +227,7 @@ mod tests {
             }
         }
         let f = changed as f64 / w.landmarks.len() as f64;
-        assert!(
-            (f - c.appearance.night_changed_fraction).abs() < 0.03,
-            "{f}"
-        );
+        assert!((f - c.appearance.night_changed_fraction).abs() < 0.03, "{f}");
     }
 
     #[test]
@@ -290,11 +250,7 @@ mod tests {
                 }
             }
         }
-        let new = s
-            .landmarks
-            .iter()
-            .filter(|l| l.kind == LandmarkKind::New)
-            .count();
+        let new = s.landmarks.iter().filter(|l| l.kind == LandmarkKind::New).count();
         let f = |n: usize| n as f64 / total as f64;
         assert!((f(gone) - c.appearance.vanished_fraction).abs() < 0.03);
         assert!((f(moved) - c.appearance.moved_fraction).abs() < 0.04);

@@ -29,12 +29,7 @@ pub fn bench_simulate(config: &SimConfig) -> Result<SimBench, SimError> {
     Ok(SimBench {
         sessions: out.sessions.len(),
         keyframes,
-        keypoints: out
-            .sessions
-            .iter()
-            .flat_map(|s| &s.keyframes)
-            .map(|k| k.keypoints.len())
-            .sum(),
+        keypoints: out.sessions.iter().flat_map(|s| &s.keyframes).map(|k| k.keypoints.len()).sum(),
         queries: out.queries.len(),
         seconds,
         keyframes_per_second: keyframes as f64 / seconds.max(1e-9),

@@ -239,10 +239,7 @@ pub struct PointConfig {
 
 impl Default for PointConfig {
     fn default() -> Self {
-        PointConfig {
-            relative_sigma: 0.003,
-            track_gap: 5.0,
-        }
+        PointConfig { relative_sigma: 0.003, track_gap: 5.0 }
     }
 }
 

@@ -26,18 +26,9 @@ pub enum FileError {
     #[error("{what}: descriptors are not valid base64: {message}")]
     Base64 { what: String, message: String },
     #[error("{what}: {bytes} descriptor bytes for {keypoints} keypoints (need 32 per keypoint)")]
-    DescriptorCount {
-        what: String,
-        bytes: usize,
-        keypoints: usize,
-    },
+    DescriptorCount { what: String, bytes: usize, keypoints: usize },
     #[error("{what}: {field} has {got} entries for {keypoints} keypoints")]
-    Length {
-        what: String,
-        field: &'static str,
-        got: usize,
-        keypoints: usize,
-    },
+    Length { what: String, field: &'static str, got: usize, keypoints: usize },
     #[error("{what}: unknown appearance {label:?}")]
     Appearance { what: String, label: String },
     #[error("{what}: orientation is not a unit quaternion (norm {norm})")]

@@ -35,10 +35,7 @@ pub struct PoseFile {
 impl PoseFile {
     pub fn from_pose(p: &Pose) -> PoseFile {
         let (position, orientation) = to_position_quaternion(p);
-        PoseFile {
-            position,
-            orientation,
-        }
+        PoseFile { position, orientation }
     }
 
     /// The pose, after checking that the quaternion is (near) unit.
@@ -47,10 +44,7 @@ impl PoseFile {
         if (norm - 1.0).abs() < 1e-6 {
             Ok(from_position_quaternion(self.position, self.orientation))
         } else {
-            Err(FileError::Quaternion {
-                what: what.to_string(),
-                norm: format!("{norm}"),
-            })
+            Err(FileError::Quaternion { what: what.to_string(), norm: format!("{norm}") })
         }
     }
 }
@@ -147,10 +141,7 @@ pub struct FileOptions {
 
 impl Default for FileOptions {
     fn default() -> Self {
-        FileOptions {
-            include_depth: true,
-            include_landmarks: true,
-        }
+        FileOptions { include_depth: true, include_landmarks: true }
     }
 }
 
@@ -159,12 +150,7 @@ pub fn keypoint_to_file(k: &Keypoint) -> KeypointFile {
 }
 
 pub fn keypoint_from_file(k: &KeypointFile) -> Keypoint {
-    Keypoint {
-        x: k.0,
-        y: k.1,
-        octave: k.2,
-        angle: k.3,
-    }
+    Keypoint { x: k.0, y: k.1, octave: k.2, angle: k.3 }
 }
 
 pub fn encode_descriptors(d: &[Descriptor]) -> String {
@@ -176,10 +162,9 @@ pub fn decode_descriptors(
     keypoints: usize,
     what: &str,
 ) -> Result<Vec<Descriptor>, FileError> {
-    let bytes = STANDARD.decode(s).map_err(|e| FileError::Base64 {
-        what: what.to_string(),
-        message: e.to_string(),
-    })?;
+    let bytes = STANDARD
+        .decode(s)
+        .map_err(|e| FileError::Base64 { what: what.to_string(), message: e.to_string() })?;
     match Descriptor::vec_from_bytes(&bytes) {
         Some(d) if d.len() == keypoints => Ok(d),
         _ => Err(FileError::DescriptorCount {
@@ -261,12 +246,9 @@ impl KeyframeFile {
         let n = self.keypoints.len();
         let descriptors = decode_descriptors(&self.descriptors, n, &what)?;
         let check = |field: &'static str, got: Option<usize>| match got {
-            Some(got) if got != n => Err(FileError::Length {
-                what: what.clone(),
-                field,
-                got,
-                keypoints: n,
-            }),
+            Some(got) if got != n => {
+                Err(FileError::Length { what: what.clone(), field, got, keypoints: n })
+            }
             _ => Ok(()),
         };
         check("landmarks", self.landmarks.as_ref().map(Vec::len))?;

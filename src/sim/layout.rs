@@ -83,18 +83,10 @@ impl Layout {
         // The goods on the top level stand up to 0.85 m above its beam; the box covers them.
         let rack_height = c.shelf_heights.iter().cloned().fold(0.0, f64::max) + 0.9;
         let length = c.bays as f64 * c.bay_width;
-        let mut blocks = vec![Block {
-            kind: BlockKind::Mapped,
-            x0: 0.0,
-            aisles: c.aisles,
-        }];
+        let mut blocks = vec![Block { kind: BlockKind::Mapped, x0: 0.0, aisles: c.aisles }];
         if c.annex_aisles > 0 {
             let x0 = length + 2.0 * c.cross_aisle_width + c.annex_gap;
-            blocks.push(Block {
-                kind: BlockKind::Annex,
-                x0,
-                aisles: c.annex_aisles,
-            });
+            blocks.push(Block { kind: BlockKind::Annex, x0, aisles: c.annex_aisles });
         }
         Layout {
             bay_width: c.bay_width,
@@ -140,11 +132,7 @@ impl Layout {
             return (0.0, self.rack_depth);
         }
         let lo = self.aisle_south_y(j - 1) + self.aisle_width;
-        let depth = if j == aisles {
-            self.rack_depth
-        } else {
-            2.0 * self.rack_depth
-        };
+        let depth = if j == aisles { self.rack_depth } else { 2.0 * self.rack_depth };
         (lo, lo + depth)
     }
 
@@ -192,10 +180,7 @@ mod tests {
 
     #[test]
     fn slab_blocks_only_crossing_segments() {
-        let s = Slab {
-            min: [0.0, 1.0, 0.0],
-            max: [10.0, 3.0, 3.0],
-        };
+        let s = Slab { min: [0.0, 1.0, 0.0], max: [10.0, 3.0, 3.0] };
         assert!(s.blocks(&[5.0, 0.0, 1.0], &[5.0, 4.0, 1.0]));
         assert!(!s.blocks(&[5.0, 0.0, 1.0], &[5.0, 0.9, 1.0]));
         assert!(!s.blocks(&[-1.0, 0.0, 1.0], &[-1.0, 4.0, 1.0]));

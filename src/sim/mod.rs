@@ -85,9 +85,8 @@ pub fn simulate(config: &SimConfig) -> Result<SimOutput, SimError> {
         .max(1);
     let mut sessions: Vec<Option<SimSession>> = vec![None; config.sessions.len()];
     std::thread::scope(|scope| {
-        for (worker, chunk) in sessions
-            .chunks_mut(config.sessions.len().div_ceil(threads))
-            .enumerate()
+        for (worker, chunk) in
+            sessions.chunks_mut(config.sessions.len().div_ceil(threads)).enumerate()
         {
             let (world, scenes, route) = (&world, &scenes, &route);
             scope.spawn(move || {
@@ -96,9 +95,7 @@ pub fn simulate(config: &SimConfig) -> Result<SimOutput, SimError> {
                     let index = first + k;
                     let appearance = config.sessions[index];
                     if let Some(scene) = scenes.iter().find(|s| s.appearance == appearance) {
-                        *slot = Some(session::simulate_session(
-                            config, world, scene, route, index,
-                        ));
+                        *slot = Some(session::simulate_session(config, world, scene, route, index));
                     }
                 }
             });
@@ -106,12 +103,5 @@ pub fn simulate(config: &SimConfig) -> Result<SimOutput, SimError> {
     });
     let sessions: Vec<SimSession> = sessions.into_iter().flatten().collect();
     let queries = query::simulate_queries(config, &world, &scenes, &route, &appearances);
-    Ok(SimOutput {
-        config: config.clone(),
-        world,
-        scenes,
-        route,
-        sessions,
-        queries,
-    })
+    Ok(SimOutput { config: config.clone(), world, scenes, route, sessions, queries })
 }

@@ -104,8 +104,7 @@ impl<'a> Observer<'a> {
             if gc.coords.norm() - g.radius > c.max_range
                 || gc.z < -g.radius
                 || self.frustum.iter().any(|n| n.dot(&gc.coords) < -g.radius)
-                || g.facing
-                    .is_some_and(|(n, min)| n.dot(&centre.coords) <= min)
+                || g.facing.is_some_and(|(n, min)| n.dot(&centre.coords) <= min)
             {
                 continue;
             }
@@ -194,11 +193,7 @@ impl<'a> Observer<'a> {
         if self.config.flip_per_degree <= 0.0 {
             return;
         }
-        let helper = if reference.z.abs() < 0.9 {
-            Vector3::z()
-        } else {
-            Vector3::x()
-        };
+        let helper = if reference.z.abs() < 0.9 { Vector3::z() } else { Vector3::x() };
         let t1 = reference.cross(&helper).normalize();
         let t2 = reference.cross(&t1);
         let along = view.dot(reference);

@@ -73,24 +73,13 @@ mod tests {
 
     fn straight(length: f64, c: &DriftConfig) -> Pose2 {
         let n = (length / 0.05).round() as usize;
-        let steps = vec![
-            Step {
-                ds: length / n as f64,
-                dtheta: 0.0
-            };
-            n
-        ];
+        let steps = vec![Step { ds: length / n as f64, dtheta: 0.0 }; n];
         let mut odo = Odometry::new(c, SimRng::new(1));
-        *odo.integrate(Pose2::new(0.0, 0.0, 0.0), &steps)
-            .last()
-            .unwrap()
+        *odo.integrate(Pose2::new(0.0, 0.0, 0.0), &steps).last().unwrap()
     }
 
     fn bias_only() -> DriftConfig {
-        DriftConfig {
-            heading_bias_deg_per_m: 0.2,
-            ..DriftConfig::none()
-        }
+        DriftConfig { heading_bias_deg_per_m: 0.2, ..DriftConfig::none() }
     }
 
     #[test]
@@ -108,25 +97,12 @@ mod tests {
     #[test]
     fn scale_error_stretches_the_run() {
         // With +2 % scale error as well, the run is 2 % longer and the lateral error 2 % larger.
-        let c = DriftConfig {
-            scale_error: 0.02,
-            ..bias_only()
-        };
+        let c = DriftConfig { scale_error: 0.02, ..bias_only() };
         let e = straight(40.0, &c);
         let k = 0.2f64.to_radians();
-        assert!(
-            (e.y - 1.02 * (1.0 - (k * 40.0).cos()) / k).abs() < 1e-9,
-            "{}",
-            e.y
-        );
+        assert!((e.y - 1.02 * (1.0 - (k * 40.0).cos()) / k).abs() < 1e-9, "{}", e.y);
         assert!((e.x - 1.02 * (k * 40.0).sin() / k).abs() < 1e-9, "{}", e.x);
-        let plain = straight(
-            40.0,
-            &DriftConfig {
-                scale_error: 0.02,
-                ..DriftConfig::none()
-            },
-        );
+        let plain = straight(40.0, &DriftConfig { scale_error: 0.02, ..DriftConfig::none() });
         assert!((plain.x - 40.8).abs() < 1e-9 && plain.y.abs() < 1e-12);
     }
 

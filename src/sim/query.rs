@@ -64,10 +64,8 @@ pub fn simulate_queries(
         };
         let ground_truth = base.to_pose() * mount;
         let observer = Observer::new(oc, scene, &world.slabs);
-        let frame = observer.render(
-            &ground_truth,
-            &mut SimRng::stream(config.seed, Stream::QueryFrame, q as u64),
-        );
+        let frame = observer
+            .render(&ground_truth, &mut SimRng::stream(config.seed, Stream::QueryFrame, q as u64));
         out.push(SimQuery {
             id: format!("q-{q:05}"),
             appearance,
@@ -84,17 +82,12 @@ pub fn simulate_queries(
 
 fn jitter(p: Pose2, layout: &Layout, config: &SimConfig, rng: &mut SimRng) -> Pose2 {
     let qc = &config.queries;
-    let max_lateral = (0.5 * layout.aisle_width - 0.3)
-        .max(0.0)
-        .min(qc.lateral_jitter);
+    let max_lateral = (0.5 * layout.aisle_width - 0.3).max(0.0).min(qc.lateral_jitter);
     let shifted = p.shifted_left(rng.range(-max_lateral, max_lateral));
     Pose2::new(
         shifted.x,
         shifted.y,
-        shifted.theta
-            + rng
-                .range(-qc.heading_jitter_deg, qc.heading_jitter_deg)
-                .to_radians(),
+        shifted.theta + rng.range(-qc.heading_jitter_deg, qc.heading_jitter_deg).to_radians(),
     )
 }
 
@@ -110,15 +103,6 @@ fn annex_pose(layout: &Layout, config: &SimConfig, rng: &mut SimRng) -> Pose2 {
     };
     let aisle = rng.below(annex.aisles);
     let x = annex.x0 + rng.range(0.05, 0.95) * layout.length();
-    let theta = if rng.chance(0.5) {
-        0.0
-    } else {
-        std::f64::consts::PI
-    };
-    jitter(
-        Pose2::new(x, layout.aisle_centre_y(aisle), theta),
-        layout,
-        config,
-        rng,
-    )
+    let theta = if rng.chance(0.5) { 0.0 } else { std::f64::consts::PI };
+    jitter(Pose2::new(x, layout.aisle_centre_y(aisle), theta), layout, config, rng)
 }

@@ -62,16 +62,9 @@ impl SimRng {
     /// Seed the 256-bit state from a 64-bit seed with splitmix64 (never all-zero).
     pub fn new(seed: u64) -> SimRng {
         let mut sm = seed;
-        let s = [
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-        ];
-        SimRng {
-            s,
-            spare_normal: None,
-        }
+        let s =
+            [splitmix64(&mut sm), splitmix64(&mut sm), splitmix64(&mut sm), splitmix64(&mut sm)];
+        SimRng { s, spare_normal: None }
     }
 
     /// A generator for sub-stream `(tag, index)` of `seed`.
@@ -134,21 +127,12 @@ impl SimRng {
     /// so noise-free configurations consume no randomness for that noise source).
     #[inline]
     pub fn gaussian(&mut self, sigma: f64) -> f64 {
-        if sigma == 0.0 {
-            0.0
-        } else {
-            sigma * self.normal()
-        }
+        if sigma == 0.0 { 0.0 } else { sigma * self.normal() }
     }
 
     /// A uniformly random 256-bit descriptor.
     pub fn descriptor(&mut self) -> Descriptor {
-        Descriptor::from_words([
-            self.next_u64(),
-            self.next_u64(),
-            self.next_u64(),
-            self.next_u64(),
-        ])
+        Descriptor::from_words([self.next_u64(), self.next_u64(), self.next_u64(), self.next_u64()])
     }
 
     /// A 64-bit word whose bits are independently 1 with probability `p` (rounded to a multiple of
@@ -167,11 +151,7 @@ impl SimRng {
         // Digits below the lowest set digit would AND into an all-zero word: skip them.
         for digit in q.trailing_zeros()..16 {
             let r = self.next_u64();
-            mask = if (q >> digit) & 1 == 1 {
-                mask | r
-            } else {
-                mask & r
-            };
+            mask = if (q >> digit) & 1 == 1 { mask | r } else { mask & r };
         }
         mask
     }
@@ -205,10 +185,7 @@ mod tests {
     fn xoshiro_matches_reference_vector() {
         // Reference: xoshiro256** with state {1, 2, 3, 4} (from the authors' C code) yields
         // 11520, 0, 1509978240, 1215971899390074240 as its first outputs.
-        let mut r = SimRng {
-            s: [1, 2, 3, 4],
-            spare_normal: None,
-        };
+        let mut r = SimRng { s: [1, 2, 3, 4], spare_normal: None };
         assert_eq!(r.next_u64(), 11520);
         assert_eq!(r.next_u64(), 0);
         assert_eq!(r.next_u64(), 1509978240);
@@ -252,10 +229,7 @@ mod tests {
             }
             let mean = total as f64 / trials as f64;
             let expected = 256.0 * (p * 65536.0f64).round() / 65536.0;
-            assert!(
-                (mean - expected).abs() < 0.03 * expected + 0.2,
-                "p {p}: {mean} vs {expected}"
-            );
+            assert!((mean - expected).abs() < 0.03 * expected + 0.2, "p {p}: {mean} vs {expected}");
         }
     }
 

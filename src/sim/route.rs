@@ -31,11 +31,7 @@ impl Pose2 {
         }
         let r = ds / dtheta;
         let t1 = t + dtheta;
-        Pose2::new(
-            x + r * (t1.sin() - t.sin()),
-            y - r * (t1.cos() - t.cos()),
-            t1,
-        )
+        Pose2::new(x + r * (t1.sin() - t.sin()), y - r * (t1.cos() - t.cos()), t1)
     }
 
     /// Move `lateral` metres to the left of the heading.
@@ -106,11 +102,7 @@ impl Route {
         let mut at = start;
         let mut push = |s: Segment, at: &mut Pose2, aisle: Option<usize>| {
             if let (Segment::Straight { length }, Some(aisle)) = (s, aisle) {
-                spans.push(AisleSpan {
-                    start: *at,
-                    length,
-                    aisle,
-                });
+                spans.push(AisleSpan { start: *at, length, aisle });
             }
             for st in steps_of(&s, f64::INFINITY, f64::INFINITY) {
                 *at = at.advance(st.ds, st.dtheta);
@@ -121,100 +113,33 @@ impl Route {
             push(Segment::Straight { length: l }, &mut at, Some(a));
             if a + 1 < aisles {
                 let side = if a % 2 == 0 { 1.0 } else { -1.0 };
-                push(
-                    Segment::Arc {
-                        radius: r,
-                        angle: side * FRAC_PI_2,
-                    },
-                    &mut at,
-                    None,
-                );
-                push(
-                    Segment::Straight {
-                        length: pitch - 2.0 * r,
-                    },
-                    &mut at,
-                    None,
-                );
-                push(
-                    Segment::Arc {
-                        radius: r,
-                        angle: side * FRAC_PI_2,
-                    },
-                    &mut at,
-                    None,
-                );
+                push(Segment::Arc { radius: r, angle: side * FRAC_PI_2 }, &mut at, None);
+                push(Segment::Straight { length: pitch - 2.0 * r }, &mut at, None);
+                push(Segment::Arc { radius: r, angle: side * FRAC_PI_2 }, &mut at, None);
             }
         }
         let back = (aisles - 1) as f64 * pitch;
         if aisles.is_multiple_of(2) {
-            push(
-                Segment::Arc {
-                    radius: r,
-                    angle: FRAC_PI_2,
-                },
-                &mut at,
-                None,
-            );
-            push(
-                Segment::Straight {
-                    length: back - 2.0 * r,
-                },
-                &mut at,
-                None,
-            );
-            push(
-                Segment::Arc {
-                    radius: r,
-                    angle: FRAC_PI_2,
-                },
-                &mut at,
-                None,
-            );
+            push(Segment::Arc { radius: r, angle: FRAC_PI_2 }, &mut at, None);
+            push(Segment::Straight { length: back - 2.0 * r }, &mut at, None);
+            push(Segment::Arc { radius: r, angle: FRAC_PI_2 }, &mut at, None);
         } else {
             if aisles == 1 {
                 push(Segment::Turn { angle: PI }, &mut at, None);
             } else {
-                push(
-                    Segment::Arc {
-                        radius: r,
-                        angle: -FRAC_PI_2,
-                    },
-                    &mut at,
-                    None,
-                );
-                push(
-                    Segment::Straight {
-                        length: back - 2.0 * r,
-                    },
-                    &mut at,
-                    None,
-                );
-                push(
-                    Segment::Arc {
-                        radius: r,
-                        angle: -FRAC_PI_2,
-                    },
-                    &mut at,
-                    None,
-                );
+                push(Segment::Arc { radius: r, angle: -FRAC_PI_2 }, &mut at, None);
+                push(Segment::Straight { length: back - 2.0 * r }, &mut at, None);
+                push(Segment::Arc { radius: r, angle: -FRAC_PI_2 }, &mut at, None);
             }
             push(Segment::Straight { length: l }, &mut at, Some(0));
             push(Segment::Turn { angle: PI }, &mut at, None);
         }
-        Route {
-            start,
-            segments,
-            aisle_spans: spans,
-        }
+        Route { start, segments, aisle_spans: spans }
     }
 
     /// The lap as steps of at most `max_ds` metres and `max_dtheta` radians.
     pub fn steps(&self, max_ds: f64, max_dtheta: f64) -> Vec<Step> {
-        self.segments
-            .iter()
-            .flat_map(|s| steps_of(s, max_ds, max_dtheta))
-            .collect()
+        self.segments.iter().flat_map(|s| steps_of(s, max_ds, max_dtheta)).collect()
     }
 
     /// Path length of one lap.
@@ -238,13 +163,7 @@ fn steps_of(s: &Segment, max_ds: f64, max_dtheta: f64) -> Vec<Step> {
         Segment::Turn { angle } => (0.0, angle),
     };
     let n = f64::max((ds / max_ds).ceil(), (dtheta.abs() / max_dtheta).ceil()).max(1.0) as usize;
-    vec![
-        Step {
-            ds: ds / n as f64,
-            dtheta: dtheta / n as f64
-        };
-        n
-    ]
+    vec![Step { ds: ds / n as f64, dtheta: dtheta / n as f64 }; n]
 }
 
 /// `T_base←camera` of a camera `height` above the floor, yawed `yaw` (radians, left positive) from
@@ -271,10 +190,7 @@ mod tests {
     use nalgebra::Point3;
 
     fn end_of_lap(aisles: usize) -> (Pose2, Pose2) {
-        let c = WorldConfig {
-            aisles,
-            ..WorldConfig::default()
-        };
+        let c = WorldConfig { aisles, ..WorldConfig::default() };
         let layout = Layout::new(&c);
         let route = Route::lawn_mower(&layout, aisles, 1.0);
         let mut p = route.start;
@@ -293,10 +209,7 @@ mod tests {
                 "{aisles}: {s:?} vs {e:?}"
             );
             let dt = (e.theta - s.theta).rem_euclid(std::f64::consts::TAU);
-            assert!(
-                dt < 1e-9 || (std::f64::consts::TAU - dt) < 1e-9,
-                "{aisles}: heading {dt}"
-            );
+            assert!(dt < 1e-9 || (std::f64::consts::TAU - dt) < 1e-9, "{aisles}: heading {dt}");
         }
     }
 

@@ -81,10 +81,7 @@ impl SimArgs {
     }
 
     pub fn file_options(&self) -> FileOptions {
-        FileOptions {
-            include_depth: !self.omit_depth,
-            include_landmarks: !self.omit_landmarks,
-        }
+        FileOptions { include_depth: !self.omit_depth, include_landmarks: !self.omit_landmarks }
     }
 }
 
@@ -143,10 +140,7 @@ pub fn run(args: &SimArgs) -> Result<SimSummary, SimError> {
     let config = args.config()?;
     let out = simulate(&config)?;
     let dir = &args.out_dir;
-    std::fs::create_dir_all(dir).map_err(|source| SimError::Io {
-        path: dir.clone(),
-        source,
-    })?;
+    std::fs::create_dir_all(dir).map_err(|source| SimError::Io { path: dir.clone(), source })?;
     let options = args.file_options();
     let mut sessions = Vec::new();
     for s in &out.sessions {
@@ -184,14 +178,9 @@ pub fn run(args: &SimArgs) -> Result<SimSummary, SimError> {
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SimError> {
-    let io = |source| SimError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
+    let io = |source| SimError::Io { path: path.to_path_buf(), source };
     let mut w = BufWriter::new(File::create(path).map_err(io)?);
-    serde_json::to_writer(&mut w, value).map_err(|source| SimError::Json {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    serde_json::to_writer(&mut w, value)
+        .map_err(|source| SimError::Json { path: path.to_path_buf(), source })?;
     w.flush().map_err(io)
 }

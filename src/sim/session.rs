@@ -86,12 +86,7 @@ pub fn simulate_session(
     let rc = &config.route;
     let oc = &config.observation;
     let base_steps = route.steps(0.05, 1f64.to_radians());
-    let steps = rotated_laps(
-        &base_steps,
-        route,
-        rc.laps,
-        start_offset(config, route, index),
-    );
+    let steps = rotated_laps(&base_steps, route, rc.laps, start_offset(config, route, index));
     let start = steps.start;
 
     let mut odometry = Odometry::new(
@@ -118,11 +113,8 @@ pub fn simulate_session(
             let n = keyframes.len();
             let ground_truth = truth.to_pose() * mount;
             let pose = reported.to_pose() * mount;
-            let mut frame_rng = SimRng::stream(
-                config.seed,
-                Stream::Frame,
-                ((index as u64) << 32) | n as u64,
-            );
+            let mut frame_rng =
+                SimRng::stream(config.seed, Stream::Frame, ((index as u64) << 32) | n as u64);
             let frame = observer.render(&ground_truth, &mut frame_rng);
             let mut landmarks = Vec::with_capacity(frame.len());
             for (obs, pc) in frame.observed.iter().zip(&frame.camera_points) {

@@ -33,14 +33,8 @@ fn same_seed_same_output_different_seed_different_output() {
     let mut c = SimConfig::small();
     c.seed += 1;
     let b = simulate(&c).expect("valid");
-    assert_ne!(
-        a.world.template[0].descriptor,
-        b.world.template[0].descriptor
-    );
-    assert_ne!(
-        a.sessions[0].keyframes[1].keypoints,
-        b.sessions[0].keyframes[1].keypoints
-    );
+    assert_ne!(a.world.template[0].descriptor, b.world.template[0].descriptor);
+    assert_ne!(a.sessions[0].keyframes[1].keypoints, b.sessions[0].keyframes[1].keypoints);
     assert_ne!(a.queries[0].ground_truth, b.queries[0].ground_truth);
 }
 
@@ -51,30 +45,19 @@ fn sessions_are_sizeable_and_mostly_landmarks() {
     for s in &out.sessions {
         assert!(s.keyframes.len() > 40, "{} keyframes", s.keyframes.len());
         let kp: usize = s.keyframes.iter().map(|k| k.keypoints.len()).sum();
-        let lm: usize = s
-            .keyframes
-            .iter()
-            .map(|k| k.landmarks.iter().flatten().count())
-            .sum();
+        let lm: usize = s.keyframes.iter().map(|k| k.landmarks.iter().flatten().count()).sum();
         let per_frame = kp as f64 / s.keyframes.len() as f64;
         assert!(per_frame > 100.0, "{per_frame} keypoints per frame");
         let outliers = 1.0 - lm as f64 / kp as f64;
-        assert!(
-            (0.15..0.4).contains(&outliers),
-            "outlier fraction {outliers}"
-        );
+        assert!((0.15..0.4).contains(&outliers), "outlier fraction {outliers}");
         for k in &s.keyframes {
             assert!(k.keypoints.len() <= out.config.observation.max_features);
             assert_eq!(k.descriptors.len(), k.keypoints.len());
             assert_eq!(k.landmarks.len(), k.keypoints.len());
             assert_eq!(k.depth.len(), k.keypoints.len());
-            assert!(
-                k.keypoints
-                    .iter()
-                    .all(|p| k.camera.contains(p.x as f64, p.y as f64)
-                        && p.octave < 8
-                        && (0.0..360.0).contains(&p.angle))
-            );
+            assert!(k.keypoints.iter().all(|p| k.camera.contains(p.x as f64, p.y as f64)
+                && p.octave < 8
+                && (0.0..360.0).contains(&p.angle)));
         }
         // Keyframes are ~spacing apart (or closer, in turns).
         for w in s.keyframes.windows(2) {
@@ -97,10 +80,7 @@ fn noise_free_keypoints_are_exact_projections() {
             for (kp, obs) in k.keypoints.iter().zip(&k.observed) {
                 let Some(id) = obs else { continue };
                 let l = &scene.landmarks[index[id]];
-                let px = k
-                    .camera
-                    .project(&(t_cam_world * l.position))
-                    .expect("in front");
+                let px = k.camera.project(&(t_cam_world * l.position)).expect("in front");
                 // Keypoints are f32: exact up to the f32 rounding of the f64 projection.
                 assert_eq!((kp.x, kp.y), (px.x as f32, px.y as f32));
                 assert!((kp.x as f64 - px.x).abs() < 1e-4 && (kp.y as f64 - px.y).abs() < 1e-4);
@@ -123,10 +103,7 @@ fn session_points_reproject_into_their_keyframe_with_the_reported_pose() {
                 .iter()
                 .position(|l| *l == Some(p.id))
                 .expect("observed by its keyframe");
-            let px = k
-                .camera
-                .project(&(k.pose.inverse() * p.position))
-                .expect("in front");
+            let px = k.camera.project(&(k.pose.inverse() * p.position)).expect("in front");
             let kp = k.keypoints[i];
             assert!((px.x - kp.x as f64).abs() < 1e-4 && (px.y - kp.y as f64).abs() < 1e-4);
         }
@@ -142,10 +119,7 @@ fn session_points_reproject_into_their_keyframe_with_the_reported_pose() {
                 .iter()
                 .position(|l| *l == Some(p.id))
                 .expect("observed by its keyframe");
-            let px = k
-                .camera
-                .project(&(k.pose.inverse() * p.position))
-                .expect("in front");
+            let px = k.camera.project(&(k.pose.inverse() * p.position)).expect("in front");
             let kp = k.keypoints[i];
             let e = ((px.x - kp.x as f64).powi(2) + (px.y - kp.y as f64).powi(2)).sqrt()
                 / 1.2f64.powi(kp.octave as i32);
@@ -155,10 +129,7 @@ fn session_points_reproject_into_their_keyframe_with_the_reported_pose() {
     errors.sort_by(f64::total_cmp);
     let median = errors[errors.len() / 2];
     let p99 = errors[errors.len() * 99 / 100];
-    assert!(
-        median < 3.0 && p99 < 8.0,
-        "median {median} px, p99 {p99} px"
-    );
+    assert!(median < 3.0 && p99 < 8.0, "median {median} px, p99 {p99} px");
     // Every later observation of a point (it is only re-used while tracked) agrees up to the drift
     // accumulated over a few metres of travel.
     let mut later = Vec::new();
@@ -169,27 +140,18 @@ fn session_points_reproject_into_their_keyframe_with_the_reported_pose() {
                 let Some(id) = l else { continue };
                 let p = &s.points[*id as usize];
                 assert_eq!(p.id, *id);
-                let px = k
-                    .camera
-                    .project(&(t_cam_session * p.position))
-                    .expect("in front");
+                let px = k.camera.project(&(t_cam_session * p.position)).expect("in front");
                 later.push(((px.x - kp.x as f64).powi(2) + (px.y - kp.y as f64).powi(2)).sqrt());
             }
         }
     }
     later.sort_by(f64::total_cmp);
     let (median, p99) = (later[later.len() / 2], later[later.len() * 99 / 100]);
-    assert!(
-        median < 5.0 && p99 < 40.0,
-        "all observations: median {median} px, p99 {p99} px"
-    );
+    assert!(median < 5.0 && p99 < 40.0, "all observations: median {median} px, p99 {p99} px");
     // A landmark met again after the track gap becomes a new point.
     let s = &out.sessions[0];
     let distinct: HashSet<LandmarkId> = s.points.iter().map(|p| p.landmark).collect();
-    assert!(
-        distinct.len() < s.points.len(),
-        "re-visits must create new points"
-    );
+    assert!(distinct.len() < s.points.len(), "re-visits must create new points");
     // But with the *true* pose they do not agree once drift accumulated: the points are in the
     // drifted session frame, not the world.
     let s = &out.sessions[0];
@@ -219,16 +181,11 @@ fn reported_poses_are_the_truth_without_drift() {
         }
     }
     // Staggered starts: session 1 starts elsewhere on the loop.
-    let (a, b) = (
-        &out.sessions[0].world_from_session,
-        &out.sessions[1].world_from_session,
-    );
+    let (a, b) = (&out.sessions[0].world_from_session, &out.sessions[1].world_from_session);
     assert!((a.translation.vector - b.translation.vector).norm() > 1.0);
     // The first keyframe's reported pose is the camera mount.
-    let mount = route::camera_mount(
-        c.observation.camera_height,
-        c.observation.camera_yaw_deg.to_radians(),
-    );
+    let mount =
+        route::camera_mount(c.observation.camera_height, c.observation.camera_yaw_deg.to_radians());
     let (dr, dt) = crate::geometry::se3::pose_error(&out.sessions[1].keyframes[0].pose, &mount);
     assert!(dr < 1e-12 && dt < 1e-12);
 }
@@ -243,12 +200,7 @@ fn default_drift_is_the_configured_size() {
         let k = s.keyframes.last().expect("keyframes");
         let truth = s.world_from_session.inverse() * k.ground_truth;
         let off = (truth.translation.vector - k.pose.translation.vector).norm();
-        assert!(
-            (0.1..10.0).contains(&off),
-            "{} off by {off} m after {} m",
-            s.name,
-            k.distance
-        );
+        assert!((0.1..10.0).contains(&off), "{} off by {off} m after {} m", s.name, k.distance);
     }
 }
 
@@ -321,19 +273,12 @@ fn out_of_map_queries_are_outside_the_visited_area() {
     let (mut n_in, mut n_out) = (0, 0);
     for q in &out.queries {
         let p = q.ground_truth.translation.vector;
-        let nearest = positions
-            .iter()
-            .map(|k| (k - p).norm())
-            .fold(f64::INFINITY, f64::min);
+        let nearest = positions.iter().map(|k| (k - p).norm()).fold(f64::INFINITY, f64::min);
         let seen: Vec<&LandmarkId> = q.observed.iter().flatten().collect();
         let shared = seen.iter().filter(|id| mapped.contains(id)).count();
         if q.in_map {
             n_in += 1;
-            assert!(
-                nearest < 1.0,
-                "{}: in-map query {nearest} m from the route",
-                q.id
-            );
+            assert!(nearest < 1.0, "{}: in-map query {nearest} m from the route", q.id);
             assert!(
                 shared * 2 > seen.len(),
                 "{}: only {shared} of {} landmarks mapped",
@@ -342,11 +287,7 @@ fn out_of_map_queries_are_outside_the_visited_area() {
             );
         } else {
             n_out += 1;
-            assert!(
-                nearest > range,
-                "{}: out-of-map query only {nearest} m from a keyframe",
-                q.id
-            );
+            assert!(nearest > range, "{}: out-of-map query only {nearest} m from a keyframe", q.id);
             assert_eq!(shared, 0, "{} sees mapped landmarks", q.id);
             assert!(
                 seen.len() > 20,
@@ -445,22 +386,13 @@ fn file_options_omit_depth_and_landmarks() {
     let lean = SessionFile::from_session(
         s,
         1,
-        FileOptions {
-            include_depth: false,
-            include_landmarks: false,
-        },
+        FileOptions { include_depth: false, include_landmarks: false },
     );
     let json = serde_json::to_string(&lean).expect("serialises");
     assert!(!json.contains("\"depth\"") && !json.contains("\"landmarks\""));
     assert!(lean.points.is_empty());
     let back: SessionFile = serde_json::from_str(&json).expect("parses");
-    assert!(
-        back.keyframes[0]
-            .decode()
-            .expect("consistent")
-            .depth
-            .is_none()
-    );
+    assert!(back.keyframes[0].decode().expect("consistent").depth.is_none());
 }
 
 #[test]
@@ -482,10 +414,7 @@ fn queries_file_round_trips_and_inconsistent_files_are_rejected() {
     }
     let mut bad = back.queries[0].clone();
     bad.keypoints.pop();
-    assert!(matches!(
-        bad.decode(),
-        Err(FileError::DescriptorCount { .. })
-    ));
+    assert!(matches!(bad.decode(), Err(FileError::DescriptorCount { .. })));
     let mut bad = back.queries[0].clone();
     bad.descriptors.push('!');
     assert!(matches!(bad.decode(), Err(FileError::Base64 { .. })));
@@ -521,15 +450,9 @@ fn run_writes_the_files_and_rejects_bad_arguments() {
     assert_eq!(q.queries.len(), 10);
     std::fs::remove_dir_all(&dir).expect("cleanup");
 
-    let bad = SimArgs {
-        unique_fraction: Some(1.5),
-        ..args.clone()
-    };
+    let bad = SimArgs { unique_fraction: Some(1.5), ..args.clone() };
     assert!(matches!(run(&bad), Err(SimError::InvalidConfig(_))));
-    let bad = SimArgs {
-        aisles: Some(0),
-        ..args
-    };
+    let bad = SimArgs { aisles: Some(0), ..args };
     assert!(matches!(bad.config(), Err(SimError::InvalidConfig(_))));
 }
 
@@ -544,20 +467,10 @@ fn odd_and_single_aisle_buildings_simulate() {
         c.queries.count = 6;
         let out = simulate(&c).expect("valid");
         let s = &out.sessions[0];
-        assert!(
-            s.keyframes.len() > 10,
-            "{aisles} aisles: {} keyframes",
-            s.keyframes.len()
-        );
+        assert!(s.keyframes.len() > 10, "{aisles} aisles: {} keyframes", s.keyframes.len());
         // The loop closes: the last keyframe's true pose is back near the dock.
         let first = s.keyframes[0].ground_truth.translation.vector;
-        let last = s
-            .keyframes
-            .last()
-            .expect("keyframes")
-            .ground_truth
-            .translation
-            .vector;
+        let last = s.keyframes.last().expect("keyframes").ground_truth.translation.vector;
         assert!(
             (first - last).norm() < c.route.keyframe_spacing + 1e-6,
             "{aisles} aisles: {}",

@@ -121,14 +121,10 @@ impl World {
         let mut rng = SimRng::stream(seed, Stream::World, 0);
         let n_template = ((1.0 - c.unique_fraction) * c.landmarks_per_bay as f64).round() as usize;
         let n_unique = c.landmarks_per_bay - n_template;
-        let template: Vec<TemplateLandmark> = (0..n_template)
-            .map(|_| template_landmark(c, &mut rng))
-            .collect();
+        let template: Vec<TemplateLandmark> =
+            (0..n_template).map(|_| template_landmark(c, &mut rng)).collect();
 
-        let mut b = Builder {
-            landmarks: Vec::new(),
-            group: 0,
-        };
+        let mut b = Builder { landmarks: Vec::new(), group: 0 };
         let mut racks = Vec::new();
         let mut slab_base = 0u16;
         for block in &layout.blocks {
@@ -155,21 +151,12 @@ impl World {
                             Translation3::new(x_left, y, 0.0),
                             UnitQuaternion::from_rotation_matrix(&rot),
                         );
-                        let rack = Rack {
-                            id,
-                            block: block.kind,
-                            aisle: a,
-                            bay,
-                            pose,
-                        };
+                        let rack = Rack { id, block: block.kind, aisle: a, bay, pose };
                         let row_index = Some(slab_base + row as u16);
                         for (index, t) in template.iter().enumerate() {
                             b.push(Landmark {
                                 id: LandmarkId(0),
-                                kind: LandmarkKind::Template {
-                                    rack: id,
-                                    index: index as u16,
-                                },
+                                kind: LandmarkKind::Template { rack: id, index: index as u16 },
                                 position: pose * t.local,
                                 normal: pose * Vector3::z(),
                                 reference_direction: pose * t.reference_local,
@@ -202,26 +189,11 @@ impl World {
                     }
                 }
             }
-            add_fixtures(
-                &mut b,
-                &layout,
-                block.x0,
-                block.aisles,
-                slab_base,
-                c,
-                &mut rng,
-            );
+            add_fixtures(&mut b, &layout, block.x0, block.aisles, slab_base, c, &mut rng);
             slab_base += (block.aisles + 1) as u16;
         }
         let groups = b.group;
-        World {
-            layout,
-            slabs,
-            racks,
-            template,
-            landmarks: b.landmarks,
-            groups,
-        }
+        World { layout, slabs, racks, template, landmarks: b.landmarks, groups }
     }
 }
 
@@ -251,10 +223,7 @@ pub(crate) fn template_landmark(c: &WorldConfig, rng: &mut SimRng) -> TemplateLa
     let (v, w) = if rng.chance(0.25) {
         (base + rng.gaussian(0.03), 0.0)
     } else {
-        (
-            rng.range(base + 0.02, base + 0.9 * (top - base)),
-            -rng.range(0.0, 0.4),
-        )
+        (rng.range(base + 0.02, base + 0.9 * (top - base)), -rng.range(0.0, 0.4))
     };
     let u = rng.range(0.03, c.bay_width - 0.03);
     TemplateLandmark {
@@ -272,11 +241,7 @@ pub(crate) fn template_landmark(c: &WorldConfig, rng: &mut SimRng) -> TemplateLa
 fn reference_direction(rng: &mut SimRng) -> Vector3<f64> {
     let yaw = rng.range(-25.0, 25.0f64).to_radians();
     let pitch = rng.range(-15.0, 15.0f64).to_radians();
-    Vector3::new(
-        yaw.sin() * pitch.cos(),
-        pitch.sin(),
-        yaw.cos() * pitch.cos(),
-    )
+    Vector3::new(yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos())
 }
 
 /// A landmark on a planar fixture (floor, wall, marker) with a given normal.
@@ -287,11 +252,7 @@ fn fixture(
     rng: &mut SimRng,
 ) -> Landmark {
     // Reference direction: the normal tilted by up to ~25° in a random direction.
-    let tangent = if normal.z.abs() > 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::z()
-    };
+    let tangent = if normal.z.abs() > 0.9 { Vector3::x() } else { Vector3::z() };
     let t1 = normal.cross(&tangent).normalize();
     let t2 = normal.cross(&t1);
     let a = rng.range(0.0, std::f64::consts::TAU);
@@ -329,12 +290,7 @@ fn add_fixtures(
     // Floor: the aisles and the cross-aisles at both ends, in 2 m cells.
     let mut floor_areas: Vec<(f64, f64, f64, f64)> = (0..aisles)
         .map(|a| {
-            (
-                x0,
-                x0 + length,
-                layout.aisle_south_y(a),
-                layout.aisle_south_y(a) + layout.aisle_width,
-            )
+            (x0, x0 + length, layout.aisle_south_y(a), layout.aisle_south_y(a) + layout.aisle_width)
         })
         .collect();
     floor_areas.push((x0 - cross, x0, 0.0, width));
@@ -371,12 +327,7 @@ fn add_fixtures(
                     rng.range(j as f64 * dy, (j + 1) as f64 * dy),
                     rng.range(0.0, wall_height),
                 );
-                b.push(fixture(
-                    LandmarkKind::Wall,
-                    p,
-                    Vector3::new(nx, 0.0, 0.0),
-                    rng,
-                ));
+                b.push(fixture(LandmarkKind::Wall, p, Vector3::new(nx, 0.0, 0.0), rng));
             }
             b.next_group();
         }
@@ -437,19 +388,12 @@ mod tests {
         }
         assert_eq!(by_index.len(), w.template.len());
         for (index, ls) in &by_index {
-            assert_eq!(
-                ls.len(),
-                n_racks,
-                "template {index} must appear once in every rack"
-            );
+            assert_eq!(ls.len(), n_racks, "template {index} must appear once in every rack");
             let t = &w.template[*index as usize];
             for l in ls {
                 let rack = w.rack(l.kind.rack().unwrap());
                 let local = rack.pose.inverse() * l.position;
-                assert!(
-                    (local - t.local).norm() < 1e-9,
-                    "bay-local position differs"
-                );
+                assert!((local - t.local).norm() < 1e-9, "bay-local position differs");
                 assert_eq!(l.descriptor, t.descriptor);
             }
             // Different racks → different world positions (the aliasing is real, not duplication).
@@ -480,11 +424,7 @@ mod tests {
         let n = all.len();
         all.sort_by_key(|d| d.0);
         all.dedup();
-        assert_eq!(
-            all.len(),
-            n,
-            "unique and template descriptors must all differ"
-        );
+        assert_eq!(all.len(), n, "unique and template descriptors must all differ");
         // Random 256-bit descriptors are ~128 bits apart: no accidental near-aliases.
         let d = unique[0].descriptor.distance(&unique[1].descriptor);
         assert!(d > 80, "{d}");

@@ -10,10 +10,12 @@ pub mod sqlite;
 
 use async_trait::async_trait;
 
+use crate::features::Descriptor;
 use crate::geometry::Pose;
 use crate::model::{
-    BatchOutcome, KeyframeId, MapCounts, MapId, MapInfo, NewBatch, SessionId, SessionInfo,
-    StoredKeyframe,
+    BatchOutcome, JobId, JobInfo, JobState, KeyframeId, MapCounts, MapId, MapInfo, NewBatch,
+    PointId, SessionId, SessionInfo, StoredKeyframe, VocabularyId, VocabularyInfo,
+    VocabularySource,
 };
 
 pub use sqlite::SqliteStore;
@@ -85,4 +87,67 @@ pub trait MapStore: Send + Sync + 'static {
     async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe>;
     async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>>;
     async fn map_counts(&self, map: MapId) -> StoreResult<MapCounts>;
+
+    // --- place recognition: vocabularies, BoW vectors and postings
+    /// Store a vocabulary (as DBoW2 text), inactive until [`MapStore::activate_vocabulary`].
+    async fn save_vocabulary(
+        &self,
+        map: MapId,
+        source: VocabularySource,
+        k: u32,
+        levels: u32,
+        words: u64,
+        text: &str,
+    ) -> StoreResult<VocabularyInfo>;
+    /// The active vocabulary and its DBoW2 text.
+    async fn active_vocabulary(&self, map: MapId) -> StoreResult<Option<(VocabularyInfo, String)>>;
+    /// Make `vocabulary` the active one; the other vocabularies' BoW rows and postings go.
+    async fn activate_vocabulary(&self, map: MapId, vocabulary: VocabularyId) -> StoreResult<()>;
+    /// Up to `limit` keyframes after `after` (in id order) that have no BoW vector under
+    /// `vocabulary`, with their descriptors.
+    async fn keyframes_to_index(
+        &self,
+        map: MapId,
+        vocabulary: VocabularyId,
+        after: KeyframeId,
+        limit: usize,
+    ) -> StoreResult<Vec<(KeyframeId, Vec<Descriptor>)>>;
+    /// Write BoW vectors and their postings in one transaction (keyframes deleted meanwhile are
+    /// skipped).
+    async fn write_bows(
+        &self,
+        map: MapId,
+        vocabulary: VocabularyId,
+        rows: &[(KeyframeId, Vec<(u32, f32)>)],
+    ) -> StoreResult<usize>;
+    /// Every stored BoW vector under `vocabulary`, in keyframe order.
+    async fn load_bows(
+        &self,
+        map: MapId,
+        vocabulary: VocabularyId,
+    ) -> StoreResult<Vec<(KeyframeId, Vec<(u32, f32)>)>>;
+    /// Every keyframe's distinct observed map points (for the covisibility graph).
+    async fn load_observations(&self, map: MapId) -> StoreResult<Vec<(KeyframeId, Vec<PointId>)>>;
+    /// Descriptor sets of up to `max_keyframes` keyframes spread evenly over the map, for training.
+    async fn training_documents(
+        &self,
+        map: MapId,
+        max_keyframes: usize,
+    ) -> StoreResult<Vec<Vec<Descriptor>>>;
+
+    // --- jobs
+    async fn create_job(&self, map: MapId, kind: &str) -> StoreResult<JobId>;
+    async fn update_job(
+        &self,
+        map: MapId,
+        job: JobId,
+        state: JobState,
+        progress: f64,
+        report: Option<&serde_json::Value>,
+    ) -> StoreResult<()>;
+    async fn get_job(&self, map: MapId, job: JobId) -> StoreResult<JobInfo>;
+    /// Whether a job of `kind` is queued or running for `map`.
+    async fn job_active(&self, map: MapId, kind: &str) -> StoreResult<bool>;
+    /// Mark jobs a previous process left queued or running as failed; returns how many.
+    async fn fail_interrupted_jobs(&self) -> StoreResult<u64>;
 }

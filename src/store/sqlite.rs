@@ -22,10 +22,12 @@ use tokio::sync::Mutex;
 
 use super::{MapStore, StoreError, StoreResult, TrajectoryPose};
 use crate::codec;
+use crate::features::Descriptor;
 use crate::geometry::Pose;
 use crate::model::{
-    BatchOutcome, KeyframeId, MapCounts, MapId, MapInfo, NewBatch, PointId, PointSource, SessionId,
-    SessionInfo, SessionState, StoredKeyframe, StoredPoint,
+    BatchOutcome, JobId, JobInfo, JobState, KeyframeId, MapCounts, MapId, MapInfo, NewBatch,
+    PointId, PointSource, SessionId, SessionInfo, SessionState, StoredKeyframe, StoredPoint,
+    VocabularyId, VocabularyInfo, VocabularySource,
 };
 
 /// Rows per multi-row statement: well under SQLite's 32766 bound parameters.
@@ -50,8 +52,7 @@ fn placeholders(rows: usize, cols: usize) -> String {
 }
 
 fn is_unique_violation(e: &sqlx::Error) -> bool {
-    e.as_database_error()
-        .is_some_and(|d| d.is_unique_violation())
+    e.as_database_error().is_some_and(|d| d.is_unique_violation())
 }
 
 impl SqliteStore {
@@ -74,10 +75,7 @@ impl SqliteStore {
             .run(&pool)
             .await
             .map_err(|e| StoreError::Backend(format!("migration failed: {e}")))?;
-        Ok(SqliteStore {
-            pool,
-            writer: Mutex::new(()),
-        })
+        Ok(SqliteStore { pool, writer: Mutex::new(()) })
     }
 
     pub fn pool(&self) -> &SqlitePool {
@@ -86,23 +84,15 @@ impl SqliteStore {
 
     /// Bytes the database occupies (pages in use × page size), for size dashboards and benches.
     pub async fn database_bytes(&self) -> StoreResult<u64> {
-        let pages: i64 = sqlx::query_scalar("PRAGMA page_count")
-            .fetch_one(&self.pool)
-            .await?;
-        let free: i64 = sqlx::query_scalar("PRAGMA freelist_count")
-            .fetch_one(&self.pool)
-            .await?;
-        let size: i64 = sqlx::query_scalar("PRAGMA page_size")
-            .fetch_one(&self.pool)
-            .await?;
+        let pages: i64 = sqlx::query_scalar("PRAGMA page_count").fetch_one(&self.pool).await?;
+        let free: i64 = sqlx::query_scalar("PRAGMA freelist_count").fetch_one(&self.pool).await?;
+        let size: i64 = sqlx::query_scalar("PRAGMA page_size").fetch_one(&self.pool).await?;
         Ok(((pages - free).max(0) * size) as u64)
     }
 
     /// Write the WAL back into the main file (for honest on-disk sizes and clean shutdown).
     pub async fn checkpoint(&self) -> StoreResult<()> {
-        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
-            .execute(&self.pool)
-            .await?;
+        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").execute(&self.pool).await?;
         Ok(())
     }
 
@@ -182,6 +172,72 @@ impl SqliteStore {
     }
 }
 
+/// Insert BoW rows and their postings for `rows` inside `tx`.
+async fn insert_bows(
+    tx: &mut Transaction<'static, Sqlite>,
+    map: MapId,
+    vocabulary: VocabularyId,
+    rows: &[(KeyframeId, &[(u32, f32)])],
+) -> StoreResult<()> {
+    for chunk in rows.chunks(ROWS_PER_STATEMENT) {
+        let sql = format!(
+            "INSERT INTO bow_vectors (map_id, keyframe_id, vocabulary_id, words) VALUES {}",
+            placeholders(chunk.len(), 4)
+        );
+        let mut q = sqlx::query(AssertSqlSafe(sql));
+        for (kf, words) in chunk {
+            q = q.bind(map.0).bind(kf.0).bind(vocabulary.0).bind(codec::bow_to_blob(words));
+        }
+        q.execute(&mut **tx).await?;
+    }
+    let postings: Vec<(KeyframeId, u32, f32)> =
+        rows.iter().flat_map(|(kf, words)| words.iter().map(move |(w, v)| (*kf, *w, *v))).collect();
+    for chunk in postings.chunks(ROWS_PER_STATEMENT) {
+        let sql = format!(
+            "INSERT INTO postings (map_id, vocabulary_id, word, keyframe_id, weight) VALUES {}",
+            placeholders(chunk.len(), 5)
+        );
+        let mut q = sqlx::query(AssertSqlSafe(sql));
+        for (kf, w, v) in chunk {
+            q = q.bind(map.0).bind(vocabulary.0).bind(*w as i64).bind(kf.0).bind(*v as f64);
+        }
+        q.execute(&mut **tx).await?;
+    }
+    Ok(())
+}
+
+async fn vocabulary_is_active(
+    tx: &mut Transaction<'static, Sqlite>,
+    map: MapId,
+    vocabulary: VocabularyId,
+) -> StoreResult<bool> {
+    let active: Option<i64> = sqlx::query_scalar(
+        "SELECT active FROM vocabularies WHERE map_id = ? AND vocabulary_id = ?",
+    )
+    .bind(map.0)
+    .bind(vocabulary.0)
+    .fetch_optional(&mut **tx)
+    .await?;
+    Ok(active == Some(1))
+}
+
+fn vocabulary_from_row(r: &sqlx::sqlite::SqliteRow) -> StoreResult<VocabularyInfo> {
+    let source: String = r.get("source");
+    Ok(VocabularyInfo {
+        id: VocabularyId(r.get("vocabulary_id")),
+        k: r.get::<i64, _>("k") as u32,
+        levels: r.get::<i64, _>("levels") as u32,
+        words: r.get::<i64, _>("words") as u64,
+        source: match source.as_str() {
+            "trained" => VocabularySource::Trained,
+            "imported" => VocabularySource::Imported,
+            other => return Err(StoreError::Backend(format!("bad vocabulary source {other}"))),
+        },
+        active: r.get::<i64, _>("active") == 1,
+        created_at: r.get("created_at"),
+    })
+}
+
 /// A map point row to insert.
 struct PointRow {
     id: PointId,
@@ -212,11 +268,7 @@ impl MapStore for SqliteStore {
                 e.into()
             }
         })?;
-        Ok(MapInfo {
-            id: MapId(id),
-            name: name.to_owned(),
-            created_at,
-        })
+        Ok(MapInfo { id: MapId(id), name: name.to_owned(), created_at })
     }
 
     async fn list_maps(&self) -> StoreResult<Vec<MapInfo>> {
@@ -225,11 +277,7 @@ impl MapStore for SqliteStore {
             .await?;
         Ok(rows
             .iter()
-            .map(|r| MapInfo {
-                id: MapId(r.get(0)),
-                name: r.get(1),
-                created_at: r.get(2),
-            })
+            .map(|r| MapInfo { id: MapId(r.get(0)), name: r.get(1), created_at: r.get(2) })
             .collect())
     }
 
@@ -239,11 +287,7 @@ impl MapStore for SqliteStore {
             .fetch_optional(&self.pool)
             .await?
             .ok_or(StoreError::NotFound { what: "map" })?;
-        Ok(MapInfo {
-            id: MapId(r.get(0)),
-            name: r.get(1),
-            created_at: r.get(2),
-        })
+        Ok(MapInfo { id: MapId(r.get(0)), name: r.get(1), created_at: r.get(2) })
     }
 
     async fn delete_map(&self, map: MapId) -> StoreResult<()> {
@@ -321,13 +365,8 @@ impl MapStore for SqliteStore {
             "SELECT {} FROM sessions s WHERE s.map_id = ? ORDER BY s.session_id",
             Self::SESSION_COLUMNS
         );
-        let rows = sqlx::query(AssertSqlSafe(sql))
-            .bind(map.0)
-            .fetch_all(&self.pool)
-            .await?;
-        rows.iter()
-            .map(|r| Self::session_from_row(map, r))
-            .collect()
+        let rows = sqlx::query(AssertSqlSafe(sql)).bind(map.0).fetch_all(&self.pool).await?;
+        rows.iter().map(|r| Self::session_from_row(map, r)).collect()
     }
 
     async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo> {
@@ -391,20 +430,15 @@ impl MapStore for SqliteStore {
 
         // Idempotency: client ids this session already stored are duplicates, not errors.
         let mut stored_ids = HashSet::new();
-        let client_ids: Vec<&str> = batch
-            .keyframes
-            .iter()
-            .map(|k| k.client_id.as_str())
-            .collect();
+        let client_ids: Vec<&str> = batch.keyframes.iter().map(|k| k.client_id.as_str()).collect();
         for chunk in client_ids.chunks(ROWS_PER_STATEMENT) {
             let sql = format!(
                 "SELECT client_id FROM keyframes WHERE map_id = ? AND session_id = ? \
                  AND client_id IN ({})",
                 vec!["?"; chunk.len()].join(",")
             );
-            let mut q = sqlx::query_scalar::<_, String>(AssertSqlSafe(sql))
-                .bind(map.0)
-                .bind(session.0);
+            let mut q =
+                sqlx::query_scalar::<_, String>(AssertSqlSafe(sql)).bind(map.0).bind(session.0);
             for c in chunk {
                 q = q.bind(*c);
             }
@@ -473,16 +507,16 @@ impl MapStore for SqliteStore {
             for p in &kf.points {
                 obs.push(match p {
                     PointSource::None => None,
-                    PointSource::Landmark(local) => Some(*local_to_point.get(local).ok_or_else(
-                        || StoreError::Invalid {
+                    PointSource::Landmark(local) => {
+                        Some(*local_to_point.get(local).ok_or_else(|| StoreError::Invalid {
                             code: "unknown_landmark",
                             message: format!(
                                 "keyframe {:?} observes landmark {local}, which has no position \
                                  in this batch's `points` nor in the session",
                                 kf.client_id
                             ),
-                        },
-                    )?),
+                        })?)
+                    }
                     PointSource::Depth(pt) => {
                         let id = alloc(&mut next_point)?;
                         new_index.insert(id, new_points.len());
@@ -499,12 +533,13 @@ impl MapStore for SqliteStore {
             let mut distinct: Vec<PointId> = obs.iter().flatten().copied().collect();
             distinct.sort_unstable();
             distinct.dedup();
-            for id in distinct {
-                match new_index.get(&id) {
+            for id in &distinct {
+                match new_index.get(id) {
                     Some(&i) => new_points[i].observers += 1,
-                    None => *observer_delta.entry(id).or_insert(0) += 1,
+                    None => *observer_delta.entry(*id).or_insert(0) += 1,
                 }
             }
+            outcome.observed.push(distinct);
             let id = next_keyframe;
             next_keyframe += 1;
             outcome.accepted.push(KeyframeId(id));
@@ -575,6 +610,17 @@ impl MapStore for SqliteStore {
             .execute(&mut *tx)
             .await?;
         }
+        if let Some(vocabulary) = batch.vocabulary
+            && vocabulary_is_active(&mut tx, map, vocabulary).await?
+        {
+            let rows: Vec<(KeyframeId, &[(u32, f32)])> = fresh
+                .iter()
+                .zip(&keyframe_rows)
+                .filter_map(|(kf, (id, _))| kf.bow.as_deref().map(|b| (KeyframeId(*id), b)))
+                .collect();
+            insert_bows(&mut tx, map, vocabulary, &rows).await?;
+            outcome.indexed = rows.len() == fresh.len();
+        }
         sqlx::query("UPDATE maps SET next_keyframe = ?, next_point = ? WHERE map_id = ?")
             .bind(next_keyframe)
             .bind(next_point)
@@ -605,11 +651,7 @@ impl MapStore for SqliteStore {
         };
         let pose = codec::pose_from_blob(row.get::<&[u8], _>("pose"))?;
         let frame: Option<Vec<u8>> = row.get("map_from_session");
-        let map_pose = frame
-            .as_deref()
-            .map(codec::pose_from_blob)
-            .transpose()?
-            .map(|t| t * pose);
+        let map_pose = frame.as_deref().map(codec::pose_from_blob).transpose()?.map(|t| t * pose);
         let observations = codec::observations_from_blob(row.get::<&[u8], _>("observations"))?;
         let mut ids: Vec<PointId> = observations.iter().flatten().copied().collect();
         ids.sort_unstable();
@@ -690,6 +732,10 @@ impl MapStore for SqliteStore {
             )
             .await?,
             postings: count("SELECT COUNT(*) FROM postings WHERE map_id = ?").await?,
+            descriptors: count(
+                "SELECT COALESCE(SUM(n_features), 0) FROM keyframes WHERE map_id = ?",
+            )
+            .await?,
             bytes_keyframes: count(
                 "SELECT COALESCE(SUM(length(keypoints) + length(descriptors) + \
                  length(observations) + length(pose) + length(camera)), 0) FROM keyframes \
@@ -697,5 +743,309 @@ impl MapStore for SqliteStore {
             )
             .await?,
         })
+    }
+
+    async fn save_vocabulary(
+        &self,
+        map: MapId,
+        source: VocabularySource,
+        k: u32,
+        levels: u32,
+        words: u64,
+        text: &str,
+    ) -> StoreResult<VocabularyInfo> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        Self::require_map(&mut tx, map).await?;
+        let next: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(MAX(vocabulary_id), 0) + 1 FROM vocabularies WHERE map_id = ?",
+        )
+        .bind(map.0)
+        .fetch_one(&mut *tx)
+        .await?;
+        let created_at = now();
+        sqlx::query(
+            "INSERT INTO vocabularies (map_id, vocabulary_id, k, levels, words, source, active, \
+             created_at, tree) VALUES (?, ?, ?, ?, ?, ?, 0, ?, ?)",
+        )
+        .bind(map.0)
+        .bind(next)
+        .bind(k as i64)
+        .bind(levels as i64)
+        .bind(words as i64)
+        .bind(source.as_str())
+        .bind(created_at)
+        .bind(text.as_bytes())
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(VocabularyInfo {
+            id: VocabularyId(next),
+            k,
+            levels,
+            words,
+            source,
+            active: false,
+            created_at,
+        })
+    }
+
+    async fn active_vocabulary(&self, map: MapId) -> StoreResult<Option<(VocabularyInfo, String)>> {
+        let row = sqlx::query(
+            "SELECT vocabulary_id, k, levels, words, source, active, created_at, tree \
+             FROM vocabularies WHERE map_id = ? AND active = 1",
+        )
+        .bind(map.0)
+        .fetch_optional(&self.pool)
+        .await?;
+        match row {
+            None if !self.map_exists(map).await? => Err(StoreError::NotFound { what: "map" }),
+            None => Ok(None),
+            Some(r) => {
+                let text = String::from_utf8(r.get::<Vec<u8>, _>("tree"))
+                    .map_err(|_| StoreError::Backend("vocabulary text is not UTF-8".into()))?;
+                Ok(Some((vocabulary_from_row(&r)?, text)))
+            }
+        }
+    }
+
+    async fn activate_vocabulary(&self, map: MapId, vocabulary: VocabularyId) -> StoreResult<()> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        let done =
+            sqlx::query("UPDATE vocabularies SET active = (vocabulary_id = ?) WHERE map_id = ?")
+                .bind(vocabulary.0)
+                .bind(map.0)
+                .execute(&mut *tx)
+                .await?;
+        if done.rows_affected() == 0 {
+            return Err(StoreError::NotFound { what: "vocabulary" });
+        }
+        for sql in [
+            "DELETE FROM postings WHERE map_id = ? AND vocabulary_id != ?",
+            "DELETE FROM bow_vectors WHERE map_id = ? AND vocabulary_id != ?",
+            "DELETE FROM vocabularies WHERE map_id = ? AND vocabulary_id != ?",
+        ] {
+            sqlx::query(sql).bind(map.0).bind(vocabulary.0).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn keyframes_to_index(
+        &self,
+        map: MapId,
+        vocabulary: VocabularyId,
+        after: KeyframeId,
+        limit: usize,
+    ) -> StoreResult<Vec<(KeyframeId, Vec<Descriptor>)>> {
+        let rows = sqlx::query(
+            "SELECT k.keyframe_id, k.descriptors FROM keyframes k WHERE k.map_id = ? \
+             AND k.keyframe_id > ? AND NOT EXISTS (SELECT 1 FROM bow_vectors b \
+             WHERE b.map_id = k.map_id AND b.keyframe_id = k.keyframe_id \
+             AND b.vocabulary_id = ?) ORDER BY k.keyframe_id LIMIT ?",
+        )
+        .bind(map.0)
+        .bind(after.0)
+        .bind(vocabulary.0)
+        .bind(limit as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok((KeyframeId(r.get(0)), codec::descriptors_from_blob(r.get::<&[u8], _>(1))?))
+            })
+            .collect()
+    }
+
+    async fn write_bows(
+        &self,
+        map: MapId,
+        vocabulary: VocabularyId,
+        rows: &[(KeyframeId, Vec<(u32, f32)>)],
+    ) -> StoreResult<usize> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        // Only keyframes that still exist and are not indexed yet (idempotent re-runs).
+        let mut live = Vec::with_capacity(rows.len());
+        for (kf, words) in rows {
+            let exists: i64 = sqlx::query_scalar(
+                "SELECT COUNT(*) FROM keyframes k WHERE k.map_id = ? AND k.keyframe_id = ? \
+                 AND NOT EXISTS (SELECT 1 FROM bow_vectors b WHERE b.map_id = k.map_id \
+                 AND b.keyframe_id = k.keyframe_id AND b.vocabulary_id = ?)",
+            )
+            .bind(map.0)
+            .bind(kf.0)
+            .bind(vocabulary.0)
+            .fetch_one(&mut *tx)
+            .await?;
+            if exists > 0 {
+                live.push((*kf, words.as_slice()));
+            }
+        }
+        insert_bows(&mut tx, map, vocabulary, &live).await?;
+        tx.commit().await?;
+        Ok(live.len())
+    }
+
+    async fn load_bows(
+        &self,
+        map: MapId,
+        vocabulary: VocabularyId,
+    ) -> StoreResult<Vec<(KeyframeId, Vec<(u32, f32)>)>> {
+        let rows = sqlx::query(
+            "SELECT keyframe_id, words FROM bow_vectors WHERE map_id = ? AND vocabulary_id = ? \
+             ORDER BY keyframe_id",
+        )
+        .bind(map.0)
+        .bind(vocabulary.0)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| Ok((KeyframeId(r.get(0)), codec::bow_from_blob(r.get::<&[u8], _>(1))?)))
+            .collect()
+    }
+
+    async fn load_observations(&self, map: MapId) -> StoreResult<Vec<(KeyframeId, Vec<PointId>)>> {
+        let rows = sqlx::query(
+            "SELECT keyframe_id, observations FROM keyframes WHERE map_id = ? ORDER BY keyframe_id",
+        )
+        .bind(map.0)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let mut ids: Vec<PointId> = codec::observations_from_blob(r.get::<&[u8], _>(1))?
+                    .into_iter()
+                    .flatten()
+                    .collect();
+                ids.sort_unstable();
+                ids.dedup();
+                Ok((KeyframeId(r.get(0)), ids))
+            })
+            .collect()
+    }
+
+    async fn training_documents(
+        &self,
+        map: MapId,
+        max_keyframes: usize,
+    ) -> StoreResult<Vec<Vec<Descriptor>>> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM keyframes WHERE map_id = ?")
+            .bind(map.0)
+            .fetch_one(&self.pool)
+            .await?;
+        // Every `stride`-th keyframe: an even spread over the map's sessions and places.
+        let stride = (n as usize).div_ceil(max_keyframes.max(1)).max(1) as i64;
+        let rows = sqlx::query(
+            "SELECT descriptors FROM (SELECT descriptors, ROW_NUMBER() OVER \
+             (ORDER BY keyframe_id) AS rn FROM keyframes WHERE map_id = ?) WHERE (rn - 1) % ? = 0",
+        )
+        .bind(map.0)
+        .bind(stride)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(|r| Ok(codec::descriptors_from_blob(r.get::<&[u8], _>(0))?)).collect()
+    }
+
+    async fn create_job(&self, map: MapId, kind: &str) -> StoreResult<JobId> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        Self::require_map(&mut tx, map).await?;
+        let next: i64 =
+            sqlx::query_scalar("SELECT COALESCE(MAX(job_id), 0) + 1 FROM jobs WHERE map_id = ?")
+                .bind(map.0)
+                .fetch_one(&mut *tx)
+                .await?;
+        let t = now();
+        sqlx::query(
+            "INSERT INTO jobs (map_id, job_id, kind, state, progress, created_at, updated_at) \
+             VALUES (?, ?, ?, 'queued', 0, ?, ?)",
+        )
+        .bind(map.0)
+        .bind(next)
+        .bind(kind)
+        .bind(t)
+        .bind(t)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(JobId(next))
+    }
+
+    async fn update_job(
+        &self,
+        map: MapId,
+        job: JobId,
+        state: JobState,
+        progress: f64,
+        report: Option<&serde_json::Value>,
+    ) -> StoreResult<()> {
+        let _w = self.writer.lock().await;
+        sqlx::query(
+            "UPDATE jobs SET state = ?, progress = ?, report = COALESCE(?, report), \
+             updated_at = ? WHERE map_id = ? AND job_id = ?",
+        )
+        .bind(state.as_str())
+        .bind(progress.clamp(0.0, 1.0))
+        .bind(report.map(|r| r.to_string()))
+        .bind(now())
+        .bind(map.0)
+        .bind(job.0)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    async fn get_job(&self, map: MapId, job: JobId) -> StoreResult<JobInfo> {
+        let r = sqlx::query(
+            "SELECT kind, state, progress, report, created_at, updated_at FROM jobs \
+             WHERE map_id = ? AND job_id = ?",
+        )
+        .bind(map.0)
+        .bind(job.0)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or(StoreError::NotFound { what: "job" })?;
+        let state: String = r.get(1);
+        let report: Option<String> = r.get(3);
+        Ok(JobInfo {
+            map,
+            id: job,
+            kind: r.get(0),
+            state: JobState::parse(&state)
+                .ok_or_else(|| StoreError::Backend(format!("bad job state {state}")))?,
+            progress: r.get(2),
+            report: report.and_then(|t| serde_json::from_str(&t).ok()),
+            created_at: r.get(4),
+            updated_at: r.get(5),
+        })
+    }
+
+    async fn job_active(&self, map: MapId, kind: &str) -> StoreResult<bool> {
+        let n: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM jobs WHERE map_id = ? AND kind = ? \
+             AND state IN ('queued', 'running')",
+        )
+        .bind(map.0)
+        .bind(kind)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(n > 0)
+    }
+
+    async fn fail_interrupted_jobs(&self) -> StoreResult<u64> {
+        let _w = self.writer.lock().await;
+        let report =
+            serde_json::json!({"error": "interrupted: the server stopped before the job finished"});
+        let done = sqlx::query(
+            "UPDATE jobs SET state = 'failed', report = ?, updated_at = ? \
+             WHERE state IN ('queued', 'running')",
+        )
+        .bind(report.to_string())
+        .bind(now())
+        .execute(&self.pool)
+        .await?;
+        Ok(done.rows_affected())
     }
 }

@@ -78,9 +78,7 @@ impl BowVector {
 
     /// Value of `word`, 0 when absent (binary search).
     pub fn get(&self, word: WordId) -> f64 {
-        self.entries
-            .binary_search_by_key(&word, |&(w, _)| w)
-            .map_or(0.0, |i| self.entries[i].1)
+        self.entries.binary_search_by_key(&word, |&(w, _)| w).map_or(0.0, |i| self.entries[i].1)
     }
 
     /// Multiplies each entry by `f(word)`, dropping entries that become zero (e.g. idf = 0).
@@ -124,9 +122,7 @@ impl FeatureVector {
 
     /// Keypoint indices under `node` (empty when none).
     pub fn features_of(&self, node: NodeId) -> &[u32] {
-        self.entries
-            .binary_search_by_key(&node, |e| e.0)
-            .map_or(&[][..], |i| &self.entries[i].1)
+        self.entries.binary_search_by_key(&node, |e| e.0).map_or(&[][..], |i| &self.entries[i].1)
     }
 
     pub fn len(&self) -> usize {

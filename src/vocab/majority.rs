@@ -17,10 +17,7 @@ pub(crate) struct MajorityAccumulator {
 
 impl MajorityAccumulator {
     pub(crate) fn new() -> Self {
-        Self {
-            planes: [[0; 4]; PLANES],
-            count: 0,
-        }
+        Self { planes: [[0; 4]; PLANES], count: 0 }
     }
 
     #[inline]

@@ -5,12 +5,7 @@ use crate::features::Descriptor;
 
 /// Random descriptor.
 pub(crate) fn random_descriptor(rng: &mut SplitMix64) -> Descriptor {
-    Descriptor::from_words([
-        rng.next_u64(),
-        rng.next_u64(),
-        rng.next_u64(),
-        rng.next_u64(),
-    ])
+    Descriptor::from_words([rng.next_u64(), rng.next_u64(), rng.next_u64(), rng.next_u64()])
 }
 
 /// A random mask whose bits are set independently with probability 2^-`log2_inv_p`
@@ -42,9 +37,7 @@ pub(crate) fn clustered_documents(
     per_doc: usize,
 ) -> Vec<Vec<Descriptor>> {
     let mut rng = SplitMix64::new(seed);
-    let centers: Vec<Descriptor> = (0..n_centers)
-        .map(|_| random_descriptor(&mut rng))
-        .collect();
+    let centers: Vec<Descriptor> = (0..n_centers).map(|_| random_descriptor(&mut rng)).collect();
     (0..n_docs)
         .map(|_| {
             (0..per_doc)

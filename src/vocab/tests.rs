@@ -5,13 +5,7 @@ use super::*;
 use crate::features::Descriptor;
 
 fn small_params(threads: usize, seed: u64) -> TrainParams {
-    TrainParams {
-        branching: 5,
-        depth: 3,
-        seed,
-        max_iterations: 100,
-        threads,
-    }
+    TrainParams { branching: 5, depth: 3, seed, max_iterations: 100, threads }
 }
 
 fn docs() -> Vec<Vec<Descriptor>> {
@@ -56,18 +50,9 @@ fn small_node_sets_become_one_leaf_per_distinct_descriptor() {
 #[test]
 fn rejects_bad_parameters_and_empty_input() {
     let empty: Vec<Vec<Descriptor>> = vec![vec![]];
-    assert_eq!(
-        train(&empty, &TrainParams::default()),
-        Err(TrainError::NoDescriptors)
-    );
-    let bad_k = TrainParams {
-        branching: 1,
-        ..TrainParams::default()
-    };
-    assert!(matches!(
-        train(&docs(), &bad_k),
-        Err(TrainError::Tree(TreeError::BadBranching(1)))
-    ));
+    assert_eq!(train(&empty, &TrainParams::default()), Err(TrainError::NoDescriptors));
+    let bad_k = TrainParams { branching: 1, ..TrainParams::default() };
+    assert!(matches!(train(&docs(), &bad_k), Err(TrainError::Tree(TreeError::BadBranching(1)))));
 }
 
 #[test]
@@ -79,10 +64,7 @@ fn text_export_import_round_trips_and_keeps_word_assignments() {
     let back = Vocabulary::from_dbow2_text(&text).expect("re-import");
     assert_eq!(back.to_dbow2_text(), text, "byte-exact round trip");
     assert_eq!(back.num_words(), v.num_words());
-    let probe: Vec<Descriptor> = d
-        .iter()
-        .flat_map(|doc| doc.iter().take(20).copied())
-        .collect();
+    let probe: Vec<Descriptor> = d.iter().flat_map(|doc| doc.iter().take(20).copied()).collect();
     assert_eq!(back.words_of(&probe), v.words_of(&probe));
     // Weights survive to the 6 significant digits DBoW2 prints.
     for w in 0..v.num_words() as WordId {
@@ -130,10 +112,7 @@ fn feature_vector_holds_ancestors_levels_up_above_the_leaves() {
             seen += 1;
         }
     }
-    let contributing = img
-        .iter()
-        .filter(|x| v.word_weight(v.word_of(x)) > 0.0)
-        .count();
+    let contributing = img.iter().filter(|x| v.word_weight(v.word_of(x)) > 0.0).count();
     assert_eq!(seen, contributing);
     // levels_up ≥ L: everything under the root.
     let (_, all) = v.transform_with_features(img, 9);

@@ -58,9 +58,7 @@ fn next_token<'a>(
     line: usize,
     field: &'static str,
 ) -> Result<&'a str, TextFormatError> {
-    tokens
-        .next()
-        .ok_or_else(|| err(line, TextErrorKind::MissingField(field)))
+    tokens.next().ok_or_else(|| err(line, TextErrorKind::MissingField(field)))
 }
 
 fn parse_int<T: std::str::FromStr>(
@@ -68,25 +66,13 @@ fn parse_int<T: std::str::FromStr>(
     line: usize,
     field: &'static str,
 ) -> Result<T, TextFormatError> {
-    token.parse::<T>().map_err(|_| {
-        err(
-            line,
-            TextErrorKind::BadValue {
-                field,
-                token: token.to_owned(),
-            },
-        )
-    })
+    token
+        .parse::<T>()
+        .map_err(|_| err(line, TextErrorKind::BadValue { field, token: token.to_owned() }))
 }
 
 fn bad(line: usize, field: &'static str, token: &str) -> TextFormatError {
-    err(
-        line,
-        TextErrorKind::BadValue {
-            field,
-            token: token.to_owned(),
-        },
-    )
+    err(line, TextErrorKind::BadValue { field, token: token.to_owned() })
 }
 
 struct Header {
@@ -117,12 +103,7 @@ fn parse_header(s: &str, line: usize) -> Result<Header, TextFormatError> {
     if !(1..=16).contains(&depth) {
         return Err(bad(line, "L", l_tok));
     }
-    Ok(Header {
-        k,
-        depth,
-        scoring,
-        weighting,
-    })
+    Ok(Header { k, depth, scoring, weighting })
 }
 
 fn parse_node(s: &str, line: usize) -> Result<RawNode, TextFormatError> {
@@ -136,11 +117,7 @@ fn parse_node(s: &str, line: usize) -> Result<RawNode, TextFormatError> {
     };
     let mut bytes = [0u8; 32];
     for b in bytes.iter_mut() {
-        *b = parse_int(
-            next_token(&mut t, line, "descriptor byte")?,
-            line,
-            "descriptor byte",
-        )?;
+        *b = parse_int(next_token(&mut t, line, "descriptor byte")?, line, "descriptor byte")?;
     }
     let w_tok = next_token(&mut t, line, "weight")?;
     let weight: f64 = w_tok.parse().map_err(|_| bad(line, "weight", w_tok))?;
@@ -150,12 +127,7 @@ fn parse_node(s: &str, line: usize) -> Result<RawNode, TextFormatError> {
     if let Some(extra) = t.next() {
         return Err(err(line, TextErrorKind::TrailingToken(extra.to_owned())));
     }
-    Ok(RawNode {
-        parent,
-        is_leaf,
-        centroid: Descriptor(bytes).words(),
-        weight,
-    })
+    Ok(RawNode { parent, is_leaf, centroid: Descriptor(bytes).words(), weight })
 }
 
 impl Vocabulary {
@@ -192,32 +164,22 @@ impl Vocabulary {
             }
         }
         let header = header.ok_or_else(|| err(1, TextErrorKind::Empty))?;
-        Vocabulary::from_raw(
-            header.k,
-            header.depth,
-            header.scoring,
-            header.weighting,
-            &nodes,
-        )
-        .map_err(|e| {
-            let node = match &e {
-                TreeError::ParentNotBefore { node, .. }
-                | TreeError::ParentIsLeaf { node, .. }
-                | TreeError::ChildrenNotConsecutive { node, .. }
-                | TreeError::TooManyChildren { node, .. }
-                | TreeError::TooDeep { node, .. }
-                | TreeError::InternalWithoutChildren { node }
-                | TreeError::BadWeight { node, .. } => *node as usize,
-                TreeError::BadBranching(_) | TreeError::BadDepth(_) => 0,
-                TreeError::NoWords => node_lines.len() - 1,
-            };
-            let line = node_lines
-                .get(node)
-                .copied()
-                .filter(|&l| l > 0)
-                .unwrap_or(1);
-            err(line, TextErrorKind::Tree(e))
-        })
+        Vocabulary::from_raw(header.k, header.depth, header.scoring, header.weighting, &nodes)
+            .map_err(|e| {
+                let node = match &e {
+                    TreeError::ParentNotBefore { node, .. }
+                    | TreeError::ParentIsLeaf { node, .. }
+                    | TreeError::ChildrenNotConsecutive { node, .. }
+                    | TreeError::TooManyChildren { node, .. }
+                    | TreeError::TooDeep { node, .. }
+                    | TreeError::InternalWithoutChildren { node }
+                    | TreeError::BadWeight { node, .. } => *node as usize,
+                    TreeError::BadBranching(_) | TreeError::BadDepth(_) => 0,
+                    TreeError::NoWords => node_lines.len() - 1,
+                };
+                let line = node_lines.get(node).copied().filter(|&l| l > 0).unwrap_or(1);
+                err(line, TextErrorKind::Tree(e))
+            })
     }
 
     /// Writes the vocabulary exactly as DBoW2's `saveToTextFile` does.
@@ -270,11 +232,7 @@ pub(crate) fn format_c_g(x: f64) -> String {
 }
 
 fn strip_fraction_zeros(s: &str) -> &str {
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.')
-    } else {
-        s
-    }
+    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.') } else { s }
 }
 
 #[cfg(test)]
@@ -345,30 +303,15 @@ mod tests {
         ));
         assert!(matches!(
             error_line("10 6 9 0\n"),
-            (
-                1,
-                TextErrorKind::BadValue {
-                    field: "scoringType",
-                    ..
-                }
-            )
+            (1, TextErrorKind::BadValue { field: "scoringType", .. })
         ));
         let byte_out_of_range = tiny().replacen("254", "256", 1);
         assert!(matches!(
             error_line(&byte_out_of_range),
-            (
-                3,
-                TextErrorKind::BadValue {
-                    field: "descriptor byte",
-                    ..
-                }
-            )
+            (3, TextErrorKind::BadValue { field: "descriptor byte", .. })
         ));
         let truncated: String = tiny().lines().take(3).collect::<Vec<_>>().join("\n") + "\n0 1 3 4";
-        assert!(matches!(
-            error_line(&truncated),
-            (4, TextErrorKind::MissingField(_))
-        ));
+        assert!(matches!(error_line(&truncated), (4, TextErrorKind::MissingField(_))));
         let child_of_leaf = tiny().replacen("\n1 1 0 0", "\n2 1 0 0", 1);
         assert!(matches!(
             error_line(&child_of_leaf),
@@ -382,13 +325,7 @@ mod tests {
         let nan_weight = tiny().replacen("1.09861", "nan", 1);
         assert!(matches!(
             error_line(&nan_weight),
-            (
-                5,
-                TextErrorKind::BadValue {
-                    field: "weight",
-                    ..
-                }
-            )
+            (5, TextErrorKind::BadValue { field: "weight", .. })
         ));
         let dangling: String = tiny().lines().take(2).map(|l| format!("{l}\n")).collect();
         assert!(matches!(

@@ -81,10 +81,8 @@ pub fn train<D: AsRef<[Descriptor]> + Sync>(
     if params.max_iterations == 0 {
         return Err(TrainError::NoIterations);
     }
-    let mut data: Vec<[u64; 4]> = documents
-        .iter()
-        .flat_map(|d| d.as_ref().iter().map(Descriptor::words))
-        .collect();
+    let mut data: Vec<[u64; 4]> =
+        documents.iter().flat_map(|d| d.as_ref().iter().map(Descriptor::words)).collect();
     if data.is_empty() {
         return Err(TrainError::NoDescriptors);
     }
@@ -121,12 +119,7 @@ fn build_root(data: &mut [[u64; 4]], params: &TrainParams) -> Vec<RawNode> {
     let clusters = cluster(data, &shape, params.seed, threads);
     let mut nodes: Vec<RawNode> = clusters
         .iter()
-        .map(|c| RawNode {
-            parent: 0,
-            is_leaf: true,
-            centroid: c.centroid,
-            weight: 0.0,
-        })
+        .map(|c| RawNode { parent: 0, is_leaf: true, centroid: c.centroid, weight: 0.0 })
         .collect();
     if shape.depth <= 1 {
         return nodes;
@@ -170,10 +163,7 @@ fn build_root(data: &mut [[u64; 4]], params: &TrainParams) -> Vec<RawNode> {
                                 &mut local,
                                 0,
                                 slice,
-                                &[PathStep {
-                                    siblings: root_centroids,
-                                    chosen: i,
-                                }],
+                                &[PathStep { siblings: root_centroids, chosen: i }],
                                 SplitMix64::derive(seed, i as u64),
                                 shape,
                             );
@@ -200,11 +190,7 @@ fn build_root(data: &mut [[u64; 4]], params: &TrainParams) -> Vec<RawNode> {
         nodes[i].is_leaf = false;
         let offset = nodes.len() as u32; // global id of local node 1 is offset + 1
         for mut n in sub {
-            n.parent = if n.parent == 0 {
-                child_global
-            } else {
-                offset + n.parent
-            };
+            n.parent = if n.parent == 0 { child_global } else { offset + n.parent };
             nodes.push(n);
         }
     }
@@ -241,10 +227,7 @@ fn build_subtree(
         if c.range.len() > 1 {
             out[first + i].is_leaf = false;
             let mut child_path = path.to_vec();
-            child_path.push(PathStep {
-                siblings: &centroids,
-                chosen: i,
-            });
+            child_path.push(PathStep { siblings: &centroids, chosen: i });
             build_subtree(
                 out,
                 (first + i + 1) as u32,
@@ -267,8 +250,7 @@ struct PathStep<'a> {
 
 /// Whether the greedy descent of `d` follows `path`.
 fn follows(d: &[u64; 4], path: &[PathStep<'_>]) -> bool {
-    path.iter()
-        .all(|s| nearest(d, s.siblings) as usize == s.chosen)
+    path.iter().all(|s| nearest(d, s.siblings) as usize == s.chosen)
 }
 
 /// Makes every leaf's centroid descend to its own leaf (so a descriptor equal to a word's
@@ -412,9 +394,9 @@ fn assign_all(
             .zip(assign.chunks_mut(chunk))
             .map(|(d, a)| scope.spawn(move || assign_chunk(d, centroids, a)))
             .collect();
-        handles.into_iter().fold(false, |acc, h| {
-            acc | h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))
-        })
+        handles
+            .into_iter()
+            .fold(false, |acc, h| acc | h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
     })
 }
 
@@ -441,10 +423,7 @@ fn partition(data: &mut [[u64; 4]], centroids: &[[u64; 4]], assign: &[u8]) -> Ve
         .iter()
         .zip(starts.iter().zip(&counts))
         .filter(|(_, (_, c))| **c > 0)
-        .map(|(centroid, (&st, &c))| Cluster {
-            centroid: *centroid,
-            range: st..st + c,
-        })
+        .map(|(centroid, (&st, &c))| Cluster { centroid: *centroid, range: st..st + c })
         .collect()
 }
 
@@ -486,13 +465,5 @@ fn idf_weights<D: AsRef<[Descriptor]> + Sync>(
         total
     });
     let n_docs = documents.len() as f64;
-    df.iter()
-        .map(|&n| {
-            if n == 0 {
-                0.0
-            } else {
-                (n_docs / f64::from(n)).ln()
-            }
-        })
-        .collect()
+    df.iter().map(|&n| if n == 0 { 0.0 } else { (n_docs / f64::from(n)).ln() }).collect()
 }

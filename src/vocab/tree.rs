@@ -89,11 +89,7 @@ pub enum TreeError {
     #[error("node {node}: children of node {parent} are not consecutive")]
     ChildrenNotConsecutive { node: NodeId, parent: NodeId },
     #[error("node {node}: node {parent} has more than k = {k} children")]
-    TooManyChildren {
-        node: NodeId,
-        parent: NodeId,
-        k: u32,
-    },
+    TooManyChildren { node: NodeId, parent: NodeId, k: u32 },
     #[error("node {node}: depth exceeds L = {depth}")]
     TooDeep { node: NodeId, depth: u32 },
     #[error("node {node}: internal node without children")]
@@ -183,32 +179,19 @@ impl Vocabulary {
             let id = (i + 1) as NodeId;
             let p = raw.parent;
             if p >= id {
-                return Err(TreeError::ParentNotBefore {
-                    node: id,
-                    parent: p,
-                });
+                return Err(TreeError::ParentNotBefore { node: id, parent: p });
             }
             let pu = p as usize;
             if is_leaf[pu] {
-                return Err(TreeError::ParentIsLeaf {
-                    node: id,
-                    parent: p,
-                });
+                return Err(TreeError::ParentIsLeaf { node: id, parent: p });
             }
             if v.nodes[pu].child_count == 0 {
                 v.nodes[pu].first_child = id;
             } else if v.nodes[pu].first_child + v.nodes[pu].child_count != id {
-                return Err(TreeError::ChildrenNotConsecutive {
-                    node: id,
-                    parent: p,
-                });
+                return Err(TreeError::ChildrenNotConsecutive { node: id, parent: p });
             }
             if v.nodes[pu].child_count >= branching {
-                return Err(TreeError::TooManyChildren {
-                    node: id,
-                    parent: p,
-                    k: branching,
-                });
+                return Err(TreeError::TooManyChildren { node: id, parent: p, k: branching });
             }
             v.nodes[pu].child_count += 1;
             node_depth[id as usize] = node_depth[pu] + 1;
@@ -216,10 +199,7 @@ impl Vocabulary {
                 return Err(TreeError::TooDeep { node: id, depth });
             }
             if !(raw.weight.is_finite() && raw.weight >= 0.0) {
-                return Err(TreeError::BadWeight {
-                    node: id,
-                    weight: raw.weight,
-                });
+                return Err(TreeError::BadWeight { node: id, weight: raw.weight });
             }
             is_leaf[id as usize] = raw.is_leaf;
             v.parent[id as usize] = p;
@@ -235,9 +215,7 @@ impl Vocabulary {
             return Err(TreeError::NoWords);
         }
         if let Some(node) = (0..n).find(|&i| !is_leaf[i] && v.nodes[i].child_count == 0) {
-            return Err(TreeError::InternalWithoutChildren {
-                node: node as NodeId,
-            });
+            return Err(TreeError::InternalWithoutChildren { node: node as NodeId });
         }
         Ok(v)
     }
@@ -353,10 +331,8 @@ impl Vocabulary {
     fn descend_all(&self, ds: &[Descriptor], stop_depth: u32) -> (Vec<NodeId>, Vec<NodeId>) {
         let mut leaves = vec![0; ds.len()];
         let mut at = vec![0; ds.len()];
-        for ((chunk, l), a) in ds
-            .chunks(LANES)
-            .zip(leaves.chunks_mut(LANES))
-            .zip(at.chunks_mut(LANES))
+        for ((chunk, l), a) in
+            ds.chunks(LANES).zip(leaves.chunks_mut(LANES)).zip(at.chunks_mut(LANES))
         {
             self.descend_lanes(chunk, stop_depth, l, a);
         }
@@ -374,10 +350,7 @@ impl Vocabulary {
     /// Words of many descriptors (same order).
     pub fn words_of(&self, ds: &[Descriptor]) -> Vec<WordId> {
         let (leaves, _) = self.descend_all(ds, 0);
-        leaves
-            .iter()
-            .map(|&l| self.nodes[l as usize].word)
-            .collect()
+        leaves.iter().map(|&l| self.nodes[l as usize].word).collect()
     }
 
     /// BoW vector of an image: per word the value given by the vocabulary's weighting
@@ -410,10 +383,7 @@ impl Vocabulary {
             }
         }
         words.sort_unstable();
-        (
-            self.bow_from_sorted_words(&words),
-            FeatureVector::from_pairs(feats),
-        )
+        (self.bow_from_sorted_words(&words), FeatureVector::from_pairs(feats))
     }
 
     fn contributes(&self, w: WordId) -> bool {

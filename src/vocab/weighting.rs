@@ -13,11 +13,7 @@ pub struct Idf {
 impl Idf {
     /// idf from a document collection.
     pub fn from_documents(docs: &[BowVector]) -> Self {
-        let n_words = docs
-            .iter()
-            .flat_map(|d| d.words())
-            .max()
-            .map_or(0, |w| w as usize + 1);
+        let n_words = docs.iter().flat_map(|d| d.words()).max().map_or(0, |w| w as usize + 1);
         let mut df = vec![0u32; n_words];
         for d in docs {
             for w in d.words() {

@@ -31,11 +31,7 @@ impl TestServer {
             api,
         };
         let server = RunningServer::start(&config).await.expect("server starts");
-        TestServer {
-            server: Some(server),
-            dir,
-            config,
-        }
+        TestServer { server: Some(server), dir, config }
     }
 
     pub fn url(&self) -> String {
@@ -55,11 +51,7 @@ impl TestServer {
         if let Some(s) = self.server.take() {
             s.stop().await.expect("server stops");
         }
-        self.server = Some(
-            RunningServer::start(&self.config)
-                .await
-                .expect("server restarts"),
-        );
+        self.server = Some(RunningServer::start(&self.config).await.expect("server restarts"));
     }
 
     /// Row counts of every table, read straight from the SQLite file.
@@ -150,16 +142,8 @@ pub fn keyframe(rng: &mut Rng, client_id: &str, n: usize, landmark_base: u64) ->
         camera: camera(),
         keypoints,
         descriptors: BASE64.encode(&desc),
-        landmarks: Some(
-            (0..n)
-                .map(|i| (i < half).then_some(landmark_base + i as u64))
-                .collect(),
-        ),
-        depth: Some(
-            (0..n)
-                .map(|i| (i >= half).then_some(0.5 + 4.0 * rng.uniform()))
-                .collect(),
-        ),
+        landmarks: Some((0..n).map(|i| (i < half).then_some(landmark_base + i as u64)).collect()),
+        depth: Some((0..n).map(|i| (i >= half).then_some(0.5 + 4.0 * rng.uniform())).collect()),
     }
 }
 
@@ -172,22 +156,13 @@ pub fn batch(seed: u64, keyframes: usize, features: usize) -> KeyframeBatch {
         .map(|i| keyframe(&mut rng, &format!("kf-{seed}-{i:04}"), features, base))
         .collect();
     let points = (base..base + (features / 2) as u64)
-        .map(|id| PointDto {
-            id,
-            position: [rng.uniform(), rng.uniform(), 2.0 + rng.uniform()],
-        })
+        .map(|id| PointDto { id, position: [rng.uniform(), rng.uniform(), 2.0 + rng.uniform()] })
         .collect();
-    KeyframeBatch {
-        keyframes: kfs,
-        points,
-    }
+    KeyframeBatch { keyframes: kfs, points }
 }
 
 pub async fn map_and_session(client: &Client, name: &str) -> (String, String) {
     let map = client.create_map(name).await.expect("map");
-    let session = client
-        .create_session(&map.id, "amr-17", Some("day"))
-        .await
-        .expect("session");
+    let session = client.create_session(&map.id, "amr-17", Some("day")).await.expect("session");
     (map.id, session.id)
 }

@@ -34,11 +34,7 @@ pub struct AmbiguityTest {
 
 impl Default for AmbiguityTest {
     fn default() -> Self {
-        AmbiguityTest {
-            min_separation_m: 1.0,
-            min_separation_rad: 10f64.to_radians(),
-            beta: 1e-3,
-        }
+        AmbiguityTest { min_separation_m: 1.0, min_separation_rad: 10f64.to_radians(), beta: 1e-3 }
     }
 }
 
@@ -113,10 +109,7 @@ mod tests {
         let best = hyp(0.0, 0.0, 120, 300);
         assert_eq!(t.decide(&best, None), AmbiguityDecision::Unique);
         // Same place (0.5 m, 5° away): support, not conflict.
-        assert_eq!(
-            t.decide(&best, Some(&hyp(0.5, 5.0, 110, 300))),
-            AmbiguityDecision::Unique
-        );
+        assert_eq!(t.decide(&best, Some(&hyp(0.5, 5.0, 110, 300))), AmbiguityDecision::Unique);
         // Different place with a quarter of the support: P(Bin(300, 0.4) ≤ 30) ≈ 1e-25.
         let d = t.decide(&best, Some(&hyp(5.0, 0.0, 30, 300)));
         assert!(
@@ -125,10 +118,7 @@ mod tests {
         );
         // Different place (rotated 30°) with nearly the same support: ambiguous.
         let d = t.decide(&best, Some(&hyp(0.0, 30.0, 110, 300)));
-        assert!(
-            matches!(d, AmbiguityDecision::Ambiguous { p_value } if p_value > 0.05),
-            "{d:?}"
-        );
+        assert!(matches!(d, AmbiguityDecision::Ambiguous { p_value } if p_value > 0.05), "{d:?}");
         assert!(!d.accepts());
         // Between: 95 of 300 under w = 0.4 → mean 120, sd 8.5: p ≈ 2e-3 — still ambiguous at β = 1e-3,
         // 85 of 300 (p ≈ 1e-5) is clearly worse.

@@ -44,16 +44,9 @@ impl InlierGate {
     /// A gate with an explicit chance-inlier probability `p0 ∈ (0, 1)` and α = 1e-3.
     pub fn new(p0: f64) -> Result<InlierGate, EstimationError> {
         if !(p0 > 0.0 && p0 < 1.0) {
-            return Err(EstimationError::InvalidInput(format!(
-                "p0 must be in (0, 1), got {p0}"
-            )));
+            return Err(EstimationError::InvalidInput(format!("p0 must be in (0, 1), got {p0}")));
         }
-        Ok(InlierGate {
-            p0,
-            alpha: DEFAULT_ALPHA,
-            minimal_sample: 0,
-            hypotheses: 1,
-        })
+        Ok(InlierGate { p0, alpha: DEFAULT_ALPHA, minimal_sample: 0, hypotheses: 1 })
     }
 
     /// `p0 = π r² / (W · H)` for inlier radius `threshold_px` on `camera`'s image.
@@ -155,12 +148,8 @@ mod tests {
         let g = InlierGate::from_camera(&cam, 4.0).unwrap();
         assert!((g.p0() - std::f64::consts::PI * 16.0 / 307_200.0).abs() < 1e-15);
         let plain = g.min_inliers(500).unwrap();
-        let corrected = g
-            .clone()
-            .with_minimal_sample(3)
-            .with_hypotheses(1000)
-            .min_inliers(500)
-            .unwrap();
+        let corrected =
+            g.clone().with_minimal_sample(3).with_hypotheses(1000).min_inliers(500).unwrap();
         assert!(corrected > plain, "{corrected} vs {plain}");
         // n = 10⁵ stays finite and monotone.
         let big = g.min_inliers(100_000).unwrap();

@@ -40,9 +40,7 @@ impl PriorGate {
         covariance: Matrix6<f64>,
     ) -> Result<PriorGate, EstimationError> {
         if covariance.iter().any(|v| !v.is_finite()) {
-            return Err(EstimationError::InvalidInput(
-                "prior covariance is not finite".into(),
-            ));
+            return Err(EstimationError::InvalidInput("prior covariance is not finite".into()));
         }
         let gate = PriorGate {
             prior: prior_world_camera,
@@ -138,20 +136,14 @@ mod tests {
 
     #[test]
     fn two_dof_known_answers() {
-        let est = Pose::from_parts(
-            Translation3::new(0.18, 0.10, 0.0),
-            UnitQuaternion::identity(),
-        );
+        let est = Pose::from_parts(Translation3::new(0.18, 0.10, 0.0), UnitQuaternion::identity());
         let d = planar_gate(0.95).evaluate(&est, None).unwrap();
         assert!(
             (d.mahalanobis_sq - 3.49).abs() < 1e-9
                 && (d.threshold - 5.99).abs() < 5e-3
                 && d.accepted
         );
-        let est = Pose::from_parts(
-            Translation3::new(0.30, 0.45, 0.0),
-            UnitQuaternion::identity(),
-        );
+        let est = Pose::from_parts(Translation3::new(0.30, 0.45, 0.0), UnitQuaternion::identity());
         let d = planar_gate(0.99).evaluate(&est, None).unwrap();
         assert!(
             (d.mahalanobis_sq - 14.0625).abs() < 1e-9
@@ -173,21 +165,11 @@ mod tests {
         let est = se3::exp(&delta) * prior;
         let sig = Vector6::new(0.1, 0.1, 0.1, 0.01, 0.01, 0.01);
         let cov = Matrix6::from_diagonal(&sig.component_mul(&sig));
-        let d = PriorGate::new(prior, cov)
-            .unwrap()
-            .evaluate(&est, None)
-            .unwrap();
+        let d = PriorGate::new(prior, cov).unwrap().evaluate(&est, None).unwrap();
         let expected: f64 = (0..6).map(|i| (delta[i] / sig[i]).powi(2)).sum();
-        assert!(
-            (d.mahalanobis_sq - expected).abs() < 1e-9,
-            "{} vs {expected}",
-            d.mahalanobis_sq
-        );
+        assert!((d.mahalanobis_sq - expected).abs() < 1e-9, "{} vs {expected}", d.mahalanobis_sq);
         // Adding the estimate's covariance can only make the gate more lenient.
-        let d2 = PriorGate::new(prior, cov)
-            .unwrap()
-            .evaluate(&est, Some(&cov))
-            .unwrap();
+        let d2 = PriorGate::new(prior, cov).unwrap().evaluate(&est, Some(&cov)).unwrap();
         assert!((d2.mahalanobis_sq - expected / 2.0).abs() < 1e-9);
     }
 
