@@ -1,6 +1,7 @@
 -- lifemap schema v1. Every table's key leads with map_id: maps are the unit a cluster shards by.
 -- Rows per 1000-feature keyframe: 1 keyframe row (all per-feature arrays as little-endian BLOBs),
--- one row per *new* map point, one BoW row and one posting row per distinct word. Layouts of every
+-- one row per *new* landmark (depth points live in the keyframe row), one BoW row and one
+-- posting row per distinct word (inserted through json_each: one bound value per batch). Layouts of every
 -- BLOB are documented in src/codec.rs and ARCHITECTURE.md.
 
 CREATE TABLE maps (
@@ -27,8 +28,9 @@ CREATE TABLE sessions (
     PRIMARY KEY (map_id, session_id)
 ) STRICT, WITHOUT ROWID;
 
--- Keyframes carry their per-feature arrays inline: keypoints (13 B each), descriptors (32 B each)
--- and observations (4 B each: the map point each keypoint observes, 0 for none). A rowid table,
+-- Keyframes carry their per-feature arrays inline: keypoints (13 B each), descriptors (32 B each),
+-- observations (4 B each: the map point each keypoint observes, 0 for none) and depth (4 B each:
+-- points the server makes from depth are stored as that depth, relative to their keyframe). A rowid table,
 -- because rows are tens of KB (SQLite keeps WITHOUT ROWID for small rows).
 CREATE TABLE keyframes (
     map_id       INTEGER NOT NULL,
@@ -42,6 +44,7 @@ CREATE TABLE keyframes (
     keypoints    BLOB    NOT NULL,
     descriptors  BLOB    NOT NULL,
     observations BLOB    NOT NULL,
+    depth        BLOB,              -- n × f32 (NaN = none); NULL when no keypoint has depth
     PRIMARY KEY (map_id, keyframe_id),
     UNIQUE (map_id, session_id, client_id),
     FOREIGN KEY (map_id, session_id) REFERENCES sessions(map_id, session_id) ON DELETE CASCADE

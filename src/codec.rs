@@ -30,6 +30,7 @@
 //! | observations | per keypoint the map point id as u32 (0 = observes nothing) | 4 · n |
 //! | position | `x y z` f64 | 24 |
 //! | bow vector | per word `word` u32, `weight` f32, sorted by word | 8 · words |
+//! | depth | per keypoint f32 metres along the camera z axis, NaN for none | 4 · n |
 
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose, se3};
@@ -172,6 +173,22 @@ pub fn observations_from_blob(b: &[u8]) -> Result<Vec<Option<u32>>, CodecError> 
         .map(|c| {
             let id = u32::from_le_bytes(c.try_into().expect("4 bytes"));
             (id != 0).then_some(id)
+        })
+        .collect())
+}
+
+pub fn depth_to_blob(depth: &[Option<f32>]) -> Vec<u8> {
+    depth.iter().flat_map(|d| d.unwrap_or(f32::NAN).to_le_bytes()).collect()
+}
+
+pub fn depth_from_blob(b: &[u8]) -> Result<Vec<Option<f32>>, CodecError> {
+    if !b.len().is_multiple_of(4) {
+        return Err(CodecError::Blob { what: "depth", len: b.len() });
+    }
+    Ok(b.chunks_exact(4)
+        .map(|c| {
+            let z = f32::from_le_bytes(c.try_into().expect("4 bytes"));
+            (!z.is_nan()).then_some(z)
         })
         .collect())
 }

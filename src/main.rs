@@ -139,6 +139,9 @@ enum BenchCommand {
         /// `depth` (a new point per keypoint) or `landmarks` (points shared along the track).
         #[arg(long, default_value = "depth")]
         points: String,
+        /// Upload without a vocabulary (no BoW vectors or postings written).
+        #[arg(long)]
+        no_vocabulary: bool,
     },
     /// PnP + RANSAC on the ANCHORS.md problems, or on a problems file (one JSON line each).
     Pnp {
@@ -255,24 +258,38 @@ async fn main() -> anyhow::Result<()> {
             };
             lifemap::graph::optimize_command(&opts, &mut std::io::stdout().lock())?;
         }
-        Command::Bench { command } => run_bench(command).await?,
+        Command::Bench { command } => {
+            let filter = tracing_subscriber::EnvFilter::try_from_env("LIFEMAP_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+            tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
+            run_bench(command).await?
+        }
     }
     Ok(())
 }
 
 async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
     match command {
-        BenchCommand::Upload { keyframes, batch, features, format, points } => {
+        BenchCommand::Upload { keyframes, batch, features, format, points, no_vocabulary } => {
             use lifemap::bench::upload::{PointMode, UploadBenchConfig};
             let points = match points.as_str() {
                 "depth" => PointMode::Depth,
                 "landmarks" => PointMode::Landmarks,
                 other => anyhow::bail!("unknown --points {other:?} (depth or landmarks)"),
             };
-            let config = UploadBenchConfig { keyframes, batch, features, format, points, seed: 1 };
+            let config = UploadBenchConfig {
+                keyframes,
+                batch,
+                features,
+                format,
+                points,
+                with_vocabulary: !no_vocabulary,
+                seed: 1,
+            };
             let report = lifemap::bench::upload::run(&config).await?;
             println!(
-                "upload: {} keyframes × {} features in batches of {} ({}, {} points): \
+                "upload: {} keyframes × {} features in batches of {} ({}, {} points, {:.0} \
+                 postings/keyframe): \
                  {:.1} keyframes/s, batch p50 {:.1} ms, max {:.1} ms; {:.0} request bytes and \
                  {:.0} on-disk bytes per keyframe",
                 report.keyframes,
@@ -280,6 +297,7 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 report.batch,
                 report.format,
                 report.points,
+                report.postings_per_keyframe,
                 report.keyframes_per_second,
                 report.batch_p50_ms,
                 report.batch_max_ms,

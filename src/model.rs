@@ -1,8 +1,6 @@
 //! The map's domain types: what the pipeline and the store exchange. Validated on the way in
 //! (`api::validate`), so everything here is already finite, unit and in range.
 
-use nalgebra::Point3;
-
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
 
@@ -108,8 +106,11 @@ pub enum PointSource {
     None,
     /// The client's session-local landmark id (positions come in the batch's `points`).
     Landmark(u64),
-    /// Made by the server from depth: the point in the session frame.
-    Depth(Point3<f64>),
+    /// Depth along the camera z axis: the point is `pose · back_project(keypoint, depth)`. It is
+    /// stored as the depth itself (4 bytes) rather than as a map-point row: a depth point is seen
+    /// by its own keyframe only, and keeping it relative to the keyframe means it moves with the
+    /// keyframe when sessions are merged.
+    Depth(f64),
 }
 
 /// A validated keyframe ready to store.
@@ -176,7 +177,18 @@ pub struct StoredKeyframe {
     pub keypoints: Vec<Keypoint>,
     pub descriptors: Vec<Descriptor>,
     pub observations: Vec<Option<PointId>>,
+    /// Per keypoint, the depth the client sent (for keypoints without a landmark).
+    pub depth: Vec<Option<f32>>,
     pub points: Vec<StoredPoint>,
+}
+
+impl StoredKeyframe {
+    /// The 3-D point of keypoint `i` made from its depth, in the session frame.
+    pub fn depth_point(&self, i: usize) -> Option<nalgebra::Point3<f64>> {
+        let z = (*self.depth.get(i)?)? as f64;
+        let k = self.keypoints.get(i)?;
+        Some(self.pose * self.camera.back_project(k.x as f64, k.y as f64, z))
+    }
 }
 
 /// Row counts and sizes of one map, for the demo, dashboards and tests.

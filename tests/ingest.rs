@@ -34,27 +34,21 @@ fn assert_keyframe_matches(
     // keypoints at server-made points at pose · back_project(u, v, z).
     let landmarks = sent.landmarks.as_ref().expect("landmarks");
     let depth = sent.depth.as_ref().expect("depth");
+    let got_depth = got.depth.as_ref().expect("depth comes back");
     for (i, obs) in got.landmarks.iter().enumerate() {
-        let id = obs.expect("every keypoint observes a point");
-        let p = got.points.iter().find(|p| p.id == id).expect("observed point is listed");
         match (landmarks[i], depth[i]) {
             (Some(local), _) => {
+                let id = obs.expect("a landmark keypoint observes a point");
+                let p = got.points.iter().find(|p| p.id == id).expect("observed point is listed");
                 assert_eq!(p.local_id, Some(local));
                 let want = b.points.iter().find(|q| q.id == local).expect("sent point").position;
                 assert_eq!(p.position, want);
             }
             (None, Some(z)) => {
-                assert_eq!(p.local_id, None);
-                let cam = lifemap::geometry::Camera::pinhole(517.3, 516.5, 318.6, 255.3, 640, 480);
-                let kp = got.keypoints[i];
-                let pose = lifemap::geometry::se3::from_position_quaternion(
-                    sent.pose.position,
-                    sent.pose.orientation,
-                );
-                let want = pose * cam.back_project(kp[0], kp[1], z);
-                for k in 0..3 {
-                    assert!((p.position[k] - want[k]).abs() < 1e-9);
-                }
+                // Depth points are kept as the depth itself, relative to their keyframe.
+                assert_eq!(*obs, None);
+                let stored = got_depth[i].expect("depth kept");
+                assert!((stored - z).abs() < 1e-6 * z, "{stored} vs {z}");
             }
             (None, None) => panic!("test data gives every keypoint a point"),
         }

@@ -127,6 +127,9 @@ pub struct KeyframeDto {
     pub descriptors: String,
     /// Per keypoint the server's map point id, or null.
     pub landmarks: Vec<Option<u32>>,
+    /// Per keypoint the depth the client sent (its point is `pose · back_project(u, v, depth)`),
+    /// or null; absent when no keypoint has depth.
+    pub depth: Option<Vec<Option<f64>>>,
     pub points: Vec<StoredPointDto>,
 }
 

@@ -66,6 +66,11 @@ fn keyframe_dto(k: StoredKeyframe) -> KeyframeDto {
             .map(|p| [p.x as f64, p.y as f64, p.octave as f64, p.angle as f64])
             .collect(),
         descriptors: BASE64.encode(Descriptor::slice_to_bytes(&k.descriptors)),
+        depth: k
+            .depth
+            .iter()
+            .any(Option::is_some)
+            .then(|| k.depth.iter().map(|d| d.map(f64::from)).collect()),
         landmarks: k.observations,
         points: k
             .points
@@ -209,6 +214,7 @@ pub async fn upload_keyframes(
     let vocabulary = engine.vocabulary();
     // Decoding base64, back-projecting depth and the BoW transform are CPU work: keep them off
     // the reactor.
+    let started = std::time::Instant::now();
     let batch = tokio::task::spawn_blocking(move || {
         let mut batch = validate::batch(&body, max_batch)?;
         if let Some((id, vocab)) = vocabulary {
@@ -225,7 +231,9 @@ pub async fn upload_keyframes(
     let bows: Vec<Option<Vec<(u32, f32)>>> =
         batch.keyframes.iter().map(|k| k.bow.clone()).collect();
     let client_ids: Vec<String> = batch.keyframes.iter().map(|k| k.client_id.clone()).collect();
+    let prepared = started.elapsed();
     let outcome = state.store.insert_keyframes(map, session, batch).await?;
+    tracing::debug!(?prepared, stored = ?(started.elapsed() - prepared), "keyframe batch");
     // Committed: update the in-memory engine (accepted keyframes are the non-duplicates, in order).
     let fresh = client_ids.iter().zip(bows).filter(|(c, _)| !outcome.duplicates.contains(c));
     let added: Vec<_> = outcome

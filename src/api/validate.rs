@@ -177,11 +177,7 @@ fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
                 return PointSource::Landmark(id);
             }
             match k.depth.as_ref().and_then(|d| d[i]) {
-                Some(z) => {
-                    let kp = keypoints[i];
-                    let p_cam = camera.back_project(kp.x as f64, kp.y as f64, z);
-                    PointSource::Depth(pose * p_cam)
-                }
+                Some(z) => PointSource::Depth(z),
                 None => PointSource::None,
             }
         })

@@ -31,6 +31,10 @@ pub struct UploadBenchConfig {
     pub features: usize,
     pub format: WireFormat,
     pub points: PointMode,
+    /// Train a k = 10, L = 6 vocabulary on warm-up keyframes first, so every timed upload also
+    /// writes its BoW vector and postings (random descriptors: ~1 posting per feature, the worst
+    /// case for rows).
+    pub with_vocabulary: bool,
     pub seed: u64,
 }
 
@@ -41,6 +45,8 @@ pub struct UploadBenchReport {
     pub features: usize,
     pub format: String,
     pub points: String,
+    pub with_vocabulary: bool,
+    pub postings_per_keyframe: f64,
     pub seconds: f64,
     pub keyframes_per_second: f64,
     pub batch_p50_ms: f64,
@@ -118,6 +124,42 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
     let client = Client::new(&server.url());
     let map = client.create_map("bench").await?;
     let session = client.create_session(&map.id, "bench", None).await?;
+    let postings_before;
+    if c.with_vocabulary {
+        let warmup = UploadBenchConfig {
+            keyframes: 100,
+            batch: 50,
+            seed: c.seed ^ 0xbeef,
+            with_vocabulary: false,
+            ..c.clone()
+        };
+        let warm_session = client.create_session(&map.id, "warmup", None).await?;
+        for b in synthetic_batches(&warmup) {
+            client.upload(&map.id, &warm_session.id, &b, WireFormat::Bincode).await?;
+        }
+        let res = client
+            .http()
+            .post(client.url(&format!("/v1/maps/{}/vocabulary/train", map.id)))
+            .json(&serde_json::json!({"k": 10, "levels": 6}))
+            .send()
+            .await?;
+        let job: serde_json::Value = res.json().await?;
+        let job = job["job"].as_str().unwrap_or_default().to_owned();
+        loop {
+            let j = client.get_json(&format!("/v1/jobs/{job}")).await?;
+            match j["state"].as_str() {
+                Some("done") => break,
+                Some("failed") => anyhow::bail!("vocabulary training failed: {j}"),
+                _ => tokio::time::sleep(std::time::Duration::from_millis(100)).await,
+            }
+        }
+        postings_before =
+            client.get_json(&format!("/v1/maps/{}/stats", map.id)).await?["posting_entries"]
+                .as_u64()
+                .unwrap_or(0);
+    } else {
+        postings_before = 0;
+    }
     let batches = synthetic_batches(c);
     let bodies: Vec<Vec<u8>> = batches
         .iter()
@@ -146,6 +188,13 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
         batch_ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let seconds = started.elapsed().as_secs_f64();
+    let postings = client.get_json(&format!("/v1/maps/{}/stats", map.id)).await?["posting_entries"]
+        .as_u64()
+        .unwrap_or(0)
+        - postings_before;
+    let stored = client.get_json(&format!("/v1/maps/{}/stats", map.id)).await?["keyframes"]
+        .as_u64()
+        .unwrap_or(0);
     server.stop().await?;
     // The server checkpointed the WAL on shutdown: the file size is the honest on-disk size.
     let disk = std::fs::metadata(&config.db)?.len();
@@ -156,12 +205,15 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
         features: c.features,
         format: format!("{:?}", c.format).to_lowercase(),
         points: format!("{:?}", c.points).to_lowercase(),
+        with_vocabulary: c.with_vocabulary,
+        postings_per_keyframe: postings as f64 / c.keyframes as f64,
         seconds,
         keyframes_per_second: c.keyframes as f64 / seconds,
         batch_p50_ms: batch_ms[batch_ms.len() / 2],
         batch_max_ms: *batch_ms.last().unwrap_or(&0.0),
         request_bytes_per_keyframe: bodies.iter().map(Vec::len).sum::<usize>() as f64
             / c.keyframes as f64,
-        disk_bytes_per_keyframe: disk as f64 / c.keyframes as f64,
+        // All stored keyframes (the warm-up ones too) share the file.
+        disk_bytes_per_keyframe: disk as f64 / stored.max(1) as f64,
     })
 }

@@ -7,6 +7,9 @@
 //! Queries: the simulator's kidnapped frames (day / night / pallets moved, 20 % out of map in an
 //! annex built from the same rack template).
 //!
+//! The mapping session drives one lap (a second lap of raw, drifting odometry would hold every
+//! place twice at different map positions; a real map would have closed that loop).
+//!
 //! Scoring against the truth expressed locally at the answering keyframe (see
 //! `tests::local_error`): `T_kf←camera` estimated vs true, because the map frame is a drifted
 //! copy of the world. A *wrong* answer is `localized` with > 0.5 m or > 5° error, or any
@@ -42,6 +45,9 @@ impl Default for RelocBenchConfig {
     fn default() -> Self {
         let mut sim = SimConfig::default();
         sim.queries.count = 2000;
+        // One lap: raw odometry without loop closure would otherwise put every place into the
+        // map twice, metres apart (drift), which is a genuinely ambiguous map.
+        sim.route.laps = 1;
         RelocBenchConfig {
             sim,
             map_sizes: vec![1_000, 10_000],

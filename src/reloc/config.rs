@@ -11,21 +11,29 @@ use crate::vocab::DEFAULT_LEVELS_UP;
 /// exist; the reason is given per field).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RelocConfig {
-    /// Places (covisibility groups) verified geometrically, best retrieval score first.
+    /// Places (covisibility groups) verified geometrically, best group score first (≤ 64).
+    /// Wider than ORB-SLAM on purpose: in aliased buildings the right place and its copies
+    /// score alike, and the spatially aware matching can only veto copies it has seen.
     pub top_k: usize,
-    /// Retrieval grouping (ORB-SLAM `DetectRelocalizationCandidates`: 0.8 common words, 10
-    /// neighbours, 0.75 of the best group score).
+    /// Retrieval grouping. ORB-SLAM keeps candidates with ≥ 0.8 of the most common words and
+    /// groups ≥ 0.75 of the best group score; we keep 0.6 / all groups and let `top_k` cut.
     pub grouping: GroupingParams,
-    /// Covisible neighbours of a candidate whose map points join its correspondence search (10):
+    /// Covisible neighbours of a candidate whose map points join its correspondence search (5):
     /// one keyframe sees only part of what the query sees when the query is a metre away.
+    /// (10 gains ~1 point of recall on the simulator for ~2× the gathering time.)
     pub group_neighbours: usize,
     /// Direct-index level for feature-vector matching (DBoW2 / ORB-SLAM: 4 for a 6-level tree).
     pub levels_up: u32,
     /// Ratio test, distance cap (ORB-SLAM's TH_LOW = 50 bits) and rotation histogram.
     pub matching: MatchOptions,
-    /// Match by brute force over the group's points when feature-vector matching found fewer
-    /// correspondences than this (the node partition misses matches across node borders).
+    /// Match by brute force over the places' points when feature-vector matching found fewer
+    /// correspondences than this (the node partition misses matches across node borders)...
     pub brute_force_below: usize,
+    /// ... and only when the places hold at most this many points (latency bound).
+    pub brute_force_max_points: usize,
+    /// The ratio test's second neighbour must lie farther than this from the best (m): two ids
+    /// of one physical point do not veto each other, copies of a template elsewhere do.
+    pub separation_m: f64,
     /// Inlier radius in pixels (undistorted image). Also sets the gate's chance probability
     /// `p0 = π r² / (W·H)`.
     pub threshold_px: f64,
@@ -54,12 +62,18 @@ pub struct RelocConfig {
 impl Default for RelocConfig {
     fn default() -> Self {
         RelocConfig {
-            top_k: 5,
-            grouping: GroupingParams::default(),
-            group_neighbours: 10,
+            top_k: 16,
+            grouping: GroupingParams {
+                min_common_words_ratio: 0.6,
+                min_group_score_ratio: 0.0,
+                ..GroupingParams::default()
+            },
+            group_neighbours: 5,
             levels_up: DEFAULT_LEVELS_UP,
             matching: MatchOptions { ratio: 0.75, max_distance: TH_LOW, check_orientation: true },
             brute_force_below: 30,
+            brute_force_max_points: 4000,
+            separation_m: 0.5,
             threshold_px: 6.0,
             alpha: 1e-3,
             ransac_confidence: 0.99,
@@ -77,8 +91,11 @@ impl RelocConfig {
     /// Reject parameters that make the gates meaningless.
     pub fn validate(&self) -> Result<(), RelocError> {
         let bad = |what: &str| Err(RelocError::InvalidConfig(what.to_string()));
-        if self.top_k == 0 {
-            return bad("top_k must be at least 1");
+        if self.top_k == 0 || self.top_k > super::group::MAX_PLACES {
+            return bad("top_k must lie in 1..=64");
+        }
+        if !(self.separation_m >= 0.0) {
+            return bad("separation_m must be non-negative");
         }
         if !(self.threshold_px > 0.0 && self.threshold_px.is_finite()) {
             return bad("threshold_px must be positive");

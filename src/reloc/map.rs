@@ -1,9 +1,9 @@
 //! What relocalization needs from the map ([`MapView`]) and an in-memory implementation.
 
-use std::collections::HashMap;
-
 use nalgebra::Point3;
 use thiserror::Error;
+
+use super::hash::IdHashMap;
 
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
@@ -105,8 +105,8 @@ pub struct KeyframeInput {
 pub struct InMemoryMap {
     levels_up: u32,
     sessions: Vec<Option<Pose>>,
-    keyframes: HashMap<KeyframeId, StoredKeyframe>,
-    points: HashMap<MapPointId, StoredPoint>,
+    keyframes: IdHashMap<KeyframeId, StoredKeyframe>,
+    points: IdHashMap<MapPointId, StoredPoint>,
     covisibility: CovisibilityGraph,
 }
 
@@ -120,8 +120,8 @@ impl InMemoryMap {
         InMemoryMap {
             levels_up,
             sessions: Vec::new(),
-            keyframes: HashMap::new(),
-            points: HashMap::new(),
+            keyframes: IdHashMap::default(),
+            points: IdHashMap::default(),
             covisibility: CovisibilityGraph::new(COVISIBILITY_MIN_SHARED),
         }
     }

@@ -26,6 +26,7 @@
 pub mod bench;
 mod config;
 mod group;
+mod hash;
 mod map;
 mod outcome;
 mod pipeline;

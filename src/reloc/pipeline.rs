@@ -5,7 +5,7 @@ use std::time::Instant;
 use nalgebra::Matrix6;
 
 use super::config::{RelocConfig, RelocError};
-use super::group::{PlacePoints, correspondences};
+use super::group::{PlaceUnion, UnionMatches, correspondences};
 use super::map::MapView;
 use super::outcome::{RansacSummary, RelocOutcome, RelocStatus, RetrievalSummary, StageTimings};
 use crate::estimation::{
@@ -163,24 +163,41 @@ impl Relocalizer {
             return Ok(finish(outcome, timings, start));
         }
 
-        // 3. Verify every place: correspondences, LO-RANSAC, refinement, covariance.
+        // 3. Correspondences: one spatially aware search over the union of all places' points.
         let tau2 = c.threshold_px * c.threshold_px;
+        let t = Instant::now();
+        let members: Vec<Vec<KeyframeId>> = places
+            .iter()
+            .map(|place| {
+                scratch.neighbours.clear();
+                map.best_covisible(place.keyframe, c.group_neighbours, &mut scratch.neighbours);
+                let mut m = Vec::with_capacity(scratch.neighbours.len() + 1);
+                m.push(place.keyframe);
+                m.extend_from_slice(&scratch.neighbours);
+                m
+            })
+            .collect();
+        let mut union = PlaceUnion::gather(map, &members, vocab, c.levels_up);
+        let brute_force_below =
+            if union.len() <= c.brute_force_max_points { c.brute_force_below } else { 0 };
+        let UnionMatches { matches: all_matches, vetoed_by_copies } = union.match_query(
+            map,
+            query.descriptors,
+            &query_fv,
+            &c.matching,
+            c.separation_m,
+            brute_force_below,
+        );
+        timings.matching += micros(t);
+
+        // 4. Verify every place: LO-RANSAC, refinement, covariance.
         let mut hypotheses: Vec<Hypothesis> = Vec::with_capacity(places.len());
         let mut samples_drawn = 0usize;
         for (i, place) in places.iter().enumerate() {
             let t = Instant::now();
-            scratch.neighbours.clear();
-            scratch.neighbours.push(place.keyframe);
-            map.best_covisible(place.keyframe, c.group_neighbours, &mut scratch.neighbours);
-            let points = PlacePoints::gather(map, &scratch.neighbours, vocab, c.levels_up);
-            let matches = points.match_query(
-                query.descriptors,
-                &angles,
-                &query_fv,
-                &c.matching,
-                c.brute_force_below,
-            )?;
-            let (xyz, uv) = correspondences(&matches, query.keypoints, &points);
+            let matches =
+                union.matches_of_place(&all_matches, i, &angles, c.matching.check_orientation);
+            let (xyz, uv) = correspondences(&matches, query.keypoints, &union);
             timings.matching += micros(t);
             if xyz.len() < c.min_inliers {
                 continue;
@@ -227,13 +244,7 @@ impl Relocalizer {
             });
         }
 
-        if std::env::var_os("RELOC_DEBUG").is_some() {
-            for h in &hypotheses {
-                let p = h.t_map_camera.translation.vector;
-                eprintln!("   hyp kf {} {}/{} at ({:.2},{:.2}) yaw {:.1}", h.keyframe, h.inliers, h.correspondences, p.x, p.y, (h.t_map_camera.rotation * nalgebra::Vector3::z()).y.atan2((h.t_map_camera.rotation * nalgebra::Vector3::z()).x).to_degrees());
-            }
-        }
-        // 4. Inlier gate, Bonferroni-corrected over every pose hypothesis of every place.
+        // 5. Inlier gate, Bonferroni-corrected over every pose hypothesis of every place.
         let gate = InlierGate::from_camera(&query.camera, c.threshold_px)?
             .with_alpha(c.alpha)?
             .with_minimal_sample(3)
@@ -250,6 +261,21 @@ impl Relocalizer {
             })
         };
         let Some(best) = strongest(&accepted) else {
+            if vetoed_by_copies >= c.min_inliers {
+                // The evidence exists but is repeated: the query's features match copies at
+                // different places equally well (aliased structure, or a map that holds one
+                // place twice). Saying "ambiguous" tells the robot to move, not that it is lost.
+                if let Some(k) = strongest(&|_| true) {
+                    report(&mut outcome, &hypotheses[k], fap[k]);
+                }
+                outcome.status = RelocStatus::Ambiguous;
+                outcome.reason = format!(
+                    "{vetoed_by_copies} query features match points repeated at different places \
+                     (≥ {:.1} m apart) equally well; no place has {} distinctive inliers",
+                    c.separation_m, c.min_inliers
+                );
+                return Ok(finish(outcome, timings, start));
+            }
             if let Some(k) = strongest(&|_| true) {
                 report(&mut outcome, &hypotheses[k], fap[k]);
                 outcome.reason = format!(
@@ -274,7 +300,7 @@ impl Relocalizer {
         let h = &hypotheses[best];
         report(&mut outcome, h, fap[best]);
 
-        // 5. Ambiguity: the strongest *different* place that passes the statistical gate (the
+        // 6. Ambiguity: the strongest *different* place that passes the statistical gate (the
         //    floor is not applied to the competitor: a 14-inlier rival is still a rival).
         let best_place = h.as_place();
         let rival = strongest(&|k| {
@@ -296,7 +322,7 @@ impl Relocalizer {
             return Ok(finish(outcome, timings, start));
         }
 
-        // 6. Prior.
+        // 7. Prior.
         if let Some(gate) = prior_gate {
             let d = gate
                 .evaluate(&h.t_map_camera, h.covariance.as_ref())

@@ -324,14 +324,6 @@ fn simulated_warehouse_is_precise_and_rejects_out_of_map_queries() {
                 },
             )
             .unwrap();
-        if std::env::var_os("RELOC_DEBUG").is_some() {
-            let e = out.keyframe.map(|kf| {
-                let k = &s0.keyframes[(kf & 0xFFFF_FFFF) as usize];
-                out.pose.map(|p| local_error(&k.pose, &k.ground_truth, &p, &q.ground_truth))
-            });
-            eprintln!("{} {:?} in_map {} {:?} {}/{} err {:?} | {}", q.id, q.appearance, q.in_map, out.status, out.inliers, out.correspondences, e, out.reason);
-            continue;
-        }
         if out.status != RelocStatus::Localized {
             if q.in_map && q.appearance == Appearance::Day {
                 day_in_map += 1;

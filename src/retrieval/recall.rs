@@ -377,10 +377,29 @@ mod tests {
         assert!(!tolerance.accepts(&origin, &turned));
     }
 
+    /// Small preset, 96 queries (77 in map, all answerable). Measured (seed 1): plain 92.2 % @1,
+    /// 100 % @10; grouped 85.7 % @1, 96.1 % @10; chance@1 13.0 %. Floors sit a few queries below.
     #[test]
     fn small_warehouse_recall() {
         let report = retrieval_recall(&RecallConfig::small()).expect("recall runs");
         println!("{report}");
-        assert!(report.answerable_queries >= 50, "{report}");
+        assert!(report.answerable_queries >= 70, "{report}");
+        assert!(report.plain.top1 >= 0.85, "{report}");
+        assert!(report.plain.top_k >= 0.97, "{report}");
+        assert!(report.grouped.top1 >= 0.78, "{report}");
+        assert!(report.grouped.top_k >= 0.90, "{report}");
+        assert!(report.plain.top1 > 3.0 * report.chance_top1, "{report}");
+        let json = serde_json::to_value(&report).expect("serializable");
+        assert!(json["grouped"]["top1"].is_number());
+    }
+
+    /// The default warehouse (4 aisles × 20 bays, 2 laps); slow in debug, run on demand:
+    /// `cargo test --lib retrieval::recall -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn full_warehouse_recall() {
+        let report = retrieval_recall(&RecallConfig::full()).expect("recall runs");
+        println!("{report}");
+        assert!(report.answerable_queries > 0, "{report}");
     }
 }

@@ -64,7 +64,9 @@ impl SqliteStore {
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true)
-            .pragma("cache_size", "-65536")
+            .pragma("cache_size", "-262144")
+            .page_size(16384)
+            .pragma("wal_autocheckpoint", "4096")
             .pragma("temp_store", "memory");
         let pool = SqlitePoolOptions::new()
             .max_connections(4)
@@ -172,6 +174,42 @@ impl SqliteStore {
     }
 }
 
+/// Rows of numbers (or SQL NULL / hex strings) as one JSON array, bound as a single parameter and
+/// expanded by SQLite's `json_each`: one bound value per statement instead of one per column,
+/// which is what makes tens of thousands of rows per batch cheap through sqlx.
+struct JsonRows(String);
+
+impl JsonRows {
+    fn new() -> JsonRows {
+        JsonRows(String::from("["))
+    }
+
+    fn row(&mut self, fields: std::fmt::Arguments<'_>) {
+        use std::fmt::Write;
+        if self.0.len() > 1 {
+            self.0.push(',');
+        }
+        let _ = write!(self.0, "[{fields}]");
+    }
+
+    fn finish(mut self) -> String {
+        self.0.push(']');
+        self.0
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    let mut s = String::with_capacity(bytes.len() * 2);
+    for b in bytes {
+        let _ = write!(s, "{b:02x}");
+    }
+    s
+}
+
+/// Rows per `json_each` statement (bounds the size of one bound JSON text).
+const JSON_ROWS_PER_STATEMENT: usize = 20_000;
+
 /// Insert BoW rows and their postings for `rows` inside `tx`.
 async fn insert_bows(
     tx: &mut Transaction<'static, Sqlite>,
@@ -190,18 +228,25 @@ async fn insert_bows(
         }
         q.execute(&mut **tx).await?;
     }
-    let postings: Vec<(KeyframeId, u32, f32)> =
+    let mut postings: Vec<(KeyframeId, u32, f32)> =
         rows.iter().flat_map(|(kf, words)| words.iter().map(move |(w, v)| (*kf, *w, *v))).collect();
-    for chunk in postings.chunks(ROWS_PER_STATEMENT) {
-        let sql = format!(
-            "INSERT INTO postings (map_id, vocabulary_id, word, keyframe_id, weight) VALUES {}",
-            placeholders(chunk.len(), 5)
-        );
-        let mut q = sqlx::query(AssertSqlSafe(sql));
+    // In key order, so the B-tree inserts walk forward through the index instead of jumping to
+    // a random page per posting (2-3× faster once the postings outgrow the page cache).
+    postings.sort_unstable_by_key(|&(kf, w, _)| (w, kf));
+    for chunk in postings.chunks(JSON_ROWS_PER_STATEMENT) {
+        let mut json = JsonRows::new();
         for (kf, w, v) in chunk {
-            q = q.bind(map.0).bind(vocabulary.0).bind(*w as i64).bind(kf.0).bind(*v as f64);
+            json.row(format_args!("{},{},{}", w, kf.0, v));
         }
-        q.execute(&mut **tx).await?;
+        sqlx::query(
+            "INSERT INTO postings (map_id, vocabulary_id, word, keyframe_id, weight) \
+             SELECT ?, ?, j.value ->> 0, j.value ->> 1, j.value ->> 2 FROM json_each(?) AS j",
+        )
+        .bind(map.0)
+        .bind(vocabulary.0)
+        .bind(json.finish())
+        .execute(&mut **tx)
+        .await?;
     }
     Ok(())
 }
@@ -236,6 +281,18 @@ fn vocabulary_from_row(r: &sqlx::sqlite::SqliteRow) -> StoreResult<VocabularyInf
         active: r.get::<i64, _>("active") == 1,
         created_at: r.get("created_at"),
     })
+}
+
+/// The keyframe's depth BLOB, or NULL when no keypoint has depth.
+fn depth_blob(points: &[PointSource]) -> Option<Vec<u8>> {
+    let depth: Vec<Option<f32>> = points
+        .iter()
+        .map(|p| match p {
+            PointSource::Depth(z) => Some(*z as f32),
+            _ => None,
+        })
+        .collect();
+    depth.iter().any(Option::is_some).then(|| codec::depth_to_blob(&depth))
 }
 
 /// A map point row to insert.
@@ -517,17 +574,8 @@ impl MapStore for SqliteStore {
                             ),
                         })?)
                     }
-                    PointSource::Depth(pt) => {
-                        let id = alloc(&mut next_point)?;
-                        new_index.insert(id, new_points.len());
-                        new_points.push(PointRow {
-                            id,
-                            local_id: None,
-                            position: [pt.x, pt.y, pt.z],
-                            observers: 0,
-                        });
-                        Some(id)
-                    }
+                    // Depth points stay in the keyframe row (see `PointSource::Depth`).
+                    PointSource::Depth(_) => None,
                 });
             }
             let mut distinct: Vec<PointId> = obs.iter().flatten().copied().collect();
@@ -546,55 +594,69 @@ impl MapStore for SqliteStore {
             keyframe_rows.push((id, obs));
         }
 
-        for chunk in new_points.chunks(ROWS_PER_STATEMENT) {
-            let sql = format!(
-                "INSERT INTO map_points (map_id, point_id, session_id, local_id, position, \
-                 observers) VALUES {}",
-                placeholders(chunk.len(), 6)
-            );
-            let mut q = sqlx::query(AssertSqlSafe(sql));
+        for chunk in new_points.chunks(JSON_ROWS_PER_STATEMENT) {
+            let mut json = JsonRows::new();
             for p in chunk {
-                q = q
-                    .bind(map.0)
-                    .bind(p.id as i64)
-                    .bind(session.0)
-                    .bind(p.local_id.map(|l| l as i64))
-                    .bind(codec::position_to_blob(&p.position))
-                    .bind(p.observers);
+                let local = p.local_id.map_or_else(|| "null".to_owned(), |l| l.to_string());
+                let pos = hex(&codec::position_to_blob(&p.position));
+                json.row(format_args!("{},{},\"{}\",{}", p.id, local, pos, p.observers));
             }
-            q.execute(&mut *tx).await?;
+            sqlx::query(
+                "INSERT INTO map_points (map_id, point_id, session_id, local_id, position, \
+                 observers) SELECT ?, j.value ->> 0, ?, j.value ->> 1, unhex(j.value ->> 2), \
+                 j.value ->> 3 FROM json_each(?) AS j",
+            )
+            .bind(map.0)
+            .bind(session.0)
+            .bind(json.finish())
+            .execute(&mut *tx)
+            .await?;
         }
+        // Positions of existing points: the `IN (…)` list drives the primary-key lookups (an
+        // `UPDATE … FROM json_each` lets the planner scan every map point instead).
         for chunk in existing_updates.chunks(ROWS_PER_STATEMENT) {
-            let sql = format!(
-                "UPDATE map_points SET position = v.column2 FROM (VALUES {}) AS v \
-                 WHERE map_points.map_id = ? AND map_points.point_id = v.column1",
-                placeholders(chunk.len(), 2)
-            );
-            let mut q = sqlx::query(AssertSqlSafe(sql));
+            let mut json = JsonRows::new();
             for (id, pos) in chunk {
-                q = q.bind(*id as i64).bind(codec::position_to_blob(pos));
+                json.row(format_args!("{},\"{}\"", id, hex(&codec::position_to_blob(pos))));
             }
-            q.bind(map.0).execute(&mut *tx).await?;
+            sqlx::query(
+                "UPDATE map_points SET position = (SELECT unhex(j.value ->> 1) \
+                 FROM json_each(?1) AS j WHERE j.value ->> 0 = map_points.point_id) \
+                 WHERE map_id = ?2 AND point_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
+            )
+            .bind(json.finish())
+            .bind(map.0)
+            .execute(&mut *tx)
+            .await?;
         }
-        let mut deltas: Vec<(PointId, i64)> = observer_delta.into_iter().collect();
-        deltas.sort_unstable();
-        for chunk in deltas.chunks(ROWS_PER_STATEMENT) {
-            let sql = format!(
-                "UPDATE map_points SET observers = observers + v.column2 FROM (VALUES {}) AS v \
-                 WHERE map_points.map_id = ? AND map_points.point_id = v.column1",
-                placeholders(chunk.len(), 2)
-            );
-            let mut q = sqlx::query(AssertSqlSafe(sql));
-            for (id, n) in chunk {
-                q = q.bind(*id as i64).bind(*n);
+        // Observer increments, one statement per distinct increment (at most the batch size).
+        let mut by_increment: HashMap<i64, Vec<PointId>> = HashMap::new();
+        for (id, n) in observer_delta {
+            by_increment.entry(n).or_default().push(id);
+        }
+        let mut increments: Vec<(i64, Vec<PointId>)> = by_increment.into_iter().collect();
+        increments.sort_unstable_by_key(|(n, _)| *n);
+        for (n, mut ids) in increments {
+            ids.sort_unstable();
+            for chunk in ids.chunks(JSON_ROWS_PER_STATEMENT) {
+                let list =
+                    format!("[{}]", chunk.iter().map(u32::to_string).collect::<Vec<_>>().join(","));
+                sqlx::query(
+                    "UPDATE map_points SET observers = observers + ? WHERE map_id = ? \
+                     AND point_id IN (SELECT value FROM json_each(?))",
+                )
+                .bind(n)
+                .bind(map.0)
+                .bind(list)
+                .execute(&mut *tx)
+                .await?;
             }
-            q.bind(map.0).execute(&mut *tx).await?;
         }
         for (kf, (id, obs)) in fresh.iter().zip(&keyframe_rows) {
             sqlx::query(
                 "INSERT INTO keyframes (map_id, keyframe_id, session_id, client_id, timestamp, \
-                 pose, camera, n_features, keypoints, descriptors, observations) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                 pose, camera, n_features, keypoints, descriptors, observations, depth) \
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             )
             .bind(map.0)
             .bind(*id)
@@ -607,6 +669,7 @@ impl MapStore for SqliteStore {
             .bind(codec::keypoints_to_blob(&kf.keypoints))
             .bind(crate::features::Descriptor::slice_to_bytes(&kf.descriptors))
             .bind(codec::observations_to_blob(obs))
+            .bind(depth_blob(&kf.points))
             .execute(&mut *tx)
             .await?;
         }
@@ -634,7 +697,7 @@ impl MapStore for SqliteStore {
     async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe> {
         let row = sqlx::query(
             "SELECT k.session_id, k.client_id, k.timestamp, k.pose, k.camera, k.keypoints, \
-             k.descriptors, k.observations, s.map_from_session FROM keyframes k \
+             k.descriptors, k.observations, k.depth, s.map_from_session FROM keyframes k \
              JOIN sessions s ON s.map_id = k.map_id AND s.session_id = k.session_id \
              WHERE k.map_id = ? AND k.keyframe_id = ?",
         )
@@ -653,6 +716,10 @@ impl MapStore for SqliteStore {
         let frame: Option<Vec<u8>> = row.get("map_from_session");
         let map_pose = frame.as_deref().map(codec::pose_from_blob).transpose()?.map(|t| t * pose);
         let observations = codec::observations_from_blob(row.get::<&[u8], _>("observations"))?;
+        let depth = match row.get::<Option<&[u8]>, _>("depth") {
+            Some(b) => codec::depth_from_blob(b)?,
+            None => vec![None; observations.len()],
+        };
         let mut ids: Vec<PointId> = observations.iter().flatten().copied().collect();
         ids.sort_unstable();
         ids.dedup();
@@ -687,6 +754,7 @@ impl MapStore for SqliteStore {
             keypoints: codec::keypoints_from_blob(row.get::<&[u8], _>("keypoints"))?,
             descriptors: codec::descriptors_from_blob(row.get::<&[u8], _>("descriptors"))?,
             observations,
+            depth,
             points,
         })
     }
