@@ -29,7 +29,12 @@ info:
       `src/codec.rs` (bincode 2.0.1 serde adapter, `config::standard()`: varint integers,
       little-endian floats, fields in declaration order with no names, so a bincode client
       sends every field, `None` for the optional ones). Any other `Content-Type` is answered
-      `415 unsupported_media_type`.
+      `415 unsupported_media_type`. Two exceptions: `PUT /v1/maps/{map}/vocabulary` takes
+      `text/plain` only (a DBoW2 text vocabulary), and `POST /v1/maps/{map}/vocabulary/train`
+      takes an optional JSON body whatever its `Content-Type`.
+    - Long work (vocabulary training and import with the re-indexing they imply) runs as a
+      background job: the request is answered `202` with `{"job": "<id>"}` (schema
+      `JobAccepted`) and `GET /v1/jobs/{job}` follows it.
     - Errors: HTTP 4xx/5xx with `{"error": {"code": "snake_case_code", "message": "human
       text"}}` (schema `Error`). A rejected request changes nothing that is stored. Besides the
       codes listed per operation, any path not listed here is answered `404 route_not_found`,
@@ -64,6 +69,10 @@ tags:
     description: Maps, their sessions and statistics.
   - name: keyframes
     description: Uploading and reading keyframes and trajectories.
+  - name: vocabulary
+    description: The map's visual vocabulary (bag of words) and place retrieval.
+  - name: jobs
+    description: Background jobs (vocabulary training and import).
 paths:
   /healthz:
     get:
@@ -366,9 +375,19 @@ paths:
         reported in `duplicates`, never stored twice.
 
         Per keypoint, its 3-D point is the landmark it observes (`landmarks[i]`, whose position
-        is in this batch's `points` or was given by an earlier batch of the session), else a
-        point the server back-projects from `depth[i]`, else none (the keypoint is used for
-        retrieval only).
+        is in this batch's `points` or was given by an earlier batch of the session), else the
+        point back-projected from `depth[i]`, else none (the keypoint is used for retrieval
+        only). A depth point is not stored as a map point row: the depth itself (as a 32-bit
+        float) is stored with its keyframe, and the point is `pose · back_project(keypoint,
+        depth)`, relative to the keyframe (so it moves with the keyframe when sessions are
+        merged). It gets no map point id and is not counted in `MapStats.map_points`; read it
+        back in `Keyframe.depth`.
+
+        When the map has an active vocabulary, the keyframes are indexed for retrieval (bag of
+        words and postings) in the same transaction. Without one they are stored but not
+        indexed, and once the map holds at least 50 keyframes and 50 000 descriptors the server
+        starts a `vocabulary_train` job by itself (k = 10, automatic depth; see
+        `POST /v1/maps/{map}/vocabulary/train`), which indexes them all.
       requestBody:
         required: true
         description: |
@@ -512,6 +531,279 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/vocabulary:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: getVocabulary
+      tags: [vocabulary]
+      summary: The map's active vocabulary
+      description: |
+        The vocabulary retrieval currently uses. While a training or import job runs, this is
+        still the previous vocabulary (or 404 if there was none): the new one is swapped in
+        only when the job has re-indexed every keyframe.
+      responses:
+        '200':
+          description: The active vocabulary.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Vocabulary'
+        '404':
+          $ref: '#/components/responses/MapOrVocabularyNotFound'
+        '500':
+          $ref: '#/components/responses/Internal'
+    put:
+      operationId: importVocabulary
+      tags: [vocabulary]
+      summary: Import a DBoW2 text vocabulary
+      description: |
+        Replaces the map's vocabulary with a DBoW2 / ORB-SLAM text vocabulary (the `ORBvoc.txt`
+        format written by DBoW2's `saveToTextFile`):
+        - first line `k L scoring weighting`: branching factor k (2–255), depth L (1–16),
+          DBoW2 scoring type (0 L1, 1 L2, 2 χ², 3 KL, 4 Bhattacharyya, 5 dot product) and
+          weighting type (0 TF-IDF, 1 TF, 2 IDF, 3 binary);
+        - then one line per tree node except the root, node ids 1, 2, … in file order:
+          `parent is_leaf d0 … d31 weight`: the parent's node id (0 is the root, and a parent
+          comes before its children), `1` for a leaf (a word) or `0`, the 32 bytes of the
+          node's ORB descriptor as decimal integers 0–255 (OpenCV byte order), and the word's
+          weight (finite, not negative).
+
+        Blank lines are skipped; any other problem is `422 invalid_vocabulary` with the 1-based
+        line number in the message. The file is parsed before anything is queued; the answer is
+        then a `vocabulary_import` job that stores the vocabulary, re-indexes every stored
+        keyframe under it and then swaps it in (the bag-of-words vectors and postings of the
+        previous vocabulary are dropped). Retrieval scores with DBoW2's L1 score.
+      requestBody:
+        required: true
+        description: The vocabulary as UTF-8 text, at most the server's vocabulary limit (256 MiB by default; ORB-SLAM's `ORBvoc.txt` is about 145 MB).
+        content:
+          text/plain:
+            schema:
+              type: string
+            example: |
+              10 6  0 0
+              0 0 252 188 188 242 169 109 85 143 187 191 164 25 222 255 72 27 129 215 237 16 58 111 219 51 219 211 85 127 192 112 134 34  0
+      responses:
+        '202':
+          description: The vocabulary parsed; the import job is queued.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobAccepted'
+        '400':
+          description: '`invalid_utf8` (the body is not UTF-8 text), `unreadable_body` (the transfer failed).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '413':
+          description: '`payload_too_large`: the body exceeds the server''s vocabulary limit (256 MiB by default).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: '`unsupported_media_type`: `Content-Type` is not `text/plain` (parameters such as `; charset=utf-8` are allowed).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: |
+            `invalid_vocabulary`: not a valid DBoW2 text vocabulary (a missing, extra or invalid
+            token, a header out of range, a parent that is a leaf or comes after its child,
+            non-consecutive children, more than k children, a tree deeper than L, an inner node
+            without children, no words); the message names the line.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/vocabulary/train:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    post:
+      operationId: trainVocabulary
+      tags: [vocabulary]
+      summary: Train a vocabulary on the map's descriptors
+      description: |
+        Queues a `vocabulary_train` job: hierarchical k-means (k-majority on binary
+        descriptors) over the descriptors of up to 2000 keyframes sampled evenly over the map;
+        the job then stores the vocabulary, re-indexes every stored keyframe under it, and
+        only then swaps it in (the bag-of-words vectors and postings of the previous vocabulary
+        are dropped). The job fails (`state: failed`, `report.error`) when the map has fewer
+        than 10 · k descriptors.
+
+        Without `levels`, the depth is automatic: the deepest L ≤ 6 with k^L ≤ descriptors / 5
+        (about five training descriptors per word), and at least 2.
+
+        Automatic training: a map without a vocabulary gets one trained by itself (k = 10,
+        automatic depth) after an upload that brings it to at least 50 keyframes and 50 000
+        descriptors, unless a training job is already queued or running. Until then uploads
+        are stored but not indexed; the job's re-index indexes them all.
+      requestBody:
+        required: false
+        description: |
+          Optional JSON (read as JSON whatever the `Content-Type`; an empty or all-whitespace
+          body means `{}`). Both fields are optional.
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/TrainVocabulary'
+      responses:
+        '202':
+          description: The training job is queued.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobAccepted'
+        '400':
+          description: '`malformed_json`: the body is neither empty nor JSON.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '422':
+          description: |
+            `invalid_body` (JSON that does not match `TrainVocabulary`, e.g. a negative or
+            fractional `k`), `invalid_vocabulary_shape` (`k` not within 2–64, or `levels` not
+            within 1–8).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/vocabulary/export:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: exportVocabulary
+      tags: [vocabulary]
+      summary: The active vocabulary as DBoW2 text
+      description: |
+        The active vocabulary in the DBoW2 / ORB-SLAM text format accepted by
+        `PUT /v1/maps/{map}/vocabulary`, byte for byte as DBoW2's `saveToTextFile` writes it
+        (two spaces after L in the header, a space after every descriptor byte, the weight
+        printed like C `%g`). Importing the export of a map and exporting again gives the same
+        bytes.
+      responses:
+        '200':
+          description: The vocabulary text.
+          content:
+            text/plain:
+              schema:
+                type: string
+        '404':
+          $ref: '#/components/responses/MapOrVocabularyNotFound'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/retrieve:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    post:
+      operationId: retrieve
+      tags: [vocabulary]
+      summary: Place retrieval for a query image
+      description: |
+        Diagnosis of the retrieval stage alone: the query's descriptors are turned into a
+        bag-of-words vector under the active vocabulary and scored against the map's indexed
+        keyframes (DBoW2 L1 score). Nothing is stored.
+      requestBody:
+        required: true
+        description: |
+          `application/json`, or `application/x-bincode` with the same schema (layout
+          documented in `src/codec.rs`; bincode sends `keypoints` as a possibly empty list).
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/RetrieveRequest'
+          application/x-bincode:
+            schema:
+              $ref: '#/components/schemas/RetrieveRequest'
+      responses:
+        '200':
+          description: The candidates (possibly none).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RetrieveResponse'
+        '400':
+          description: |
+            The body cannot be read: `malformed_json` (not JSON), `malformed_bincode` (not a
+            bincode `RetrieveRequest`), `invalid_base64` (`descriptors` is not standard
+            base64), `unreadable_body` (the transfer failed).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '409':
+          description: |
+            `vocabulary_missing`: the map has no vocabulary yet (train or import one; it is
+            trained automatically once enough keyframes are stored).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '413':
+          description: '`payload_too_large`: the body exceeds the server''s body limit (16 MiB by default).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: |
+            `unsupported_media_type`: `Content-Type` is neither `application/json` nor
+            `application/x-bincode`.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: |
+            `invalid_body` (JSON that does not match `RetrieveRequest`), `invalid_top` (`top`
+            not within 1–1000), `descriptor_length_mismatch` (`descriptors` does not decode to
+            32 bytes per keypoint or, without `keypoints`, to a multiple of 32 bytes).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs/{job}:
+    parameters:
+      - $ref: '#/components/parameters/Job'
+    get:
+      operationId: getJob
+      tags: [jobs]
+      summary: Follow a background job
+      description: |
+        Jobs run in the background one at a time per server, in the order they were queued.
+        A job that a previous server process left `queued` or `running` is marked `failed` when
+        the server starts (jobs are never silently lost).
+      responses:
+        '200':
+          description: The job.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '404':
+          description: '`job_not_found`: no job has this id (including ids not of the form `<map>-<n>`).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
 components:
   parameters:
     Map:
@@ -538,6 +830,15 @@ components:
       schema:
         type: string
       example: '1'
+    Job:
+      name: job
+      in: path
+      required: true
+      description: A job id, as returned in `JobAccepted.job`, of the form `<map>-<n>` (the map id, a hyphen, the job's number within the map). An id that does not exist is `404 job_not_found`.
+      schema:
+        type: string
+        pattern: '^[0-9]+-[0-9]+$'
+      example: '1-3'
   responses:
     Internal:
       description: '`internal`: an unexpected server or storage failure; nothing was changed.'
@@ -547,6 +848,12 @@ components:
             $ref: '#/components/schemas/Error'
     MapNotFound:
       description: '`map_not_found`: no map has this id.'
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    MapOrVocabularyNotFound:
+      description: '`map_not_found` (no such map), `vocabulary_not_found` (the map has no active vocabulary yet: none was trained or imported, or the first job has not finished).'
       content:
         application/json:
           schema:
@@ -702,14 +1009,15 @@ components:
           type: integer
           minimum: 0
         map_points:
+          description: Map point rows, i.e. landmarks given by clients in `points`; points made from depth are stored with their keyframe and not counted.
           type: integer
           minimum: 0
         observations:
-          description: Keypoints that observe a map point, over all keyframes.
+          description: (keyframe, map point) observation pairs, i.e. the sum of `StoredPoint.observers` over the map's points (depth points not counted).
           type: integer
           minimum: 0
         posting_entries:
-          description: Entries of the retrieval index (inverted file).
+          description: Entries of the retrieval index (inverted file) under the active vocabulary; 0 while the map has none.
           type: integer
           minimum: 0
         bytes:
@@ -717,7 +1025,7 @@ components:
           required: [keyframes]
           properties:
             keyframes:
-              description: Bytes of stored keyframe data.
+              description: Bytes of stored keyframe data (keypoints, descriptors, observations, pose and camera; depth and bag-of-words vectors not counted).
               type: integer
               minimum: 0
     SessionState:
@@ -869,7 +1177,7 @@ components:
           minimum: 0
           maximum: 4294967295
         local_id:
-          description: The client's session-local landmark id, or null for points made from depth.
+          description: The client's session-local landmark id (today always set, since points made from depth are not map points; null is reserved for points the server makes itself).
           type: [integer, 'null']
           minimum: 0
         position:
@@ -882,7 +1190,7 @@ components:
           maximum: 4294967295
     Keyframe:
       type: object
-      required: [id, session, client_id, timestamp, pose, map_pose, camera, keypoints, descriptors, landmarks, points]
+      required: [id, session, client_id, timestamp, pose, map_pose, camera, keypoints, descriptors, landmarks, depth, points]
       properties:
         id:
           type: string
@@ -916,8 +1224,20 @@ components:
             type: [integer, 'null']
             minimum: 0
             maximum: 4294967295
+        depth:
+          description: |
+            Per keypoint the depth (metres along the camera z axis) its 3-D point was made from,
+            as uploaded but rounded to a 32-bit float, or null; the whole field is null when no
+            keypoint has a depth point. A keypoint that observes a landmark has a null depth here
+            (the landmark takes precedence). Depth points are stored relative to the keyframe,
+            not as map point rows: the point is `pose · back_project(keypoint, depth)` in the
+            session frame and has no id in `landmarks` or `points`.
+          type: [array, 'null']
+          items:
+            type: [number, 'null']
+            exclusiveMinimum: 0
         points:
-          description: The distinct map points this keyframe observes, by id.
+          description: The distinct map points this keyframe observes, by id (depth points are not among them).
           type: array
           items:
             $ref: '#/components/schemas/StoredPoint'
@@ -947,3 +1267,201 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/TrajectoryPose'
+    VocabularySource:
+      description: '`trained` (on the map''s own descriptors) or `imported` (a DBoW2 text vocabulary).'
+      type: string
+      enum: [trained, imported]
+    Vocabulary:
+      type: object
+      required: [id, k, levels, words, source, created_at, indexed_keyframes]
+      properties:
+        id:
+          description: The vocabulary id (changes with every training or import).
+          type: string
+        k:
+          description: Branching factor of the tree.
+          type: integer
+          minimum: 2
+          maximum: 255
+        levels:
+          description: Depth L of the tree.
+          type: integer
+          minimum: 1
+          maximum: 16
+        words:
+          description: Leaves of the tree (at most k^L).
+          type: integer
+          minimum: 1
+        source:
+          $ref: '#/components/schemas/VocabularySource'
+        created_at:
+          description: Unix time in seconds.
+          type: number
+        indexed_keyframes:
+          description: Keyframes in the in-memory inverted index that retrieval searches.
+          type: integer
+          minimum: 0
+    TrainVocabulary:
+      type: object
+      properties:
+        k:
+          description: Branching factor; 10 when omitted or null.
+          type: [integer, 'null']
+          minimum: 2
+          maximum: 64
+          default: 10
+        levels:
+          description: Tree depth; when omitted or null, the deepest L ≤ 6 with k^L ≤ descriptors / 5 (at least 2).
+          type: [integer, 'null']
+          minimum: 1
+          maximum: 8
+      examples:
+        - k: 10
+          levels: 6
+    JobAccepted:
+      type: object
+      required: [job]
+      properties:
+        job:
+          description: The job id, for `GET /v1/jobs/{job}`.
+          type: string
+          examples: ['1-3']
+    JobState:
+      description: '`queued` (waiting for the one job slot), `running`, `done` (`report` holds the result) or `failed` (`report.error` says why).'
+      type: string
+      enum: [queued, running, done, failed]
+    Job:
+      type: object
+      required: [id, map, kind, state, progress, report, created_at, updated_at]
+      properties:
+        id:
+          description: '`<map>-<n>`, as in the path.'
+          type: string
+        map:
+          description: The id of the job's map.
+          type: string
+        kind:
+          description: What the job does; today `vocabulary_train` or `vocabulary_import` (more kinds may be added).
+          type: string
+          examples: [vocabulary_train]
+        state:
+          $ref: '#/components/schemas/JobState'
+        progress:
+          description: Fraction done in [0, 1]; 1 when `done`, 0 when `failed`.
+          type: number
+          minimum: 0
+          maximum: 1
+        report:
+          description: |
+            Null until the job ends. A failed job: `{"error": "human text"}`. A done
+            `vocabulary_train` job: `{"vocabulary", "k", "levels", "words",
+            "training_descriptors", "train_seconds", "keyframes_indexed"}`; a done
+            `vocabulary_import` job: `{"vocabulary", "words", "keyframes_indexed"}`
+            (`vocabulary` is the new vocabulary's id).
+          type: [object, 'null']
+        created_at:
+          description: Unix time in seconds.
+          type: number
+        updated_at:
+          description: Unix time in seconds of the last state or progress change.
+          type: number
+    RetrieveRequest:
+      type: object
+      required: [descriptors]
+      properties:
+        keypoints:
+          description: Optional (defaults to empty). When given, only their number is used, to check that `descriptors` has one descriptor per keypoint.
+          type: array
+          items:
+            $ref: '#/components/schemas/Keypoint'
+        descriptors:
+          $ref: '#/components/schemas/Descriptors'
+        top:
+          description: Most candidates (and places) to return; 10 when omitted or null.
+          type: [integer, 'null']
+          minimum: 1
+          maximum: 1000
+          default: 10
+    Candidate:
+      type: object
+      required: [keyframe, score, common_words]
+      properties:
+        keyframe:
+          description: The keyframe id.
+          type: string
+        score:
+          description: DBoW2 L1 score of the keyframe's bag-of-words vector against the query's, in [0, 1] (1 = identical).
+          type: number
+          minimum: 0
+          maximum: 1
+        common_words:
+          description: Words the keyframe shares with the query.
+          type: integer
+          minimum: 0
+    Place:
+      description: 'A covisibility group (ORB-SLAM relocalization candidates): a candidate keyframe with its covisible neighbours.'
+      type: object
+      required: [keyframe, score, group_score, group_size]
+      properties:
+        keyframe:
+          description: The group's best-scoring keyframe.
+          type: string
+        score:
+          description: That keyframe's score.
+          type: number
+          minimum: 0
+        group_score:
+          description: Scores accumulated over the keyframe and its scored covisible neighbours.
+          type: number
+          minimum: 0
+        group_size:
+          description: Keyframes in the group.
+          type: integer
+          minimum: 1
+    RetrieveResponse:
+      type: object
+      required: [candidates, margin, achievable_score, places, postings_touched, timings_us]
+      properties:
+        candidates:
+          description: Best first (ties by keyframe id), at most `top`; only keyframes scoring at least 1 % of `achievable_score`.
+          type: array
+          items:
+            $ref: '#/components/schemas/Candidate'
+        margin:
+          description: Top-1 score minus top-2 score over every keyframe sharing a word with the query, before the minimum-score rule (top-2 counts as 0 when only one keyframe shares a word). A small margin means an ambiguous (perceptually aliased) place.
+          type: number
+          minimum: 0
+        achievable_score:
+          description: The best score any keyframe could reach for this query, given which of its words occur in the map at all; the scale of the minimum-score rule.
+          type: number
+          minimum: 0
+        places:
+          description: |
+            Candidates grouped with their covisible neighbours, best group first, at most
+            `top`, each keyframe in one group only (ORB-SLAM's relocalization grouping:
+            candidates sharing at least 80 % of the largest number of common words and passing
+            the minimum-score rule, each scored together with up to 10 covisible neighbours;
+            groups scoring at least 75 % of the best group are kept).
+          type: array
+          items:
+            $ref: '#/components/schemas/Place'
+        postings_touched:
+          description: Inverted-file postings read (the query's cost).
+          type: integer
+          minimum: 0
+        timings_us:
+          description: Server time in microseconds.
+          type: object
+          required: [bow, retrieve, total]
+          properties:
+            bow:
+              description: Decoding and the bag-of-words transform.
+              type: integer
+              minimum: 0
+            retrieve:
+              description: Scoring and grouping.
+              type: integer
+              minimum: 0
+            total:
+              type: integer
+              minimum: 0

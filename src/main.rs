@@ -152,6 +152,27 @@ enum BenchCommand {
         #[arg(long, default_value_t = 200)]
         per_cell: usize,
     },
+    /// Bag of words: training (~130 k and ~1 M descriptors), transform, query at 1 k / 10 k / 100 k
+    /// keyframes, memory per keyframe (real ORB features of ../shared/data), then simulator
+    /// retrieval recall with and without covisibility grouping.
+    Bow {
+        /// The public datasets (their images are ORB-extracted first).
+        #[arg(long, default_value = "../shared/data")]
+        data: PathBuf,
+        /// Skip the ~1 M-descriptor training run.
+        #[arg(long)]
+        no_large: bool,
+        /// Largest database size to query (1 000, 10 000 and 100 000 by default).
+        #[arg(long, default_value_t = 100_000)]
+        max_keyframes: usize,
+    },
+    /// Start-up rebuild of the in-memory index from SQLite (time per 100 k keyframes).
+    Rebuild {
+        #[arg(long, default_value_t = 10_000)]
+        keyframes: usize,
+        #[arg(long, default_value_t = 1000)]
+        words: usize,
+    },
     /// Time to the optimum on the public pose-graph sets against GTSAM's anchors.
     Graph {
         /// The folder with the `.g2o` files.
@@ -316,6 +337,53 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
             let options = lifemap::estimation::bench::default_bench_options();
             let cells = lifemap::estimation::bench::pnp_benchmark(per_cell, 1, &options);
             println!("{}", lifemap::estimation::bench::format_pnp_table(&cells));
+        }
+        BenchCommand::Bow { data, no_large, max_keyframes } => {
+            use lifemap::orb::{OrbConfig, OrbExtractor, dump_dataset_features};
+            use lifemap::retrieval::bench::{BowBenchConfig, run_bow_bench};
+            let dumps = tempfile::tempdir()?;
+            let started = std::time::Instant::now();
+            let extractor = OrbExtractor::new(OrbConfig::default())?;
+            let dump = dump_dataset_features(&extractor, &data, dumps.path(), 2)?;
+            println!(
+                "ORB features of {}: {} images, {} features in {:.1} s",
+                data.display(),
+                dump.images,
+                dump.features,
+                started.elapsed().as_secs_f64()
+            );
+            let config = BowBenchConfig {
+                features_dir: Some(dumps.path().to_path_buf()),
+                train_large: !no_large,
+                database_sizes: [1_000, 10_000, 100_000]
+                    .into_iter()
+                    .filter(|&m| m <= max_keyframes)
+                    .collect(),
+                ..BowBenchConfig::default()
+            };
+            let report = tokio::task::spawn_blocking(move || run_bow_bench(&config)).await??;
+            println!("{report}");
+            let recall = tokio::task::spawn_blocking(|| {
+                lifemap::retrieval::recall::retrieval_recall(
+                    &lifemap::retrieval::recall::RecallConfig::full(),
+                )
+            })
+            .await??;
+            println!("{recall}");
+        }
+        BenchCommand::Rebuild { keyframes, words } => {
+            let r = lifemap::bench::rebuild::run(keyframes, words).await?;
+            println!(
+                "rebuild: {} keyframes × {} words: filled in {:.1} s, rebuilt in {:.2} s \
+                 ({:.1} s per 100 k keyframes), database {} MB",
+                r.keyframes,
+                r.words_per_keyframe,
+                r.fill_seconds,
+                r.rebuild_seconds,
+                r.rebuild_seconds_per_100k,
+                r.database_bytes / 1_000_000
+            );
+            println!("{}", serde_json::to_string(&r)?);
         }
         BenchCommand::Graph { data } => {
             let report = lifemap::graph::bench_graph(&data)?;

@@ -180,6 +180,10 @@ pub fn bench_reloc(config: &RelocBenchConfig) -> Result<RelocBenchReport, String
     })
 }
 
+/// Reads / writes one stage of [`StageTimings`].
+type Getter = fn(&StageTimings) -> u64;
+type Setter = fn(&mut StageTimings) -> &mut u64;
+
 fn run_size(
     reloc: &Relocalizer,
     map: &InMemoryMap,
@@ -246,7 +250,7 @@ fn run_size(
     };
     let mut median = StageTimings::default();
     let mut mean = StageTimings::default();
-    let getters: [(fn(&StageTimings) -> u64, fn(&mut StageTimings) -> &mut u64); 6] = [
+    let getters: [(Getter, Setter); 6] = [
         (|s| s.bow, |s| &mut s.bow),
         (|s| s.retrieve, |s| &mut s.retrieve),
         (|s| s.matching, |s| &mut s.matching),

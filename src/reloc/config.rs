@@ -82,7 +82,7 @@ impl Default for RelocConfig {
             min_inliers: 15,
             ambiguity: AmbiguityTest::default(),
             prior_confidence: 0.99,
-            seed: 0x5EED_0F_1A1F,
+            seed: 0x5EED_F1A1,
         }
     }
 }
@@ -94,7 +94,7 @@ impl RelocConfig {
         if self.top_k == 0 || self.top_k > super::group::MAX_PLACES {
             return bad("top_k must lie in 1..=64");
         }
-        if !(self.separation_m >= 0.0) {
+        if self.separation_m.is_nan() || self.separation_m < 0.0 {
             return bad("separation_m must be non-negative");
         }
         if !(self.threshold_px > 0.0 && self.threshold_px.is_finite()) {

@@ -1,12 +1,21 @@
 //! Relocalization: "where is this camera in the map?" from one frame of ORB features.
 //!
 //! ```text
-//! Query ─► BoW (vocab) ─► grouped retrieval (top-K places, margin) ─► per place:
-//!   gather the points seen by the candidate and its covisible neighbours (map frame)
-//!   ─► Hamming matching (feature-vector restricted, brute-force fallback)
-//!   ─► P3P + LO-RANSAC ─► LM refine (Cauchy) ─► covariance
+//! Query ─► BoW (vocab) ─► grouped retrieval (top-K places, margin)
+//!   ─► gather the points seen by each candidate and its covisible neighbours (map frame)
+//!   ─► ONE Hamming search over the union of all places (feature-vector restricted,
+//!      brute-force fallback) with a spatially aware ratio test: a match must beat every
+//!      point farther than 0.5 m away, so copies of an aliased template veto each other
+//!   ─► per place: P3P + LO-RANSAC ─► LM refine (Cauchy) ─► covariance
 //! ─► InlierGate (binomial, Bonferroni over every hypothesis of every place) + min-inlier floor
-//! ─► AmbiguityTest (best vs best *different* place) ─► optional PriorGate ─► RelocOutcome
+//! ─► AmbiguityTest (best vs best *different* place; also `Ambiguous` when no place passes
+//!    but ≥ min_inliers features were vetoed by copies) ─► optional PriorGate ─► RelocOutcome
+//! ```
+//!
+//! Gate accounting: the inlier gate's Bonferroni factor is `4 × Σ RANSAC iterations over every
+//! place tried` (Lambda Twist gives ≤ 4 poses per sample), with the 3 sample points discounted,
+//! so verifying 16 places does not inflate the false-accept probability.
+//! ```text
 //! ```
 //!
 //! Pure module: the map is read through the [`MapView`] trait (the lead implements it over the

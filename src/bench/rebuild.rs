@@ -1,0 +1,99 @@
+//! `lifemap bench rebuild`: the start-up cost of rebuilding the in-memory inverted index and
+//! covisibility graph from SQLite, per keyframe.
+//!
+//! The store is filled directly (no HTTP) with keyframes that carry 1000-word BoW vectors and
+//! 1000 observations each, as a lifelong map's keyframes do; their descriptors are left out so a
+//! 100 k-keyframe file stays a few GB (the rebuild never reads descriptors).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::engine::Engine;
+use crate::geometry::{Camera, Pose};
+use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularySource};
+use crate::sim::rng::SimRng;
+use crate::store::{MapStore, SqliteStore};
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RebuildReport {
+    pub keyframes: usize,
+    pub words_per_keyframe: usize,
+    pub fill_seconds: f64,
+    pub rebuild_seconds: f64,
+    pub rebuild_seconds_per_100k: f64,
+    pub database_bytes: u64,
+}
+
+pub async fn run(keyframes: usize, words: usize) -> anyhow::Result<RebuildReport> {
+    let dir = tempfile::tempdir()?;
+    let store = Arc::new(SqliteStore::open(&dir.path().join("rebuild.db")).await?);
+    let map = store.create_map("rebuild").await?.id;
+    let session = store.create_session(map, "bench", None).await?.id;
+    // A tiny stand-in vocabulary: the rebuild only needs *an* active vocabulary to load.
+    let docs: Vec<Vec<crate::features::Descriptor>> = (0..4)
+        .map(|i| (0..64).map(|j| crate::features::Descriptor([(i * 64 + j) as u8; 32])).collect())
+        .collect();
+    let vocab =
+        crate::vocab::train(&docs, &crate::vocab::TrainParams { depth: 2, ..Default::default() })?;
+    let v = store
+        .save_vocabulary(
+            map,
+            VocabularySource::Trained,
+            10,
+            2,
+            vocab.num_words() as u64,
+            &vocab.to_dbow2_text(),
+        )
+        .await?;
+    store.activate_vocabulary(map, v.id).await?;
+    let camera = Camera::pinhole(500.0, 500.0, 319.5, 239.5, 640, 480);
+    let mut rng = SimRng::new(3);
+    let started = Instant::now();
+    let mut next_landmark = 0u64;
+    for b in 0..keyframes.div_ceil(100) {
+        let mut batch = NewBatch { vocabulary: Some(v.id), ..NewBatch::default() };
+        for i in 0..100.min(keyframes - b * 100) {
+            let mut bow: Vec<(u32, f32)> = (0..words)
+                .map(|_| ((rng.next_u64() % 1_000_000) as u32, 1.0 / words as f32))
+                .collect();
+            bow.sort_unstable_by_key(|p| p.0);
+            bow.dedup_by_key(|p| p.0);
+            let first = next_landmark.saturating_sub(800);
+            let points: Vec<PointSource> =
+                (0..1000).map(|k| PointSource::Landmark(first + k)).collect();
+            for id in next_landmark.max(first)..first + 1000 {
+                batch.points.push((id, [0.0, 0.0, 1.0]));
+            }
+            next_landmark = first + 1000;
+            batch.keyframes.push(NewKeyframe {
+                client_id: format!("kf-{b}-{i}"),
+                timestamp: 0.0,
+                pose: Pose::identity(),
+                camera,
+                keypoints: vec![
+                    crate::features::Keypoint { x: 1.0, y: 1.0, octave: 0, angle: 0.0 };
+                    1000
+                ],
+                descriptors: vec![crate::features::Descriptor::default(); 1000],
+                points,
+                bow: Some(bow),
+            });
+        }
+        store.insert_keyframes(map, session, batch).await?;
+    }
+    let fill_seconds = started.elapsed().as_secs_f64();
+    store.checkpoint().await?;
+    let database_bytes = store.database_bytes().await?;
+    let t = Instant::now();
+    let (_engine, report) = Engine::load(store.as_ref() as &dyn MapStore).await?;
+    let rebuild_seconds = t.elapsed().as_secs_f64();
+    anyhow::ensure!(report.indexed_keyframes == keyframes, "rebuilt {report:?}");
+    Ok(RebuildReport {
+        keyframes,
+        words_per_keyframe: words,
+        fill_seconds,
+        rebuild_seconds,
+        rebuild_seconds_per_100k: rebuild_seconds * 100_000.0 / keyframes as f64,
+        database_bytes,
+    })
+}
