@@ -166,6 +166,13 @@ enum BenchCommand {
         #[arg(long, default_value_t = 100_000)]
         max_keyframes: usize,
     },
+    /// Relocalization on the simulator (≥ 2000 queries, aliased racks, appearance change,
+    /// out-of-map): precision, recall, latency at 1 k / 10 k keyframes, per-stage times.
+    Reloc {
+        /// Map sizes in keyframes (replicas of the mapping session with descriptor bit flips).
+        #[arg(long, value_delimiter = ',', default_value = "1000,10000")]
+        sizes: Vec<usize>,
+    },
     /// Start-up rebuild of the in-memory index from SQLite (time per 100 k keyframes).
     Rebuild {
         #[arg(long, default_value_t = 10_000)]
@@ -370,6 +377,15 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
             })
             .await??;
             println!("{recall}");
+        }
+        BenchCommand::Reloc { sizes } => {
+            let config =
+                lifemap::reloc::bench::RelocBenchConfig { map_sizes: sizes, ..Default::default() };
+            let report =
+                tokio::task::spawn_blocking(move || lifemap::reloc::bench::bench_reloc(&config))
+                    .await?
+                    .map_err(anyhow::Error::msg)?;
+            println!("{report}");
         }
         BenchCommand::Rebuild { keyframes, words } => {
             let r = lifemap::bench::rebuild::run(keyframes, words).await?;
