@@ -704,6 +704,88 @@ paths:
           $ref: '#/components/responses/MapOrVocabularyNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/relocalize:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    post:
+      operationId: relocalize
+      tags: [vocabulary]
+      summary: Relocalize one camera frame in the map frame
+      description: |
+        One frame's features in, its pose in the map frame out (`T_map←camera`), or an honest
+        "not here". Pipeline: bag of words → grouped retrieval (top places with covisible
+        neighbours) → Hamming matching against the places' 3-D points (a match must beat every
+        point more than 0.5 m away, so look-alike racks veto each other) → P3P + LO-RANSAC with
+        the budget k = ⌈log(1−P)/log(1−wˢ)⌉ → Levenberg–Marquardt refinement → binomial inlier
+        gate (false-accept probability < 1e-3 and ≥ 15 inliers) → ambiguity test against the
+        best hypothesis at a different place (> 1 m or 10° away) → optional χ²(6) prior gate at
+        99 %. Only keyframes whose session is in the map frame answer. Every attempt is logged
+        (status, region = 5 m grid cell, inliers, latency). Status is one of `localized`,
+        `not_localized`, `ambiguous`, `rejected_by_prior`; `pose` and `covariance` are present
+        only when `localized`.
+      requestBody:
+        required: true
+        description: |
+          `application/json`, or `application/x-bincode` with the same schema (layout
+          documented in `src/codec.rs`).
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/RelocalizeRequest'
+          application/x-bincode:
+            schema:
+              $ref: '#/components/schemas/RelocalizeRequest'
+      responses:
+        '200':
+          description: The answer (also when it is "not here").
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RelocalizeResponse'
+        '400':
+          description: |
+            The body cannot be read: `malformed_json`, `malformed_bincode`, `invalid_base64`,
+            `unreadable_body`.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          description: '`map_not_found`, or `session_not_found` for the optional `session`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '409':
+          description: '`vocabulary_missing`: the map has no vocabulary yet.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '413':
+          description: '`payload_too_large`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: '`unsupported_media_type`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: |
+            `invalid_body`, `invalid_camera`, `keypoint_outside_image`, `invalid_keypoint`,
+            `descriptor_length_mismatch`, `invalid_quaternion` / `non_finite_number` (prior pose),
+            `invalid_covariance` (prior covariance not 36 finite numbers), `too_many_keypoints`,
+            `invalid_query` (the pipeline rejected the query).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
   /v1/maps/{map}/retrieve:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -1365,6 +1447,92 @@ components:
         updated_at:
           description: Unix time in seconds of the last state or progress change.
           type: number
+    RelocalizeRequest:
+      type: object
+      required: [camera, keypoints, descriptors]
+      properties:
+        camera:
+          $ref: '#/components/schemas/Camera'
+        keypoints:
+          type: array
+          items:
+            $ref: '#/components/schemas/Keypoint'
+        descriptors:
+          $ref: '#/components/schemas/Descriptors'
+        prior:
+          description: The robot's prior pose T_map←camera with its 6×6 covariance.
+          type: [object, 'null']
+          required: [pose, covariance]
+          properties:
+            pose:
+              $ref: '#/components/schemas/Pose'
+            covariance:
+              $ref: '#/components/schemas/Covariance'
+        session:
+          description: The asking robot's session id (recorded with the attempt).
+          type: [string, 'null']
+    RelocalizeResponse:
+      type: object
+      required: [status, reason, pose, covariance, keyframe, inliers, correspondences, inlier_threshold, false_accept_probability, retrieval, ransac, timings_us]
+      properties:
+        status:
+          type: string
+          enum: [localized, not_localized, ambiguous, rejected_by_prior]
+        reason:
+          type: string
+        pose:
+          description: T_map←camera, only when `localized`.
+          anyOf:
+            - $ref: '#/components/schemas/Pose'
+            - type: 'null'
+        covariance:
+          anyOf:
+            - $ref: '#/components/schemas/Covariance'
+            - type: 'null'
+        keyframe:
+          description: The keyframe of the matched place.
+          type: [string, 'null']
+        inliers:
+          type: integer
+        correspondences:
+          type: integer
+        inlier_threshold:
+          description: Inlier threshold in pixels.
+          type: number
+        false_accept_probability:
+          description: P(Binomial(n, p0) ≥ inliers), with the corrections documented in src/reloc.
+          type: number
+        retrieval:
+          type: object
+          properties:
+            score:
+              type: number
+            margin:
+              type: number
+            candidates:
+              type: integer
+        ransac:
+          type: object
+          properties:
+            iterations:
+              type: integer
+            budget:
+              type: integer
+        timings_us:
+          type: object
+          properties:
+            bow:
+              type: integer
+            retrieve:
+              type: integer
+            match:
+              type: integer
+            ransac:
+              type: integer
+            refine:
+              type: integer
+            total:
+              type: integer
     RetrieveRequest:
       type: object
       required: [descriptors]

@@ -203,6 +203,19 @@ pub struct MapCounts {
     pub bytes_keyframes: u64,
 }
 
+/// One relocalization attempt, for per-region health dashboards.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RelocAttempt {
+    pub session: Option<SessionId>,
+    pub status: String,
+    pub keyframe: Option<KeyframeId>,
+    /// Grid cell of the answer (or of the prior) over the map's floor plan.
+    pub region: Option<(i64, i64)>,
+    pub inliers: u64,
+    pub correspondences: u64,
+    pub latency_us: u64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum VocabularySource {
     Trained,

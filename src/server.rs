@@ -46,6 +46,12 @@ impl Server {
             engine: engine.clone(),
             tasks: TaskQueue::new(shared, engine),
             config: Arc::new(config.api.clone()),
+            relocalizer: Arc::new(crate::reloc::Relocalizer::new(
+                crate::reloc::RelocConfig::default(),
+            )?),
+            reloc_slots: Arc::new(tokio::sync::Semaphore::new(
+                std::thread::available_parallelism().map_or(2, |n| n.get()),
+            )),
         };
         let app = api::router(state);
         let listener = TcpListener::bind(config.listen).await?;

@@ -218,3 +218,22 @@ pub struct RetrieveResponse {
     pub postings_touched: usize,
     pub timings_us: serde_json::Value,
 }
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PriorDto {
+    pub pose: PoseDto,
+    /// 36 numbers, row-major, order (x, y, z, rx, ry, rz), left perturbation.
+    pub covariance: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RelocalizeRequest {
+    pub camera: CameraDto,
+    pub keypoints: Vec<[f64; 4]>,
+    pub descriptors: String,
+    #[serde(default)]
+    pub prior: Option<PriorDto>,
+    /// The asking robot's session (recorded with the attempt).
+    #[serde(default)]
+    pub session: Option<String>,
+}

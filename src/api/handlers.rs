@@ -325,7 +325,7 @@ async fn maybe_auto_train(state: &AppState, map: MapId) {
     }
 }
 
-fn vocabulary_missing() -> ApiError {
+pub fn vocabulary_missing() -> ApiError {
     ApiError::new(
         StatusCode::CONFLICT,
         "vocabulary_missing",

@@ -5,6 +5,7 @@ pub mod dto;
 pub mod error;
 pub mod extract;
 mod handlers;
+mod relocalize;
 pub mod validate;
 
 use std::sync::Arc;
@@ -50,6 +51,9 @@ pub struct AppState {
     pub engine: Arc<Engine>,
     pub tasks: TaskQueue,
     pub config: Arc<ApiConfig>,
+    pub relocalizer: Arc<crate::reloc::Relocalizer>,
+    /// Bounds concurrent relocalizations to the cores, so uploads stay responsive.
+    pub reloc_slots: Arc<tokio::sync::Semaphore>,
 }
 
 /// The checked-in OpenAPI description, served verbatim at `/openapi.yaml`.
@@ -79,6 +83,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/maps/{map}/vocabulary/export"),
     ("post", "/v1/maps/{map}/retrieve"),
     ("get", "/v1/jobs/{job}"),
+    ("post", "/v1/maps/{map}/relocalize"),
 ];
 
 const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
@@ -99,6 +104,7 @@ pub fn router(state: AppState) -> Router {
         .route("/maps/{map}/vocabulary/train", post(train_vocabulary))
         .route("/maps/{map}/vocabulary/export", get(export_vocabulary))
         .route("/maps/{map}/retrieve", post(retrieve))
+        .route("/maps/{map}/relocalize", post(relocalize::relocalize))
         .route("/jobs/{job}", get(get_job));
     Router::new()
         .route("/healthz", get(healthz))

@@ -15,6 +15,8 @@ use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
 use crate::store::{MapStore, StoreError};
 use crate::vocab::{BowVector, Vocabulary};
 
+pub mod reloc_view;
+
 /// Keyframes sharing fewer map points than this are not covisible (ORB-SLAM uses 15).
 pub const MIN_SHARED_POINTS: u32 = 15;
 

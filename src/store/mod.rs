@@ -14,7 +14,7 @@ use crate::features::Descriptor;
 use crate::geometry::Pose;
 use crate::model::{
     BatchOutcome, JobId, JobInfo, JobState, KeyframeId, MapCounts, MapId, MapInfo, NewBatch,
-    PointId, SessionId, SessionInfo, StoredKeyframe, VocabularyId, VocabularyInfo,
+    PointId, RelocAttempt, SessionId, SessionInfo, StoredKeyframe, VocabularyId, VocabularyInfo,
     VocabularySource,
 };
 
@@ -134,6 +134,9 @@ pub trait MapStore: Send + Sync + 'static {
         map: MapId,
         max_keyframes: usize,
     ) -> StoreResult<Vec<Vec<Descriptor>>>;
+
+    /// Append to the relocalization attempt log.
+    async fn log_reloc_attempt(&self, map: MapId, attempt: &RelocAttempt) -> StoreResult<()>;
 
     // --- jobs
     async fn create_job(&self, map: MapId, kind: &str) -> StoreResult<JobId>;

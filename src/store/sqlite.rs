@@ -26,8 +26,8 @@ use crate::features::Descriptor;
 use crate::geometry::Pose;
 use crate::model::{
     BatchOutcome, JobId, JobInfo, JobState, KeyframeId, MapCounts, MapId, MapInfo, NewBatch,
-    PointId, PointSource, SessionId, SessionInfo, SessionState, StoredKeyframe, StoredPoint,
-    VocabularyId, VocabularyInfo, VocabularySource,
+    PointId, PointSource, RelocAttempt, SessionId, SessionInfo, SessionState, StoredKeyframe,
+    StoredPoint, VocabularyId, VocabularyInfo, VocabularySource,
 };
 
 /// Rows per multi-row statement: well under SQLite's 32766 bound parameters.
@@ -1115,5 +1115,28 @@ impl MapStore for SqliteStore {
         .execute(&self.pool)
         .await?;
         Ok(done.rows_affected())
+    }
+
+    async fn log_reloc_attempt(&self, map: MapId, a: &RelocAttempt) -> StoreResult<()> {
+        let _w = self.writer.lock().await;
+        sqlx::query(
+            "INSERT INTO reloc_attempts (map_id, attempt_id, at, session_id, status, keyframe_id, \
+             region_x, region_y, inliers, correspondences, latency_us) \
+             SELECT ?1, COALESCE(MAX(attempt_id), 0) + 1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10 \
+             FROM reloc_attempts WHERE map_id = ?1",
+        )
+        .bind(map.0)
+        .bind(now())
+        .bind(a.session.map(|s| s.0))
+        .bind(&a.status)
+        .bind(a.keyframe.map(|k| k.0))
+        .bind(a.region.map(|r| r.0))
+        .bind(a.region.map(|r| r.1))
+        .bind(a.inliers as i64)
+        .bind(a.correspondences as i64)
+        .bind(a.latency_us as i64)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
     }
 }

@@ -1,0 +1,147 @@
+//! `POST /v1/maps/{map}/relocalize`: one frame's features in, `T_map←camera` out — or an honest
+//! "not here". The pipeline itself is `crate::reloc`; this handler validates, asks the in-memory
+//! index which keyframes the pipeline will read, loads them, runs the pipeline on the bounded
+//! CPU pool and logs the attempt.
+
+use std::time::Instant;
+
+use axum::Json;
+use axum::extract::{Path, State};
+use nalgebra::Matrix6;
+
+use super::dto::RelocalizeRequest;
+use super::error::{ApiError, ApiResult};
+use super::extract::{WireBody, parse_id};
+use super::handlers::pose_dto;
+use super::{AppState, validate};
+use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
+use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
+use crate::reloc::{PosePrior, Query, RelocStatus};
+
+/// Side of the square grid cells over the floor plan that attempts are grouped by (metres).
+pub const REGION_SIZE_M: f64 = 5.0;
+
+pub async fn relocalize(
+    State(state): State<AppState>,
+    Path(map): Path<String>,
+    WireBody(body): WireBody<RelocalizeRequest>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let started = Instant::now();
+    let map: MapId = parse_id(&map, "map")?;
+    state.store.get_map(map).await?;
+    let session: Option<SessionId> =
+        body.session.as_deref().map(|s| parse_id(s, "session")).transpose()?;
+    if let Some(s) = session {
+        state.store.get_session(map, s).await?;
+    }
+    let camera = validate::camera(&body.camera)?;
+    let keypoints = validate::keypoints(&body.keypoints, &camera, "query")?;
+    let descriptors = validate::descriptors(&body.descriptors, keypoints.len(), "query")?;
+    let prior = match &body.prior {
+        None => None,
+        Some(p) => {
+            let pose = validate::pose(&p.pose, "prior.pose")?;
+            if p.covariance.len() != 36 {
+                return Err(ApiError::invalid(
+                    "invalid_covariance",
+                    format!("prior.covariance has {} numbers; 36 are required", p.covariance.len()),
+                ));
+            }
+            if p.covariance.iter().any(|v| !v.is_finite()) {
+                return Err(ApiError::invalid(
+                    "non_finite_number",
+                    "prior.covariance is not finite",
+                ));
+            }
+            Some(PosePrior {
+                t_map_camera: pose,
+                covariance: Matrix6::from_row_slice(&p.covariance),
+            })
+        }
+    };
+    let prior_pose = prior.as_ref().map(|p| p.t_map_camera);
+    let engine = state.engine.map(map);
+    let Some((_, vocabulary)) = engine.vocabulary() else {
+        return Err(super::handlers::vocabulary_missing());
+    };
+
+    // 1. Which keyframes will the pipeline read? (Cheap: BoW + index lookup.)
+    let _permit = state.reloc_slots.acquire().await.map_err(|_| ApiError::internal("closed"))?;
+    let relocalizer = state.relocalizer.clone();
+    let (engine1, vocab1, descriptors1) = (engine.clone(), vocabulary.clone(), descriptors.clone());
+    let wanted = tokio::task::spawn_blocking(move || -> ApiResult<Vec<u64>> {
+        let bow = vocab1.transform(&descriptors1);
+        let places =
+            engine1.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
+        let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
+        let covis =
+            engine1.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
+        Ok(candidate_keyframes(&place.index, &covis, &bow, &relocalizer.config))
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??;
+
+    // 2. Load them.
+    let mut loaded = Vec::with_capacity(wanted.len());
+    for id in wanted {
+        match state.store.get_keyframe(map, KeyframeId(id as i64)).await {
+            Ok(k) => loaded.push(k),
+            Err(crate::store::StoreError::NotFound { .. }) => {} // culled meanwhile
+            Err(e) => return Err(e.into()),
+        }
+    }
+
+    // 3. The pipeline, off the reactor.
+    let relocalizer = state.relocalizer.clone();
+    let outcome = tokio::task::spawn_blocking(move || {
+        let places = engine.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
+        let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
+        let covis =
+            engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
+        let view = StoreMapView::new(loaded, &covis);
+        let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
+        relocalizer
+            .relocalize(&view, &place.index, &vocabulary, &query)
+            .map_err(|e| ApiError::invalid("invalid_query", e.to_string()))
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("relocalization failed: {e}")))??;
+    drop(_permit);
+
+    let latency_us = started.elapsed().as_micros() as u64;
+    // The region of the answer, or of the robot's prior when there is no answer.
+    let region = outcome.pose.or(prior_pose).map(|p| {
+        let t = p.translation.vector;
+        ((t.x / REGION_SIZE_M).floor() as i64, (t.y / REGION_SIZE_M).floor() as i64)
+    });
+    let attempt = RelocAttempt {
+        session,
+        status: outcome.status.as_str().to_owned(),
+        keyframe: outcome.keyframe.map(|k| KeyframeId(k as i64)),
+        region,
+        inliers: outcome.inliers as u64,
+        correspondences: outcome.correspondences as u64,
+        latency_us,
+    };
+    if let Err(e) = state.store.log_reloc_attempt(map, &attempt).await {
+        tracing::warn!(error = %e, "could not log the relocalization attempt");
+    }
+    let mut timings =
+        serde_json::to_value(outcome.timings_us).map_err(|e| ApiError::internal(e.to_string()))?;
+    timings["total"] = serde_json::json!(latency_us);
+    let localized = outcome.status == RelocStatus::Localized;
+    Ok(Json(serde_json::json!({
+        "status": outcome.status.as_str(),
+        "reason": outcome.reason,
+        "pose": outcome.pose.as_ref().filter(|_| localized).map(pose_dto),
+        "covariance": outcome.covariance.filter(|_| localized).map(|c| c.to_vec()),
+        "keyframe": outcome.keyframe.map(|k| k.to_string()),
+        "inliers": outcome.inliers,
+        "correspondences": outcome.correspondences,
+        "inlier_threshold": outcome.inlier_threshold,
+        "false_accept_probability": outcome.false_accept_probability,
+        "retrieval": outcome.retrieval,
+        "ransac": outcome.ransac,
+        "timings_us": timings,
+    })))
+}

@@ -1,0 +1,120 @@
+//! `POST /v1/maps/{map}/relocalize` end to end: a simulated aliased warehouse is uploaded, a
+//! vocabulary trained, and kidnapped queries (in the map and in an aliased area outside it) are
+//! answered over HTTP. Precision first: no out-of-map query may be localized and every localized
+//! answer must be within 0.5 m / 5° of the truth.
+
+mod common;
+
+use std::time::Duration;
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use common::TestServer;
+use lifemap::client::WireFormat;
+use lifemap::features::Descriptor;
+use lifemap::geometry::se3;
+use lifemap::sim::{self, Appearance, SimConfig};
+use serde_json::{Value, json};
+
+#[tokio::test]
+async fn kidnapped_queries_are_answered_precision_first() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let mut config = SimConfig::small();
+    config.sessions = vec![Appearance::Day];
+    let world = sim::simulate(&config).unwrap();
+    let session = &world.sessions[0];
+    let file = lifemap::demo::upload_file(session, config.seed).unwrap();
+    let map = client.create_map("reloc").await.unwrap();
+    let (sid, _) = client.upload_session(&map.id, &file, 30, WireFormat::Bincode).await.unwrap();
+    let res = client
+        .http()
+        .post(client.url(&format!("/v1/maps/{}/vocabulary/train", map.id)))
+        .json(&json!({"k": 10, "levels": 4}))
+        .send()
+        .await
+        .unwrap();
+    let job: Value = res.json().await.unwrap();
+    for _ in 0..600 {
+        let j =
+            client.get_json(&format!("/v1/jobs/{}", job["job"].as_str().unwrap())).await.unwrap();
+        if j["state"] == "done" {
+            break;
+        }
+        assert_ne!(j["state"], "failed", "{j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
+    let truth_of: std::collections::HashMap<&str, &lifemap::sim::SimKeyframe> =
+        session.keyframes.iter().map(|k| (k.client_id.as_str(), k)).collect();
+    let (mut localized, mut in_map_day, mut attempts) = (0, 0, 0);
+    for q in world.queries.iter().filter(|q| q.appearance == Appearance::Day) {
+        let body = json!({
+            "camera": q.camera,
+            "keypoints": q.keypoints.iter().map(|k| [k.x as f64, k.y as f64, k.octave as f64, k.angle as f64]).collect::<Vec<_>>(),
+            "descriptors": BASE64.encode(Descriptor::slice_to_bytes(&q.descriptors)),
+            "session": sid,
+        });
+        let res = client
+            .http()
+            .post(client.url(&format!("/v1/maps/{}/relocalize", map.id)))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(res.status(), 200);
+        let r: Value = res.json().await.unwrap();
+        attempts += 1;
+        assert!(r["timings_us"]["total"].as_u64().is_some(), "{r}");
+        if q.in_map {
+            in_map_day += 1;
+        }
+        if r["status"] != "localized" {
+            assert!(r["pose"].is_null());
+            continue;
+        }
+        assert!(q.in_map, "an out-of-map query was localized: {r}");
+        localized += 1;
+        assert!(r["false_accept_probability"].as_f64().unwrap() < 1e-3);
+        assert_eq!(r["covariance"].as_array().unwrap().len(), 36);
+        // The session drifts, so judge the answer locally: T_kf←cam estimated vs true.
+        let kf = client.get_keyframe(&map.id, r["keyframe"].as_str().unwrap()).await.unwrap();
+        let map_kf = kf.map_pose.unwrap();
+        let t_map_kf = se3::from_position_quaternion(map_kf.position, map_kf.orientation);
+        let pose: lifemap::api::dto::PoseDto = serde_json::from_value(r["pose"].clone()).unwrap();
+        let t_map_cam = se3::from_position_quaternion(pose.position, pose.orientation);
+        let truth = truth_of[kf.client_id.as_str()];
+        let est = t_map_kf.inverse() * t_map_cam;
+        let want = truth.ground_truth.inverse() * q.ground_truth;
+        let (dr, dt) = se3::pose_error(&est, &want);
+        assert!(
+            dt < 0.5 && dr.to_degrees() < 5.0,
+            "wrong answer: {dt:.3} m, {:.2}°",
+            dr.to_degrees()
+        );
+    }
+    eprintln!("day queries: {localized} of {in_map_day} in-map localized, {attempts} attempts");
+    assert!(in_map_day > 0);
+    assert!(localized * 2 >= in_map_day, "recall {localized}/{in_map_day} below one half");
+    let logged = t.row_counts().await.into_iter().find(|(n, _)| n == "reloc_attempts").unwrap().1;
+    assert_eq!(logged, attempts);
+
+    // Bad input: a covariance of the wrong size.
+    let q = &world.queries[0];
+    let body = json!({
+        "camera": q.camera,
+        "keypoints": q.keypoints.iter().map(|k| [k.x as f64, k.y as f64, k.octave as f64, k.angle as f64]).collect::<Vec<_>>(),
+        "descriptors": BASE64.encode(Descriptor::slice_to_bytes(&q.descriptors)),
+        "prior": {"pose": {"position": [0.0, 0.0, 0.0], "orientation": [0.0, 0.0, 0.0, 1.0]}, "covariance": [1.0, 2.0]},
+    });
+    let res = client
+        .http()
+        .post(client.url(&format!("/v1/maps/{}/relocalize", map.id)))
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 422);
+    let err: Value = res.json().await.unwrap();
+    assert_eq!(err["error"]["code"], "invalid_covariance");
+}
