@@ -80,7 +80,92 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
         first.points.len(),
         first.pose.position
     );
+    relocalize_queries(&client, &map.id, &world).await?;
     server.stop().await?;
     println!("demo finished in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// Train a vocabulary, then relocalize the simulator's kidnapped queries over HTTP and print the
+/// pose error of each answer (judged at the answering keyframe, since the mapping session drifts).
+async fn relocalize_queries(
+    client: &Client,
+    map: &str,
+    world: &sim::SimOutput,
+) -> anyhow::Result<()> {
+    use base64::Engine;
+    let res = client
+        .http()
+        .post(client.url(&format!("/v1/maps/{map}/vocabulary/train")))
+        .json(&serde_json::json!({"k": 10, "levels": 4}))
+        .send()
+        .await?;
+    let job: serde_json::Value = res.json().await?;
+    let job = job["job"].as_str().unwrap_or_default().to_owned();
+    let report = loop {
+        let j = client.get_json(&format!("/v1/jobs/{job}")).await?;
+        match j["state"].as_str() {
+            Some("done") => break j["report"].clone(),
+            Some("failed") => anyhow::bail!("vocabulary training failed: {j}"),
+            _ => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
+        }
+    };
+    println!(
+        "vocabulary trained: {} words, {} keyframes indexed",
+        report["words"], report["keyframes_indexed"]
+    );
+    // Only the first session is in the map frame, so only its keyframes can answer (client ids
+    // repeat across sessions).
+    let truth: std::collections::HashMap<&str, &sim::SimKeyframe> =
+        world.sessions[0].keyframes.iter().map(|k| (k.client_id.as_str(), k)).collect();
+    let mut counts: std::collections::BTreeMap<String, usize> = Default::default();
+    for q in &world.queries {
+        let body = serde_json::json!({
+            "camera": q.camera,
+            "keypoints": q.keypoints.iter().map(|k| [k.x as f64, k.y as f64, k.octave as f64, k.angle as f64]).collect::<Vec<_>>(),
+            "descriptors": base64::engine::general_purpose::STANDARD.encode(crate::features::Descriptor::slice_to_bytes(&q.descriptors)),
+        });
+        let r: serde_json::Value = client
+            .http()
+            .post(client.url(&format!("/v1/maps/{map}/relocalize")))
+            .json(&body)
+            .send()
+            .await?
+            .json()
+            .await?;
+        let status = r["status"].as_str().unwrap_or("?").to_owned();
+        *counts
+            .entry(format!("{} {}", if q.in_map { "in-map" } else { "out-of-map" }, status))
+            .or_default() += 1;
+        let mut line = format!(
+            "  query {} ({}, {}): {status}, {} inliers / {} correspondences, {} µs",
+            q.id,
+            q.appearance,
+            if q.in_map { "in map" } else { "outside the map" },
+            r["inliers"],
+            r["correspondences"],
+            r["timings_us"]["total"]
+        );
+        if status == "localized"
+            && let (Some(kf), Ok(pose)) = (
+                r["keyframe"].as_str(),
+                serde_json::from_value::<crate::api::dto::PoseDto>(r["pose"].clone()),
+            )
+        {
+            let kf = client.get_keyframe(map, kf).await?;
+            if let (Some(mp), Some(t)) = (kf.map_pose, truth.get(kf.client_id.as_str())) {
+                let t_map_kf =
+                    crate::geometry::se3::from_position_quaternion(mp.position, mp.orientation);
+                let t_map_cam =
+                    crate::geometry::se3::from_position_quaternion(pose.position, pose.orientation);
+                let est = t_map_kf.inverse() * t_map_cam;
+                let want = t.ground_truth.inverse() * q.ground_truth;
+                let (dr, dt) = crate::geometry::se3::pose_error(&est, &want);
+                line.push_str(&format!(", error {:.1} cm / {:.2}°", dt * 100.0, dr.to_degrees()));
+            }
+        }
+        println!("{line}");
+    }
+    println!("relocalization summary: {counts:?}");
     Ok(())
 }
