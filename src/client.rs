@@ -157,6 +157,36 @@ impl Client {
         Self::parse(self.http.get(self.url(path)).send().await?).await
     }
 
+    /// Poll `GET /v1/jobs/{job}` until the job ends; returns its report, or the failure as an error.
+    pub async fn wait_for_job(&self, job: &str) -> anyhow::Result<serde_json::Value> {
+        loop {
+            let j = self.get_json(&format!("/v1/jobs/{job}")).await?;
+            match j["state"].as_str() {
+                Some("done") => return Ok(j["report"].clone()),
+                Some("failed") => bail!("job {job} failed: {}", j["report"]),
+                _ => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
+            }
+        }
+    }
+
+    /// Start vocabulary training on a map (`k`, `levels`) and wait for it; returns the report.
+    pub async fn train_vocabulary(
+        &self,
+        map: &str,
+        k: u32,
+        levels: u32,
+    ) -> anyhow::Result<serde_json::Value> {
+        let res = self
+            .http
+            .post(self.url(&format!("/v1/maps/{map}/vocabulary/train")))
+            .json(&serde_json::json!({"k": k, "levels": levels}))
+            .send()
+            .await?;
+        let accepted: serde_json::Value = Self::parse(res).await?;
+        let job = accepted["job"].as_str().unwrap_or_default().to_owned();
+        self.wait_for_job(&job).await
+    }
+
     /// Create a session and upload a whole session file in batches; returns the session id and
     /// the number of keyframes accepted.
     pub async fn upload_session(

@@ -94,22 +94,7 @@ async fn relocalize_queries(
     world: &sim::SimOutput,
 ) -> anyhow::Result<()> {
     use base64::Engine;
-    let res = client
-        .http()
-        .post(client.url(&format!("/v1/maps/{map}/vocabulary/train")))
-        .json(&serde_json::json!({"k": 10, "levels": 4}))
-        .send()
-        .await?;
-    let job: serde_json::Value = res.json().await?;
-    let job = job["job"].as_str().unwrap_or_default().to_owned();
-    let report = loop {
-        let j = client.get_json(&format!("/v1/jobs/{job}")).await?;
-        match j["state"].as_str() {
-            Some("done") => break j["report"].clone(),
-            Some("failed") => anyhow::bail!("vocabulary training failed: {j}"),
-            _ => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
-        }
-    };
+    let report = client.train_vocabulary(map, 10, 4).await?;
     println!(
         "vocabulary trained: {} words, {} keyframes indexed",
         report["words"], report["keyframes_indexed"]

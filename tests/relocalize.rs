@@ -5,8 +5,6 @@
 
 mod common;
 
-use std::time::Duration;
-
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use common::TestServer;
@@ -27,23 +25,7 @@ async fn kidnapped_queries_are_answered_precision_first() {
     let file = lifemap::demo::upload_file(session, config.seed).unwrap();
     let map = client.create_map("reloc").await.unwrap();
     let (sid, _) = client.upload_session(&map.id, &file, 30, WireFormat::Bincode).await.unwrap();
-    let res = client
-        .http()
-        .post(client.url(&format!("/v1/maps/{}/vocabulary/train", map.id)))
-        .json(&json!({"k": 10, "levels": 4}))
-        .send()
-        .await
-        .unwrap();
-    let job: Value = res.json().await.unwrap();
-    for _ in 0..600 {
-        let j =
-            client.get_json(&format!("/v1/jobs/{}", job["job"].as_str().unwrap())).await.unwrap();
-        if j["state"] == "done" {
-            break;
-        }
-        assert_ne!(j["state"], "failed", "{j}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    client.train_vocabulary(&map.id, 10, 4).await.unwrap();
 
     let truth_of: std::collections::HashMap<&str, &lifemap::sim::SimKeyframe> =
         session.keyframes.iter().map(|k| (k.client_id.as_str(), k)).collect();

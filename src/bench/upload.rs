@@ -137,22 +137,7 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
         for b in synthetic_batches(&warmup) {
             client.upload(&map.id, &warm_session.id, &b, WireFormat::Bincode).await?;
         }
-        let res = client
-            .http()
-            .post(client.url(&format!("/v1/maps/{}/vocabulary/train", map.id)))
-            .json(&serde_json::json!({"k": 10, "levels": 6}))
-            .send()
-            .await?;
-        let job: serde_json::Value = res.json().await?;
-        let job = job["job"].as_str().unwrap_or_default().to_owned();
-        loop {
-            let j = client.get_json(&format!("/v1/jobs/{job}")).await?;
-            match j["state"].as_str() {
-                Some("done") => break,
-                Some("failed") => anyhow::bail!("vocabulary training failed: {j}"),
-                _ => tokio::time::sleep(std::time::Duration::from_millis(100)).await,
-            }
-        }
+        client.train_vocabulary(&map.id, 10, 6).await?;
         postings_before =
             client.get_json(&format!("/v1/maps/{}/stats", map.id)).await?["posting_entries"]
                 .as_u64()
