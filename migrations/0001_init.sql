@@ -41,10 +41,12 @@ CREATE TABLE keyframes (
     pose         BLOB    NOT NULL,   -- T_session←camera
     camera       BLOB    NOT NULL,
     n_features   INTEGER NOT NULL,
-    keypoints    BLOB    NOT NULL,
-    descriptors  BLOB    NOT NULL,
+    -- Small, often-read columns first: SQLite reaches a column by walking the row's overflow
+    -- chain, so reading `observations` at start-up must not drag 45 KB of descriptors along.
     observations BLOB    NOT NULL,
     depth        BLOB,              -- n × f32 (NaN = none); NULL when no keypoint has depth
+    keypoints    BLOB    NOT NULL,
+    descriptors  BLOB    NOT NULL,
     PRIMARY KEY (map_id, keyframe_id),
     UNIQUE (map_id, session_id, client_id),
     FOREIGN KEY (map_id, session_id) REFERENCES sessions(map_id, session_id) ON DELETE CASCADE
