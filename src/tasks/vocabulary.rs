@@ -99,12 +99,14 @@ pub async fn import(ctx: TaskContext, vocabulary: Vocabulary) -> Result<serde_js
     }))
 }
 
-/// Index every keyframe lacking a BoW vector under `id`, from `after`; returns how many.
+/// Index every keyframe lacking a BoW vector under `id`; returns how many. With `into_engine`
+/// the vectors also go into the map's in-memory index (for the sweep after the engine reload).
 async fn index_pending(
     ctx: &TaskContext,
     id: VocabularyId,
     vocabulary: &Arc<Vocabulary>,
     progress: Option<(f64, f64, u64)>,
+    into_engine: bool,
 ) -> Result<usize, String> {
     let mut after = KeyframeId(0);
     let mut done = 0usize;
@@ -126,6 +128,11 @@ async fn index_pending(
         .await
         .map_err(|e| e.to_string())?;
         done += ctx.store.write_bows(ctx.map, id, &rows).await.map_err(|e| e.to_string())?;
+        if into_engine {
+            let added: Vec<_> =
+                rows.iter().map(|(k, b)| (*k, Vec::new(), Some(bow_from_pairs(b)))).collect();
+            ctx.engine.map(ctx.map).add_keyframes(Some(id), &added).map_err(|e| e.to_string())?;
+        }
         if let Some((from, to, total)) = progress {
             let f = (done as f64 / total.max(1) as f64).min(1.0);
             ctx.progress(from + (to - from) * f).await;
@@ -142,43 +149,14 @@ async fn reindex(
     from: f64,
 ) -> Result<usize, String> {
     let total = ctx.store.map_counts(ctx.map).await.map_err(|e| e.to_string())?.keyframes;
-    let mut indexed = index_pending(ctx, id, &vocabulary, Some((from, 0.95, total))).await?;
+    let mut indexed = index_pending(ctx, id, &vocabulary, Some((from, 0.95, total)), false).await?;
     ctx.store.activate_vocabulary(ctx.map, id).await.map_err(|e| e.to_string())?;
     // Keyframes committed while the job ran were indexed under the old vocabulary (or not at
     // all): sweep them, reload the engine, and sweep once more for the last few.
-    indexed += index_pending(ctx, id, &vocabulary, None).await?;
+    indexed += index_pending(ctx, id, &vocabulary, None, false).await?;
     ctx.engine.load_map(ctx.store.as_ref(), ctx.map).await.map_err(|e| e.to_string())?;
-    let late = late_sweep(ctx, id, &vocabulary).await?;
-    Ok(indexed + late)
-}
-
-async fn late_sweep(
-    ctx: &TaskContext,
-    id: VocabularyId,
-    vocabulary: &Arc<Vocabulary>,
-) -> Result<usize, String> {
-    let pending = ctx
-        .store
-        .keyframes_to_index(ctx.map, id, KeyframeId(0), usize::MAX >> 1)
-        .await
-        .map_err(|e| e.to_string())?;
-    if pending.is_empty() {
-        return Ok(0);
-    }
-    let vocab = vocabulary.clone();
-    let rows = tokio::task::spawn_blocking(move || {
-        pending
-            .into_iter()
-            .map(|(k, d)| (k, bow_to_pairs(&vocab.transform(&d))))
-            .collect::<Vec<_>>()
-    })
-    .await
-    .map_err(|e| e.to_string())?;
-    let n = ctx.store.write_bows(ctx.map, id, &rows).await.map_err(|e| e.to_string())?;
-    let added: Vec<_> =
-        rows.iter().map(|(k, b)| (*k, Vec::new(), Some(bow_from_pairs(b)))).collect();
-    ctx.engine.map(ctx.map).add_keyframes(Some(id), &added).map_err(|e| e.to_string())?;
-    Ok(n)
+    indexed += index_pending(ctx, id, &vocabulary, None, true).await?;
+    Ok(indexed)
 }
 
 #[cfg(test)]
