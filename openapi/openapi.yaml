@@ -117,6 +117,27 @@ paths:
             application/yaml:
               schema:
                 type: string
+  /metrics:
+    get:
+      operationId: metrics
+      tags: [service]
+      summary: Prometheus metrics
+      description: |
+        Prometheus text exposition format (`text/plain; version=0.0.4`): per map (label `map`)
+        the gauges of `GET /v1/maps/{map}/stats` — `lifemap_keyframes`, `lifemap_map_points`,
+        `lifemap_posting_entries`, `lifemap_places`, `lifemap_experiences`, `lifemap_sessions`,
+        `lifemap_distance_metres`, `lifemap_index_memory_bytes`, `lifemap_reloc_attempts`
+        (label `status`) — and the histogram `lifemap_http_request_duration_seconds` by
+        `method`, `route` (the matched route template) and `status`.
+      responses:
+        '200':
+          description: The metrics.
+          content:
+            text/plain:
+              schema:
+                type: string
+        '500':
+          $ref: '#/components/responses/Internal'
   /v1/maps:
     post:
       operationId: createMap
@@ -238,6 +259,135 @@ paths:
                 $ref: '#/components/schemas/MapStats'
         '404':
           $ref: '#/components/responses/MapNotFound'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/settings:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: getSettings
+      tags: [maps]
+      summary: The map's lifelong settings
+      description: |
+        Culling thresholds, the place grid, the novelty gate and the dashboard's query budget.
+        A map that never set them has the defaults.
+      responses:
+        '200':
+          description: The settings.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapSettings'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '500':
+          $ref: '#/components/responses/Internal'
+    put:
+      operationId: putSettings
+      tags: [maps]
+      summary: Replace the map's lifelong settings
+      description: |
+        Every field is optional (missing ones take their defaults); unknown fields are rejected.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/MapSettings'
+          application/x-bincode:
+            schema:
+              $ref: '#/components/schemas/MapSettings'
+      responses:
+        '200':
+          description: The settings now in force.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapSettings'
+        '400':
+          description: '`malformed_json`, `malformed_bincode` or `unreadable_body`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '413':
+          description: '`payload_too_large`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: '`unsupported_media_type`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: |
+            `invalid_body` (not a `MapSettings`), `invalid_settings` (a value out of range, e.g.
+            `redundancy_threshold` outside (0, 1], a non-positive cell size or budget).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/cull:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    post:
+      operationId: cull
+      tags: [maps]
+      summary: Cull redundant keyframes
+      description: |
+        ORB-SLAM's rule: a keyframe is redundant when at least `redundancy_threshold` (0.9) of
+        its map points are each seen by at least `min_other_observers` (3) other keyframes.
+        Candidates are checked one at a time, each seeing the removals before it; the last
+        keyframe witnessing an experience of a place is never removed. Removal deletes the
+        keyframe, its BoW row and postings, lowers observer counts and deletes points left
+        without observers, in one transaction. With `dry_run` the same plan is reported and
+        nothing changes. The body is optional (no body: every keyframe, the map's thresholds).
+      requestBody:
+        required: false
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CullRequest'
+      responses:
+        '200':
+          description: The culling report.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CullReport'
+        '400':
+          description: '`malformed_json`, `malformed_bincode` or `unreadable_body`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '413':
+          description: '`payload_too_large`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: '`unsupported_media_type`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: '`invalid_body` or `invalid_settings` (the `policy` given is out of range).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
   /v1/maps/{map}/sessions:
@@ -1076,6 +1226,100 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/Map'
+    MapSettings:
+      type: object
+      description: Per-map lifelong settings; every field optional with the default shown.
+      properties:
+        cull:
+          $ref: '#/components/schemas/CullPolicy'
+        cull_on_upload:
+          description: Cull the covisible neighbours of every uploaded batch (default true).
+          type: boolean
+        places:
+          type: object
+          description: 'A place is a floor cell of the map frame x a heading bin of the optical axis (default 2 m, 8 bins).'
+          required: [cell_size, heading_bins]
+          properties:
+            cell_size:
+              type: number
+              exclusiveMinimum: 0
+            heading_bins:
+              type: integer
+              minimum: 1
+        novelty:
+          type: object
+          properties:
+            min_verified:
+              description: Experiences that must verify a keyframe for it to be no novelty (default 1).
+              type: integer
+              minimum: 1
+            keyframes_per_experience:
+              description: Keyframes an experience keeps before verified revisits are dropped (default 4).
+              type: integer
+              minimum: 1
+        novelty_gate:
+          description: Run the experience novelty gate on uploads from sessions in the map frame (default true).
+          type: boolean
+        query_budget_seconds:
+          description: S of the break-even size M = S / c_q (default 0.2).
+          type: number
+          exclusiveMinimum: 0
+        region_size_m:
+          description: Side of the floor-plan cells relocalization attempts are grouped by (default 5).
+          type: number
+          exclusiveMinimum: 0
+    CullPolicy:
+      type: object
+      properties:
+        redundancy_threshold:
+          type: number
+          exclusiveMinimum: 0
+          maximum: 1
+        min_other_observers:
+          type: integer
+          minimum: 1
+        min_point_observers:
+          description: Points with fewer observers after a removal are deleted (1; the SQLite store supports only 1).
+          type: integer
+          minimum: 1
+        cull_unplaced:
+          description: Whether keyframes without a place (session not in the map frame) may be culled (default false).
+          type: boolean
+    CullRequest:
+      type: object
+      properties:
+        dry_run:
+          type: boolean
+        keyframes:
+          description: Keyframe ids to check, in order (all keyframes of the map when absent).
+          type: array
+          items:
+            type: string
+        policy:
+          $ref: '#/components/schemas/CullPolicy'
+    CullReport:
+      type: object
+      required: [dry_run, checked, culled, points_deleted, observer_decrements, policy, keyframes]
+      properties:
+        dry_run:
+          type: boolean
+        checked:
+          type: integer
+        culled:
+          type: array
+          items:
+            type: string
+        points_deleted:
+          type: integer
+        observer_decrements:
+          type: integer
+        policy:
+          $ref: '#/components/schemas/CullPolicy'
+        keyframes:
+          description: 'Per candidate checked: points, redundant points, redundancy, decision (remove | keep) and reason (redundant, not_redundant, no_map_points, last_witness, unplaced).'
+          type: array
+          items:
+            type: object
     MapStats:
       type: object
       required: [map, sessions, keyframes, map_points, observations, posting_entries, bytes]
@@ -1110,6 +1354,43 @@ components:
               description: Bytes of stored keyframe data (keypoints, descriptors, observations, pose and camera; depth and bag-of-words vectors not counted).
               type: integer
               minimum: 0
+            database_file:
+              description: Size of the whole database file (all maps).
+              type: integer
+            index_memory:
+              description: Heap bytes of the map's in-memory inverted index.
+              type: integer
+        places:
+          description: Places (floor cell x heading bin) with at least one experience.
+          type: integer
+        experiences:
+          type: integer
+        experiences_per_place:
+          description: 'Histogram: `buckets` of [experiences, places], `items`, `mean`, `max`.'
+          type: object
+        place_visits:
+          description: Verified revisits recorded (keyframes the novelty gate did not store).
+          type: integer
+        posting_lengths:
+          description: 'Histogram of posting-list lengths: log2 `buckets` ({lo, hi, count}), `lists`, `total`, `max`, `mean`.'
+          type: object
+        distance_m:
+          description: Distance driven by every session of the map, from all uploaded poses.
+          type: number
+        keyframes_per_metre:
+          type: number
+        growth:
+          description: 'Keyframes against distance driven: `samples` ({distance_m, keyframes}, one per upload batch, thinned to 200), `overall_per_metre`, `recent_per_metre` (last quarter of the distance; near 0 once the map is bounded).'
+          type: [object, 'null']
+        query_cost_per_keyframe_s:
+          description: c_q, the least-squares slope through the origin of relocalization latency against map size over the latest attempts; null before any attempt.
+          type: [number, 'null']
+        break_even:
+          description: '`budget_seconds` S (settings), `cost_per_keyframe_seconds` c_q and `keyframes` M = S / c_q; null before any attempt.'
+          type: [object, 'null']
+        relocalization:
+          description: 'From the attempt log: `attempts`, `localized`, `success_rate`, `by_status`, and `regions` (per floor-plan cell of `region_size_m`: `cell`, `origin`, `attempts`, `localized`, `success_rate`, `success_rate_95` Wilson interval).'
+          type: object
     SessionState:
       type: string
       enum: [open, closed, merged]
@@ -1125,6 +1406,9 @@ components:
         label:
           description: Optional; when given 1–200 bytes, not blank.
           type: [string, 'null']
+        in_map_frame:
+          description: The robot uploads poses already in the map frame (it relocalized on boot); default false. The first session of a map is always in the map frame.
+          type: boolean
     Session:
       type: object
       required: [id, map, robot, label, state, in_map_frame, map_from_session, keyframes, created_at]
@@ -1249,6 +1533,11 @@ components:
           description: How many of the accepted keyframes started a new experience of their place.
           type: integer
           minimum: 0
+        revisits:
+          description: '`client_id`s the novelty gate dropped as verified revisits of a known experience (a visit is recorded, nothing else stored).'
+          type: array
+          items:
+            type: string
     StoredPoint:
       type: object
       required: [id, local_id, position, observers]

@@ -116,10 +116,21 @@ impl Client {
         robot: &str,
         label: Option<&str>,
     ) -> anyhow::Result<SessionDto> {
+        self.create_session_in(map, robot, label, false).await
+    }
+
+    /// A session whose poses are already in the map frame (`in_map_frame`), or its own frame.
+    pub async fn create_session_in(
+        &self,
+        map: &str,
+        robot: &str,
+        label: Option<&str>,
+        in_map_frame: bool,
+    ) -> anyhow::Result<SessionDto> {
         let res = self
             .http
             .post(self.url(&format!("/v1/maps/{map}/sessions")))
-            .json(&serde_json::json!({ "robot": robot, "label": label }))
+            .json(&serde_json::json!({ "robot": robot, "label": label, "in_map_frame": in_map_frame }))
             .send()
             .await?;
         Self::parse(res).await

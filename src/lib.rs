@@ -20,4 +20,5 @@ pub mod server;
 pub mod sim;
 pub mod store;
 pub mod tasks;
+pub mod upkeep;
 pub mod vocab;

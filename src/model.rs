@@ -127,6 +127,24 @@ pub struct NewKeyframe {
     pub points: Vec<PointSource>,
     /// The bag of words under the batch's vocabulary: `(word, weight)` sorted by word.
     pub bow: Option<Vec<(u32, f32)>>,
+    /// The place and experience the novelty gate assigned (sessions in the map frame only).
+    pub place: Option<PlaceAssignment>,
+}
+
+/// Which experience of its place a new keyframe joins, decided by the novelty gate before the
+/// write (`crate::upkeep::novelty`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExperienceSlot {
+    /// An experience already stored.
+    Existing(crate::lifelong::ExperienceId),
+    /// The n-th entry of [`NewBatch::new_experiences`]: created by this batch's transaction.
+    New(usize),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlaceAssignment {
+    pub place: crate::lifelong::PlaceKey,
+    pub experience: ExperienceSlot,
 }
 
 /// A validated upload batch: stored in one transaction or not at all.
@@ -139,6 +157,15 @@ pub struct NewBatch {
     /// and postings only while it is still the map's active vocabulary (a re-index job picks up
     /// the rest).
     pub vocabulary: Option<VocabularyId>,
+    /// Experiences this batch creates, by place (referenced by [`ExperienceSlot::New`]).
+    pub new_experiences: Vec<crate::lifelong::PlaceKey>,
+    /// Stored experiences that verified a keyframe the gate then dropped (a revisit): one visit
+    /// each is recorded.
+    pub visits: Vec<crate::lifelong::ExperienceId>,
+    /// `(client_id, position in the session frame)` of every keyframe the client sent, stored
+    /// or not, in order: the distance the session drove (duplicates of stored keyframes are
+    /// skipped by the store, so a retry adds no distance).
+    pub travelled: Vec<(String, [f64; 3])>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -214,6 +241,8 @@ pub struct RelocAttempt {
     pub inliers: u64,
     pub correspondences: u64,
     pub latency_us: u64,
+    /// Keyframes in the map's index when the attempt ran (for the query cost per keyframe).
+    pub map_keyframes: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -49,6 +49,7 @@ impl Server {
             relocalizer: Arc::new(crate::reloc::Relocalizer::new(
                 crate::reloc::RelocConfig::default(),
             )?),
+            metrics: Arc::default(),
             reloc_slots: Arc::new(tokio::sync::Semaphore::new(
                 std::thread::available_parallelism().map_or(2, |n| n.get()),
             )),

@@ -45,6 +45,9 @@ pub struct CreateSession {
     pub robot: String,
     #[serde(default)]
     pub label: Option<String>,
+    /// The robot uploads poses already in the map frame (it relocalized on boot).
+    #[serde(default)]
+    pub in_map_frame: bool,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -101,6 +104,10 @@ pub struct BatchResult {
     pub duplicates: Vec<String>,
     pub culled: Vec<String>,
     pub novel_experiences: u64,
+    /// Client ids the novelty gate dropped: verified revisits of a known experience (a visit
+    /// is recorded; nothing else is stored).
+    #[serde(default)]
+    pub revisits: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -149,22 +149,6 @@ pub async fn delete_map(
     Ok(StatusCode::NO_CONTENT)
 }
 
-pub async fn map_stats(
-    State(state): State<AppState>,
-    Path(map): Path<String>,
-) -> ApiResult<Json<serde_json::Value>> {
-    let c = state.store.map_counts(map_id(&map)?).await?;
-    Ok(Json(serde_json::json!({
-        "map": map,
-        "sessions": c.sessions,
-        "keyframes": c.keyframes,
-        "map_points": c.map_points,
-        "observations": c.observations,
-        "posting_entries": c.postings,
-        "bytes": {"keyframes": c.bytes_keyframes},
-    })))
-}
-
 pub async fn create_session(
     State(state): State<AppState>,
     Path(map): Path<String>,
@@ -175,7 +159,10 @@ pub async fn create_session(
     if let Some(label) = &body.label {
         check_name("label", label)?;
     }
-    let s = state.store.create_session(map, &body.robot, body.label.as_deref()).await?;
+    let s = state
+        .store
+        .create_session(map, &body.robot, body.label.as_deref(), body.in_map_frame)
+        .await?;
     Ok((StatusCode::CREATED, Json(session_dto(s))))
 }
 
@@ -228,11 +215,36 @@ pub async fn upload_keyframes(
     .await
     .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
     let vocabulary = batch.vocabulary;
+    // The novelty gate (sessions in the map frame): places, experiences, dropped revisits.
+    let settings = state.store.map_settings(map).await?;
+    let session_info = state.store.get_session(map, session).await?;
+    let mut batch = batch;
+    batch.travelled = batch
+        .keyframes
+        .iter()
+        .map(|k| (k.client_id.clone(), k.pose.translation.vector.into()))
+        .collect();
+    let (batch, gate) = match session_info.map_from_session {
+        Some(frame) => {
+            crate::upkeep::novelty::gate_batch(
+                state.store.as_ref(),
+                state.relocalizer.clone(),
+                engine.vocabulary().map(|(_, v)| v),
+                map,
+                session,
+                frame,
+                &settings,
+                batch,
+            )
+            .await?
+        }
+        None => (batch, Default::default()),
+    };
     let bows: Vec<Option<Vec<(u32, f32)>>> =
         batch.keyframes.iter().map(|k| k.bow.clone()).collect();
     let client_ids: Vec<String> = batch.keyframes.iter().map(|k| k.client_id.clone()).collect();
     let prepared = started.elapsed();
-    let outcome = state.store.insert_keyframes(map, session, batch).await?;
+    let mut outcome = state.store.insert_keyframes(map, session, batch).await?;
     tracing::debug!(?prepared, stored = ?(started.elapsed() - prepared), "keyframe batch");
     // Committed: update the in-memory engine (accepted keyframes are the non-duplicates, in order).
     let fresh = client_ids.iter().zip(bows).filter(|(c, _)| !outcome.duplicates.contains(c));
@@ -249,6 +261,26 @@ pub async fn upload_keyframes(
     if let Err(e) = engine.add_keyframes(vocabulary, &added) {
         tracing::error!(error = %e, "engine update failed after commit; reload the map");
     }
+    // The cull pass over the batch's covisible neighbours: its own transaction, after the
+    // batch's (a failure here loses nothing the client sent).
+    if settings.cull_on_upload && !outcome.accepted.is_empty() {
+        let candidates = crate::upkeep::upload_cull_candidates(&engine, &outcome.accepted);
+        if !candidates.is_empty() {
+            match crate::upkeep::cull(
+                state.store.as_ref(),
+                &engine,
+                map,
+                Some(candidates),
+                &settings.cull,
+                false,
+            )
+            .await
+            {
+                Ok(plan) => outcome.culled = plan.remove,
+                Err(e) => tracing::warn!(error = %e, "cull after upload failed"),
+            }
+        }
+    }
     if vocabulary.is_none() {
         maybe_auto_train(&state, map).await;
     }
@@ -257,6 +289,7 @@ pub async fn upload_keyframes(
         duplicates: outcome.duplicates,
         culled: outcome.culled.iter().map(KeyframeId::to_string).collect(),
         novel_experiences: outcome.novel_experiences,
+        revisits: gate.revisits,
     }))
 }
 

@@ -5,7 +5,9 @@ pub mod dto;
 pub mod error;
 pub mod extract;
 mod handlers;
+pub mod metrics;
 mod relocalize;
+mod upkeep;
 pub mod validate;
 
 use std::sync::Arc;
@@ -54,6 +56,8 @@ pub struct AppState {
     pub relocalizer: Arc<crate::reloc::Relocalizer>,
     /// Bounds concurrent relocalizations to the cores, so uploads stay responsive.
     pub reloc_slots: Arc<tokio::sync::Semaphore>,
+    /// Request latency histograms for `/metrics`.
+    pub metrics: Arc<metrics::RequestMetrics>,
 }
 
 /// The checked-in OpenAPI description, served verbatim at `/openapi.yaml`.
@@ -65,11 +69,15 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/healthz"),
     ("get", "/readyz"),
     ("get", "/openapi.yaml"),
+    ("get", "/metrics"),
     ("post", "/v1/maps"),
     ("get", "/v1/maps"),
     ("get", "/v1/maps/{map}"),
     ("delete", "/v1/maps/{map}"),
     ("get", "/v1/maps/{map}/stats"),
+    ("get", "/v1/maps/{map}/settings"),
+    ("put", "/v1/maps/{map}/settings"),
+    ("post", "/v1/maps/{map}/cull"),
     ("post", "/v1/maps/{map}/sessions"),
     ("get", "/v1/maps/{map}/sessions"),
     ("get", "/v1/maps/{map}/sessions/{session}"),
@@ -93,7 +101,9 @@ pub fn router(state: AppState) -> Router {
     let api = Router::new()
         .route("/maps", post(create_map).get(list_maps))
         .route("/maps/{map}", get(get_map).delete(delete_map))
-        .route("/maps/{map}/stats", get(map_stats))
+        .route("/maps/{map}/stats", get(upkeep::map_stats))
+        .route("/maps/{map}/settings", get(upkeep::get_settings).put(upkeep::put_settings))
+        .route("/maps/{map}/cull", post(upkeep::cull))
         .route("/maps/{map}/sessions", post(create_session).get(list_sessions))
         .route("/maps/{map}/sessions/{session}", get(get_session))
         .route("/maps/{map}/sessions/{session}/close", post(close_session))
@@ -110,9 +120,11 @@ pub fn router(state: AppState) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/openapi.yaml", get(openapi))
+        .route("/metrics", get(upkeep::metrics))
         .nest("/v1", api)
         .fallback(route_not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::record))
         .with_state(state)
         // Bodies are read (and limited) by `extract::WireBody`, which answers 413 with a code.
         .layer(DefaultBodyLimit::disable())

@@ -18,9 +18,6 @@ use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
 use crate::reloc::{PosePrior, Query, RelocStatus};
 
-/// Side of the square grid cells over the floor plan that attempts are grouped by (metres).
-pub const REGION_SIZE_M: f64 = 5.0;
-
 pub async fn relocalize(
     State(state): State<AppState>,
     Path(map): Path<String>,
@@ -28,7 +25,8 @@ pub async fn relocalize(
 ) -> ApiResult<Json<serde_json::Value>> {
     let started = Instant::now();
     let map: MapId = parse_id(&map, "map")?;
-    state.store.get_map(map).await?;
+    // 404 for an unknown map, and the region grid its attempts are logged on.
+    let region_size = state.store.map_settings(map).await?.region_size_m;
     let session: Option<SessionId> =
         body.session.as_deref().map(|s| parse_id(s, "session")).transpose()?;
     if let Some(s) = session {
@@ -81,38 +79,35 @@ pub async fn relocalize(
     .await
     .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??;
 
-    // 2. Load them.
-    let mut loaded = Vec::with_capacity(wanted.len());
-    for id in wanted {
-        match state.store.get_keyframe(map, KeyframeId(id as i64)).await {
-            Ok(k) => loaded.push(k),
-            Err(crate::store::StoreError::NotFound { .. }) => {} // culled meanwhile
-            Err(e) => return Err(e.into()),
-        }
-    }
+    // 2. Load them (culled meanwhile: simply absent).
+    let wanted: Vec<KeyframeId> = wanted.into_iter().map(|id| KeyframeId(id as i64)).collect();
+    let loaded = state.store.get_keyframes(map, &wanted).await?;
 
     // 3. The pipeline, off the reactor.
     let relocalizer = state.relocalizer.clone();
     let outcome = tokio::task::spawn_blocking(move || {
         let places = engine.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
         let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
+        let map_keyframes = place.index.len() as u64;
         let covis =
             engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
         let view = StoreMapView::new(loaded, &covis);
         let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
         relocalizer
             .relocalize(&view, &place.index, &vocabulary, &query)
+            .map(|o| (o, map_keyframes))
             .map_err(|e| ApiError::invalid("invalid_query", e.to_string()))
     })
     .await
     .map_err(|e| ApiError::internal(format!("relocalization failed: {e}")))??;
+    let (outcome, map_keyframes) = outcome;
     drop(_permit);
 
     let latency_us = started.elapsed().as_micros() as u64;
     // The region of the answer, or of the robot's prior when there is no answer.
     let region = outcome.pose.or(prior_pose).map(|p| {
         let t = p.translation.vector;
-        ((t.x / REGION_SIZE_M).floor() as i64, (t.y / REGION_SIZE_M).floor() as i64)
+        ((t.x / region_size).floor() as i64, (t.y / region_size).floor() as i64)
     });
     let attempt = RelocAttempt {
         session,
@@ -122,6 +117,7 @@ pub async fn relocalize(
         inliers: outcome.inliers as u64,
         correspondences: outcome.correspondences as u64,
         latency_us,
+        map_keyframes,
     };
     if let Err(e) = state.store.log_reloc_attempt(map, &attempt).await {
         tracing::warn!(error = %e, "could not log the relocalization attempt");

@@ -191,6 +191,7 @@ fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
         descriptors,
         points,
         bow: None,
+        place: None,
     })
 }
 
@@ -227,5 +228,5 @@ pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiErr
         }
         points.push((p.id, p.position));
     }
-    Ok(NewBatch { keyframes, points, vocabulary: None })
+    Ok(NewBatch { keyframes, points, ..NewBatch::default() })
 }

@@ -28,7 +28,7 @@ pub async fn run(keyframes: usize, words: usize) -> anyhow::Result<RebuildReport
     let dir = tempfile::tempdir()?;
     let store = Arc::new(SqliteStore::open(&dir.path().join("rebuild.db")).await?);
     let map = store.create_map("rebuild").await?.id;
-    let session = store.create_session(map, "bench", None).await?.id;
+    let session = store.create_session(map, "bench", None, false).await?.id;
     // A tiny stand-in vocabulary: the rebuild only needs *an* active vocabulary to load.
     let docs: Vec<Vec<crate::features::Descriptor>> = (0..4)
         .map(|i| (0..64).map(|j| crate::features::Descriptor([(i * 64 + j) as u8; 32])).collect())
@@ -77,6 +77,7 @@ pub async fn run(keyframes: usize, words: usize) -> anyhow::Result<RebuildReport
                 descriptors: vec![crate::features::Descriptor::default(); 1000],
                 points,
                 bow: Some(bow),
+                place: None,
             });
         }
         store.insert_keyframes(map, session, batch).await?;

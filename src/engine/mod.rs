@@ -202,3 +202,31 @@ impl Engine {
         Ok((engine, report))
     }
 }
+
+impl MapEngine {
+    /// Forget culled or deleted keyframes: their postings and their covisibility edges.
+    pub fn remove_keyframes(&self, keyframes: &[KeyframeId]) -> Result<(), StoreError> {
+        if keyframes.is_empty() {
+            return Ok(());
+        }
+        {
+            let mut covis = self.covisibility.write().map_err(poisoned)?;
+            for k in keyframes {
+                if covis.contains(k.0 as u64) {
+                    covis
+                        .remove_keyframe(k.0 as u64)
+                        .map_err(|e| StoreError::Backend(e.to_string()))?;
+                }
+            }
+        }
+        let mut places = self.places.write().map_err(poisoned)?;
+        if let Some(p) = places.as_mut() {
+            for k in keyframes {
+                if p.index.contains(k.0 as u64) {
+                    p.index.remove(k.0 as u64).map_err(|e| StoreError::Backend(e.to_string()))?;
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -21,6 +21,7 @@ pub mod place;
 pub mod points;
 pub mod policy;
 pub mod redundancy;
+pub mod settings;
 pub mod stats;
 pub mod view;
 
@@ -44,4 +45,5 @@ pub use place::{PlaceGrid, PlaceKey};
 pub use points::{NO_POINT, ObserverCounts, PointSet};
 pub use policy::CullPolicy;
 pub use redundancy::{Redundancy, measure_redundancy, redundancy};
+pub use settings::{DEFAULT_KEYFRAMES_PER_EXPERIENCE, MapSettings};
 pub use view::{CullView, KeyframePoints, WitnessKey, Witnesses};

@@ -79,11 +79,18 @@ pub struct SizeReport {
     pub out_of_map: ClassCounts,
     /// Wrong answers / localized answers.
     pub precision: f64,
-    /// End-to-end latency (µs).
+    /// End-to-end latency (µs, wall clock).
     pub p50_us: u64,
     pub p99_us: u64,
+    /// The same per query in CPU time of the calling thread (µs; Linux `schedstat`, `None`
+    /// elsewhere): what the latency would be on an idle core. On a shared machine the wall-clock
+    /// tail is mostly time spent waiting for a core, which this separates out.
+    pub cpu_p50_us: Option<u64>,
+    pub cpu_p99_us: Option<u64>,
     /// Median per stage (µs).
     pub median_stages: StageTimings,
+    /// 99th percentile per stage (µs), each stage sorted on its own.
+    pub p99_stages: StageTimings,
     pub mean_stages: StageTimings,
     pub seconds: f64,
 }
@@ -196,8 +203,10 @@ fn run_size(
     let mut scratch = RelocScratch::default();
     let (mut day, mut night, mut moved, mut out) = Default::default();
     let mut stages: Vec<StageTimings> = Vec::with_capacity(queries.len());
+    let mut cpu_us: Vec<u64> = Vec::with_capacity(queries.len());
     for q in queries {
-        let Ok(o) = reloc.relocalize_with_scratch(
+        let cpu_before = thread_cpu_ns();
+        let result = reloc.relocalize_with_scratch(
             map,
             index,
             vocab,
@@ -208,7 +217,11 @@ fn run_size(
                 prior: None,
             },
             &mut scratch,
-        ) else {
+        );
+        if let (Some(a), Some(b)) = (cpu_before, thread_cpu_ns()) {
+            cpu_us.push(b.saturating_sub(a) / 1000);
+        }
+        let Ok(o) = result else {
             continue;
         };
         stages.push(o.timings_us);
@@ -240,6 +253,7 @@ fn run_size(
             class.correct += 1;
         }
     }
+    cpu_us.sort_unstable();
     let localized = day.localized + night.localized + moved.localized + out.localized;
     let wrong = day.wrong + night.wrong + moved.wrong + out.wrong;
     let field = |f: fn(&StageTimings) -> u64| {
@@ -249,6 +263,7 @@ fn run_size(
         (v, mean)
     };
     let mut median = StageTimings::default();
+    let mut p99 = StageTimings::default();
     let mut mean = StageTimings::default();
     let getters: [(Getter, Setter); 6] = [
         (|s| s.bow, |s| &mut s.bow),
@@ -262,6 +277,7 @@ fn run_size(
     for (get, set) in getters {
         let (v, m) = field(get);
         *set(&mut median) = percentile(&v, 0.5);
+        *set(&mut p99) = percentile(&v, 0.99);
         *set(&mut mean) = m;
         totals = v;
     }
@@ -274,10 +290,20 @@ fn run_size(
         precision: if localized == 0 { 1.0 } else { 1.0 - wrong as f64 / localized as f64 },
         p50_us: percentile(&totals, 0.5),
         p99_us: percentile(&totals, 0.99),
+        cpu_p50_us: (!cpu_us.is_empty()).then(|| percentile(&cpu_us, 0.5)),
+        cpu_p99_us: (!cpu_us.is_empty()).then(|| percentile(&cpu_us, 0.99)),
         median_stages: median,
+        p99_stages: p99,
         mean_stages: mean,
         seconds: t.elapsed().as_secs_f64(),
     }
+}
+
+/// CPU time consumed by the calling thread so far (ns), from `/proc/thread-self/schedstat`
+/// (first field). Costs a few µs, outside the timed pipeline.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
 }
 
 fn rate(c: &ClassCounts, n: usize) -> String {
@@ -305,6 +331,14 @@ impl fmt::Display for RelocBenchReport {
                 s.p50_us as f64 / 1e3,
                 s.p99_us as f64 / 1e3
             )?;
+            if let (Some(c50), Some(c99)) = (s.cpu_p50_us, s.cpu_p99_us) {
+                writeln!(
+                    f,
+                    "  thread CPU time per query: p50 {:.2} ms, p99 {:.2} ms",
+                    c50 as f64 / 1e3,
+                    c99 as f64 / 1e3
+                )?;
+            }
             for (name, c) in [
                 ("day", &s.day),
                 ("night", &s.night),
@@ -337,6 +371,12 @@ impl fmt::Display for RelocBenchReport {
                 a.refine,
                 m.total,
                 a.total
+            )?;
+            let p = &s.p99_stages;
+            writeln!(
+                f,
+                "  stages µs p99: bow {} retrieve {} match {} ransac {} refine {} total {}",
+                p.bow, p.retrieve, p.matching, p.ransac, p.refine, p.total
             )?;
         }
         Ok(())

@@ -13,8 +13,8 @@
 
 use nalgebra::{Point2, Point3};
 
-use super::hash::IdHashMap;
-use super::map::MapView;
+use super::hash::IdSlots;
+use super::map::{KeyframeView, MapView};
 use crate::features::{Descriptor, Keypoint};
 use crate::matching::{Match, MatchOptions, rotation_consistent};
 use crate::retrieval::{KeyframeId, MapPointId};
@@ -25,18 +25,49 @@ pub const MAX_PLACES: usize = 64;
 
 /// The unique map points of all places, each with one representative observation: the first
 /// member (best place first, candidate before neighbours) that sees it.
+///
+/// Lives in [`super::RelocScratch`]: every buffer is cleared, not freed, between queries, so a
+/// warmed-up relocalizer gathers ~10⁵ observations without touching the allocator.
 #[derive(Debug, Default)]
 pub(crate) struct PlaceUnion {
     pub ids: Vec<MapPointId>,
-    /// Lazily fetched map-frame positions (see [`PlaceUnion::position`]).
+    /// The representative observation: (index into [`Sources`], keypoint index).
+    observed_at: Vec<(u32, u32)>,
+    /// Map-frame positions, fetched on first use (see [`PlaceUnion::position`]).
     positions: Vec<Option<Point3<f64>>>,
     fetched: Vec<bool>,
     pub words: Vec<[u64; 4]>,
+    /// Keypoint angles of the representative observations; filled for matched points only
+    /// (the rotation histogram reads nothing else).
     pub angles: Vec<f32>,
     /// Bit `p` set iff place `p` observes the point.
     pub places_of: Vec<u64>,
-    /// Direct index over the points: `(node, point indices)`, sorted by node.
-    pub feature_vector: Vec<(u32, Vec<u32>)>,
+    /// Per entry of the query's feature vector (same order), the union points under that
+    /// vocabulary node: the candidates of node-restricted matching.
+    by_query_node: Vec<Vec<u32>>,
+    /// Point id → union index.
+    index_of: IdSlots,
+    /// Keyframe id → its range in `keyframe_points` (a keyframe shared by several places is
+    /// read once; revisits only mark its points as seen by the new place).
+    keyframe_slot: IdSlots,
+    keyframe_ranges: Vec<(u32, u32)>,
+    keyframe_points: Vec<u32>,
+    query_words: Vec<[u64; 4]>,
+    distances: Vec<u32>,
+}
+
+/// The keyframes that contributed points to a [`PlaceUnion`], borrowed from the map for the
+/// duration of one query: positions and angles are read from them only for the few points a
+/// query descriptor comes close to, instead of being copied for all ~2.5·10⁴.
+pub(crate) struct Sources<'m, M: MapView> {
+    map: &'m M,
+    keyframes: Vec<Source<'m>>,
+}
+
+struct Source<'m> {
+    view: KeyframeView<'m>,
+    /// `MapView::positions_in_map` (None: fall back to `point_in_map`).
+    positions: Option<&'m [Option<Point3<f64>>]>,
 }
 
 #[inline]
@@ -52,32 +83,56 @@ impl PlaceUnion {
         self.ids.len()
     }
 
-    /// Gather the points of every place (`places[p]` = its member keyframes). Only keyframes in
-    /// the map frame contribute; at most [`MAX_PLACES`] places are used.
-    pub fn gather(
-        map: &impl MapView,
+    fn clear(&mut self, query_fv: &FeatureVector) {
+        self.ids.clear();
+        self.observed_at.clear();
+        self.positions.clear();
+        self.fetched.clear();
+        self.words.clear();
+        self.angles.clear();
+        self.places_of.clear();
+        let nodes = query_fv.len();
+        self.by_query_node.iter_mut().for_each(Vec::clear);
+        if self.by_query_node.len() < nodes {
+            self.by_query_node.resize_with(nodes, Vec::new);
+        }
+        self.index_of.clear();
+        self.keyframe_slot.clear();
+        self.keyframe_ranges.clear();
+        self.keyframe_points.clear();
+    }
+
+    /// Gather the points of every place (`places[p]` = its member keyframes) into this
+    /// (reused) union. Only keyframes in the map frame contribute; at most [`MAX_PLACES`]
+    /// places are used. Points are bucketed by the entries of `query_fv` they share a node with.
+    pub fn gather<'m, M: MapView>(
+        &mut self,
+        map: &'m M,
         places: &[Vec<KeyframeId>],
         vocab: &Vocabulary,
         levels_up: u32,
-    ) -> PlaceUnion {
-        let mut out = PlaceUnion::default();
-        let mut index_of: IdHashMap<MapPointId, u32> =
-            IdHashMap::with_capacity_and_hasher(1 << 15, Default::default());
-        let mut node_pairs: Vec<(u32, u32)> = Vec::new();
-        // Neighbouring places share most members: a keyframe is read once, and revisits only
-        // mark its (already gathered) points as seen by the new place.
-        let mut gathered: IdHashMap<KeyframeId, Vec<u32>> = IdHashMap::default();
+        query_fv: &FeatureVector,
+    ) -> Sources<'m, M> {
+        self.clear(query_fv);
+        let mut sources = Sources { map, keyframes: Vec::with_capacity(places.len() * 8) };
+        let query_nodes = query_fv.entries();
         for (p, members) in places.iter().enumerate().take(MAX_PLACES) {
             let bit = 1u64 << p;
             for &kf in members {
-                if let Some(own) = gathered.get(&kf) {
-                    for &i in own {
-                        out.places_of[i as usize] |= bit;
+                let next_slot = self.keyframe_ranges.len() as u32;
+                let (slot, fresh) = self.keyframe_slot.get_or_insert(kf, || next_slot);
+                if !fresh {
+                    let (a, b) = self.keyframe_ranges[slot as usize];
+                    for &i in &self.keyframe_points[a as usize..b as usize] {
+                        self.places_of[i as usize] |= bit;
                     }
                     continue;
                 }
-                let mut own: Vec<u32> = Vec::new();
+                let start = self.keyframe_points.len() as u32;
                 if let Some(view) = map.keyframe(kf).filter(|v| v.in_map_frame()) {
+                    let positions = map.positions_in_map(kf);
+                    let source = sources.keyframes.len() as u32;
+                    sources.keyframes.push(Source { view, positions });
                     let recomputed: FeatureVector;
                     let fv = match view.feature_vector {
                         Some(fv) => fv,
@@ -87,56 +142,79 @@ impl PlaceUnion {
                             &recomputed
                         }
                     };
-                    own.reserve(view.points.len());
+                    let mut q = 0usize;
                     for (node, kps) in fv.entries() {
+                        // Both feature vectors are sorted by node: merge to the query's entry.
+                        while q < query_nodes.len() && query_nodes[q].0 < *node {
+                            q += 1;
+                        }
+                        let bucket =
+                            (q < query_nodes.len() && query_nodes[q].0 == *node).then_some(q);
                         for &kp in kps {
-                            let k = kp as usize;
-                            let Some(Some(pid)) = view.points.get(k) else {
-                                continue;
-                            };
-                            if let Some(&i) = index_of.get(pid) {
-                                out.places_of[i as usize] |= bit;
-                                own.push(i);
-                                continue;
-                            }
-                            let (Some(d), Some(key)) =
-                                (view.descriptors.get(k), view.keypoints.get(k))
-                            else {
-                                continue;
-                            };
-                            let idx = out.ids.len() as u32;
-                            index_of.insert(*pid, idx);
-                            out.ids.push(*pid);
-                            out.positions.push(None);
-                            out.fetched.push(false);
-                            out.words.push(d.words());
-                            out.angles.push(key.angle);
-                            out.places_of.push(bit);
-                            node_pairs.push((*node, idx));
-                            own.push(idx);
+                            self.add_observation(&view, positions, source, kp, bit, bucket);
                         }
                     }
                 }
-                gathered.insert(kf, own);
+                let end = self.keyframe_points.len() as u32;
+                self.keyframe_ranges.push((start, end));
             }
         }
-        node_pairs.sort_unstable();
-        for (node, idx) in node_pairs {
-            match out.feature_vector.last_mut() {
-                Some(last) if last.0 == node => last.1.push(idx),
-                _ => out.feature_vector.push((node, vec![idx])),
-            }
+        sources
+    }
+
+    /// Add keypoint `k` of `view` (if it observes a usable point) for the place `bit`.
+    #[inline]
+    fn add_observation(
+        &mut self,
+        view: &KeyframeView<'_>,
+        positions: Option<&[Option<Point3<f64>>]>,
+        source: u32,
+        kp: u32,
+        bit: u64,
+        bucket: Option<usize>,
+    ) {
+        let k = kp as usize;
+        let Some(Some(pid)) = view.points.get(k) else {
+            return;
+        };
+        // A cached position of `None` means "not in the map frame": the point can never be a
+        // correspondence, so it does not join the union.
+        if positions.is_some_and(|ps| !matches!(ps.get(k), Some(Some(_)))) {
+            return;
         }
-        out
+        let Some(d) = view.descriptors.get(k) else {
+            return;
+        };
+        let next = self.ids.len() as u32;
+        let (i, fresh) = self.index_of.get_or_insert(*pid, || next);
+        self.keyframe_points.push(i);
+        if !fresh {
+            self.places_of[i as usize] |= bit;
+            return;
+        }
+        self.ids.push(*pid);
+        self.observed_at.push((source, kp));
+        self.positions.push(None);
+        self.fetched.push(false);
+        self.words.push(d.words());
+        self.angles.push(0.0);
+        self.places_of.push(bit);
+        if let Some(b) = bucket {
+            self.by_query_node[b].push(i);
+        }
     }
 
     /// Map-frame position of union point `i`, fetched from the map on first use: only the
     /// points a query descriptor comes close to are ever looked up (a few hundred of ~10⁴).
-    fn position(&mut self, map: &impl MapView, i: u32) -> Option<Point3<f64>> {
+    fn position(&mut self, sources: &Sources<'_, impl MapView>, i: u32) -> Option<Point3<f64>> {
         let i = i as usize;
         if !self.fetched[i] {
             self.fetched[i] = true;
-            self.positions[i] = map.point_in_map(self.ids[i]);
+            let (s, k) = self.observed_at[i];
+            self.positions[i] = match sources.keyframes[s as usize].positions {
+                Some(ps) => ps.get(k as usize).copied().flatten(),
+                None => sources.map.point_in_map(self.ids[i]),
+            };
         }
         self.positions[i]
     }
@@ -144,10 +222,9 @@ impl PlaceUnion {
     /// Best point for `q` among `candidates` (if within `max_distance`), and the best distance
     /// among the candidates farther than `sep` from it. Only candidates that could fail the
     /// ratio test (`d < d1 / ratio`) need a position.
-    #[allow(clippy::too_many_arguments)]
     fn nearest_distinct(
         &mut self,
-        map: &impl MapView,
+        sources: &Sources<'_, impl MapView>,
         q: &[u64; 4],
         candidates: &[u32],
         sep_sq: f64,
@@ -167,14 +244,14 @@ impl PlaceUnion {
         if i1 == u32::MAX || d1 > options.max_distance {
             return None;
         }
-        let p1 = self.position(map, i1)?;
+        let p1 = self.position(sources, i1)?;
         let relevant = (d1 as f32 / options.ratio.max(1e-3)).ceil() as u32;
         let mut d2 = u32::MAX;
         for (&i, &d) in candidates.iter().zip(distances.iter()) {
             if i == i1 || d >= d2 || d > relevant {
                 continue;
             }
-            let far = self.position(map, i).is_none_or(|p| (p - p1).norm_squared() > sep_sq);
+            let far = self.position(sources, i).is_none_or(|p| (p - p1).norm_squared() > sep_sq);
             if far {
                 d2 = d;
             }
@@ -182,11 +259,12 @@ impl PlaceUnion {
         Some((i1, d1, d2))
     }
 
-    /// One-to-one matches of the query against the union: within vocabulary nodes, or by brute
-    /// force over all points when the node search finds fewer than `brute_force_below`.
+    /// One-to-one matches of the query against the union: within vocabulary nodes (the
+    /// buckets [`PlaceUnion::gather`] filled for this `query_fv`), or by brute force over all
+    /// points when the node search finds fewer than `brute_force_below`.
     pub fn match_query(
         &mut self,
-        map: &impl MapView,
+        sources: &Sources<'_, impl MapView>,
         query: &[Descriptor],
         query_fv: &FeatureVector,
         options: &MatchOptions,
@@ -194,25 +272,20 @@ impl PlaceUnion {
         brute_force_below: usize,
     ) -> UnionMatches {
         let sep_sq = separation_m * separation_m;
-        let qw: Vec<[u64; 4]> = query.iter().map(Descriptor::words).collect();
-        let mut distances = Vec::new();
+        let mut qw = std::mem::take(&mut self.query_words);
+        qw.clear();
+        qw.extend(query.iter().map(Descriptor::words));
+        let mut distances = std::mem::take(&mut self.distances);
         let mut by_node = Judged::default();
-        let (mut i, mut j) = (0, 0);
-        let qfv = query_fv.entries();
-        while i < qfv.len() && j < self.feature_vector.len() {
-            let (qn, mn) = (qfv[i].0, self.feature_vector[j].0);
-            if qn < mn {
-                i += 1;
-            } else if mn < qn {
-                j += 1;
-            } else {
-                let node_points = std::mem::take(&mut self.feature_vector[j].1);
-                for &qi in &qfv[i].1 {
+        for (b, (_, query_kps)) in query_fv.entries().iter().enumerate() {
+            let node_points = std::mem::take(&mut self.by_query_node[b]);
+            if !node_points.is_empty() {
+                for &qi in query_kps {
                     let Some(q) = qw.get(qi as usize) else {
                         continue;
                     };
                     let r = self.nearest_distinct(
-                        map,
+                        sources,
                         q,
                         &node_points,
                         sep_sq,
@@ -221,27 +294,31 @@ impl PlaceUnion {
                     );
                     by_node.judge(qi, r, options);
                 }
-                self.feature_vector[j].1 = node_points;
-                i += 1;
-                j += 1;
             }
+            self.by_query_node[b] = node_points;
         }
         let mut chosen = by_node;
         if chosen.matches.len() < brute_force_below && !self.ids.is_empty() {
             let all: Vec<u32> = (0..self.len() as u32).collect();
             let mut brute = Judged::default();
             for (qi, q) in qw.iter().enumerate() {
-                let r = self.nearest_distinct(map, q, &all, sep_sq, options, &mut distances);
+                let r = self.nearest_distinct(sources, q, &all, sep_sq, options, &mut distances);
                 brute.judge(qi as u32, r, options);
             }
             if brute.matches.len() > chosen.matches.len() {
                 chosen = brute;
             }
         }
-        UnionMatches {
-            matches: one_to_one(chosen.matches, query.len(), self.len()),
-            vetoed_by_copies: chosen.vetoed,
+        self.query_words = qw;
+        self.distances = distances;
+        let matches = one_to_one(chosen.matches, query.len(), self.len());
+        for m in &matches {
+            let (s, k) = self.observed_at[m.map as usize];
+            let view = &sources.keyframes[s as usize].view;
+            self.angles[m.map as usize] =
+                view.keypoints.get(k as usize).map_or(-1.0, |kp| kp.angle);
         }
+        UnionMatches { matches, vetoed_by_copies: chosen.vetoed }
     }
 
     /// The matches of place `p`, filtered by the rotation histogram when asked.

@@ -1,5 +1,7 @@
 //! What relocalization needs from the map ([`MapView`]) and an in-memory implementation.
 
+use std::sync::OnceLock;
+
 use nalgebra::Point3;
 use thiserror::Error;
 
@@ -42,6 +44,17 @@ pub trait MapView: Covisibility {
     /// Position of a map point **in the map frame**; `None` if unknown or if its session is not
     /// in the map frame.
     fn point_in_map(&self, id: MapPointId) -> Option<Point3<f64>>;
+    /// Optional batch form of [`MapView::point_in_map`] for one keyframe: the map-frame positions
+    /// of its points, **index-aligned with `KeyframeView::points`** (`None` where the keypoint
+    /// has no point or the point is not in the map frame); `None` if not cached.
+    ///
+    /// Why: one query reads ~10⁴ candidate positions; fetched one id at a time they are hash
+    /// lookups into the whole map (a cache miss each), while a keyframe's block is one
+    /// contiguous read. With the default (`None`) the pipeline falls back to `point_in_map`,
+    /// lazily, only for points a query descriptor comes close to — correct, just slower.
+    fn positions_in_map(&self, _id: KeyframeId) -> Option<&[Option<Point3<f64>>]> {
+        None
+    }
 }
 
 #[derive(Debug, Error, PartialEq)]
@@ -77,6 +90,9 @@ struct StoredKeyframe {
     keypoints: Vec<Keypoint>,
     descriptors: Vec<Descriptor>,
     points: Vec<Option<MapPointId>>,
+    /// Map-frame positions of `points` (index-aligned), kept current by `add_keyframe` and
+    /// `anchor_session` (see [`MapView::positions_in_map`]).
+    positions: Vec<Option<Point3<f64>>>,
     bow: BowVector,
     feature_vector: FeatureVector,
 }
@@ -108,6 +124,10 @@ pub struct InMemoryMap {
     keyframes: IdHashMap<KeyframeId, StoredKeyframe>,
     points: IdHashMap<MapPointId, StoredPoint>,
     covisibility: CovisibilityGraph,
+    /// Every keyframe's covisible neighbours, heaviest first, computed on the first query after
+    /// a change. `CovisibilityGraph::best_covisible` collects and sorts a keyframe's edge map
+    /// on every call, and grouped retrieval asks for hundreds of candidates per query.
+    sorted_neighbours: OnceLock<IdHashMap<KeyframeId, Vec<KeyframeId>>>,
 }
 
 /// ORB-SLAM's covisibility edge threshold (shared points).
@@ -123,6 +143,7 @@ impl InMemoryMap {
             keyframes: IdHashMap::default(),
             points: IdHashMap::default(),
             covisibility: CovisibilityGraph::new(COVISIBILITY_MIN_SHARED),
+            sorted_neighbours: OnceLock::new(),
         }
     }
 
@@ -183,16 +204,23 @@ impl InMemoryMap {
         }
         let observed: Vec<MapPointId> = kf.points.iter().flatten().copied().collect();
         self.covisibility.add_keyframe(kf.id, observed)?;
-        let (bow, feature_vector) = vocab.transform_with_features(&kf.descriptors, self.levels_up);
+        self.sorted_neighbours = OnceLock::new();
+        let (bow, input_fv) = vocab.transform_with_features(&kf.descriptors, self.levels_up);
+        let (order, feature_vector) = node_order(&input_fv, kf.keypoints.len());
+        let keypoints: Vec<Keypoint> = order.iter().map(|&i| kf.keypoints[i]).collect();
+        let descriptors: Vec<Descriptor> = order.iter().map(|&i| kf.descriptors[i]).collect();
+        let points: Vec<Option<MapPointId>> = order.iter().map(|&i| kf.points[i]).collect();
+        let positions = self.positions_of(&points);
         self.keyframes.insert(
             kf.id,
             StoredKeyframe {
                 session: session.0,
                 t_session_keyframe: kf.t_session_keyframe,
                 t_map_keyframe: t_map_session.map(|t| t * kf.t_session_keyframe),
-                keypoints: kf.keypoints,
-                descriptors: kf.descriptors,
-                points: kf.points,
+                keypoints,
+                descriptors,
+                points,
+                positions,
                 bow,
                 feature_vector,
             },
@@ -256,7 +284,19 @@ impl InMemoryMap {
         for kf in self.keyframes.values_mut().filter(|k| k.session == session.0) {
             kf.t_map_keyframe = Some(t_map_session * kf.t_session_keyframe);
         }
+        // Any keyframe may observe points of the anchored session: refresh every position
+        // cache (anchoring is rare; O(observations)).
+        let mut keyframes = std::mem::take(&mut self.keyframes);
+        for kf in keyframes.values_mut() {
+            kf.positions = self.positions_of(&kf.points);
+        }
+        self.keyframes = keyframes;
         Ok(())
+    }
+
+    /// Map-frame positions of `points` (see [`MapView::point_in_map`]).
+    fn positions_of(&self, points: &[Option<MapPointId>]) -> Vec<Option<Point3<f64>>> {
+        points.iter().map(|p| p.and_then(|id| self.point_in_map(id))).collect()
     }
 
     pub fn num_keyframes(&self) -> usize {
@@ -270,13 +310,55 @@ impl InMemoryMap {
     /// The inverted index over every keyframe's BoW vector (anchored or not: retrieval does not
     /// care, verification filters).
     pub fn build_index(&self, scoring: Scoring) -> Result<InvertedIndex, IndexError> {
+        // Warm the neighbour lists here rather than in the first query.
+        self.neighbour_lists();
         InvertedIndex::rebuild(scoring, self.keyframes.iter().map(|(id, k)| (*id, &k.bow)))
     }
+
+    /// Every keyframe's covisible neighbours, heaviest first (cached until the next change).
+    fn neighbour_lists(&self) -> &IdHashMap<KeyframeId, Vec<KeyframeId>> {
+        self.sorted_neighbours.get_or_init(|| {
+            self.keyframes
+                .keys()
+                .map(|&k| {
+                    (k, self.covisibility.neighbours(k).into_iter().map(|(n, _)| n).collect())
+                })
+                .collect()
+        })
+    }
+}
+
+/// The storage order of a keyframe's features: grouped by vocabulary node as in its feature
+/// vector (features under no node last, in input order), and the feature vector re-indexed to
+/// that order.
+///
+/// Why: the correspondence search reads a keyframe node by node. Stored in input order, that
+/// is a random walk over five per-keypoint arrays (a cache miss per observation on a cold map:
+/// tens of milliseconds for the ~6·10⁴ observations of a query's places); in node order it is
+/// one sequential pass the hardware prefetcher streams. Keypoint order inside a keyframe means
+/// nothing else to the pipeline.
+fn node_order(fv: &FeatureVector, n: usize) -> (Vec<usize>, FeatureVector) {
+    let mut order = Vec::with_capacity(n);
+    let mut pairs = Vec::with_capacity(n);
+    let mut placed = vec![false; n];
+    for (node, kps) in fv.entries() {
+        for &k in kps {
+            if let Some(seen) = placed.get_mut(k as usize).filter(|seen| !**seen) {
+                *seen = true;
+                pairs.push((*node, order.len() as u32));
+                order.push(k as usize);
+            }
+        }
+    }
+    order.extend((0..n).filter(|&k| !placed[k]));
+    (order, FeatureVector::from_pairs(pairs))
 }
 
 impl Covisibility for InMemoryMap {
     fn best_covisible(&self, keyframe: KeyframeId, n: usize, out: &mut Vec<KeyframeId>) {
-        self.covisibility.best_covisible(keyframe, n, out);
+        if let Some(list) = self.neighbour_lists().get(&keyframe) {
+            out.extend(list.iter().take(n).copied());
+        }
     }
 }
 
@@ -289,6 +371,10 @@ impl MapView for InMemoryMap {
             feature_vector: Some(&k.feature_vector),
             t_map_keyframe: k.t_map_keyframe,
         })
+    }
+
+    fn positions_in_map(&self, id: KeyframeId) -> Option<&[Option<Point3<f64>>]> {
+        self.keyframes.get(&id).map(|k| k.positions.as_slice())
     }
 
     fn point_in_map(&self, id: MapPointId) -> Option<Point3<f64>> {

@@ -37,11 +37,14 @@ pub struct Query<'a> {
     pub prior: Option<PosePrior>,
 }
 
-/// Reusable per-thread buffers (the retrieval accumulators are sized to the index).
+/// Reusable per-thread buffers: the retrieval accumulators (sized to the index) and the
+/// correspondence search's point union (sized to the largest query so far). Keep one per
+/// worker thread: after the first few queries a relocalization allocates almost nothing.
 #[derive(Debug, Default)]
 pub struct RelocScratch {
     retrieval: QueryScratch,
-    neighbours: Vec<KeyframeId>,
+    members: Vec<Vec<KeyframeId>>,
+    union: PlaceUnion,
 }
 
 /// A verified place.
@@ -166,22 +169,21 @@ impl Relocalizer {
         // 3. Correspondences: one spatially aware search over the union of all places' points.
         let tau2 = c.threshold_px * c.threshold_px;
         let t = Instant::now();
-        let members: Vec<Vec<KeyframeId>> = places
-            .iter()
-            .map(|place| {
-                scratch.neighbours.clear();
-                map.best_covisible(place.keyframe, c.group_neighbours, &mut scratch.neighbours);
-                let mut m = Vec::with_capacity(scratch.neighbours.len() + 1);
-                m.push(place.keyframe);
-                m.extend_from_slice(&scratch.neighbours);
-                m
-            })
-            .collect();
-        let mut union = PlaceUnion::gather(map, &members, vocab, c.levels_up);
+        if scratch.members.len() < places.len() {
+            scratch.members.resize_with(places.len(), Vec::new);
+        }
+        for (place, m) in places.iter().zip(scratch.members.iter_mut()) {
+            m.clear();
+            m.push(place.keyframe);
+            map.best_covisible(place.keyframe, c.group_neighbours, m);
+        }
+        let union = &mut scratch.union;
+        let sources =
+            union.gather(map, &scratch.members[..places.len()], vocab, c.levels_up, &query_fv);
         let brute_force_below =
             if union.len() <= c.brute_force_max_points { c.brute_force_below } else { 0 };
         let UnionMatches { matches: all_matches, vetoed_by_copies } = union.match_query(
-            map,
+            &sources,
             query.descriptors,
             &query_fv,
             &c.matching,
@@ -197,7 +199,7 @@ impl Relocalizer {
             let t = Instant::now();
             let matches =
                 union.matches_of_place(&all_matches, i, &angles, c.matching.check_orientation);
-            let (xyz, uv) = correspondences(&matches, query.keypoints, &union);
+            let (xyz, uv) = correspondences(&matches, query.keypoints, union);
             timings.matching += micros(t);
             if xyz.len() < c.min_inliers {
                 continue;

@@ -348,3 +348,83 @@ fn simulated_warehouse_is_precise_and_rejects_out_of_map_queries() {
     eprintln!("sim small: {localized} localized, day in-map recall {day_ok}/{day_in_map}");
     assert!(day_in_map > 0 && day_ok * 2 >= day_in_map, "{day_ok}/{day_in_map}");
 }
+
+// ---------------------------------------------------------------- batch reads vs fallback
+
+/// The same map seen only through the required `MapView` methods (no `positions_in_map`):
+/// what a store adapter without the batch method gives the pipeline.
+struct PointwiseView<'a>(&'a InMemoryMap);
+
+impl crate::retrieval::Covisibility for PointwiseView<'_> {
+    fn best_covisible(&self, keyframe: u64, n: usize, out: &mut Vec<u64>) {
+        self.0.best_covisible(keyframe, n, out);
+    }
+}
+
+impl MapView for PointwiseView<'_> {
+    fn keyframe(&self, id: u64) -> Option<KeyframeView<'_>> {
+        self.0.keyframe(id)
+    }
+
+    fn point_in_map(&self, id: u64) -> Option<Point3<f64>> {
+        self.0.point_in_map(id)
+    }
+}
+
+#[test]
+fn cached_positions_and_storage_order_agree_with_the_pointwise_map() {
+    let f = sim_fixture();
+    let levels_up = RelocConfig::default().levels_up;
+    let mut anchored = f.map.clone();
+    anchored.anchor_session(SessionHandle(1), camera_at(0.5, -0.25, 3.0)).unwrap();
+    for (s, session) in f.sim.sessions.iter().enumerate() {
+        for i in 0..session.keyframes.len() {
+            let id = keyframe_id(s, i);
+            for map in [&f.map, &anchored] {
+                let view = map.keyframe(id).unwrap();
+                let cached = map.positions_in_map(id).unwrap();
+                assert_eq!(cached.len(), view.points.len());
+                for (p, c) in view.points.iter().zip(cached) {
+                    assert_eq!(*c, p.and_then(|p| map.point_in_map(p)), "keyframe {id}");
+                }
+                // Features are stored in node order; the stored direct index must describe the
+                // stored order exactly.
+                let recomputed = f.vocab.transform_with_features(view.descriptors, levels_up).1;
+                assert_eq!(Some(&recomputed), view.feature_vector, "keyframe {id}");
+            }
+            // Session 1 is not in the map frame until anchored.
+            let unanchored = f.map.positions_in_map(id).unwrap();
+            assert_eq!(s == 1, unanchored.iter().all(Option::is_none));
+        }
+    }
+
+    // Same answers with and without the batch method (the fallback fetches lazily).
+    let reloc = Relocalizer::new(RelocConfig::default()).unwrap();
+    let mut scratch = RelocScratch::default();
+    for q in f.sim.queries.iter().take(24) {
+        let query = Query {
+            camera: q.camera,
+            keypoints: &q.keypoints,
+            descriptors: &q.descriptors,
+            prior: None,
+        };
+        let batch = reloc
+            .relocalize_with_scratch(&f.map, &f.index, &f.vocab, &query, &mut scratch)
+            .unwrap();
+        let pointwise = reloc
+            .relocalize_with_scratch(
+                &PointwiseView(&f.map),
+                &f.index,
+                &f.vocab,
+                &query,
+                &mut scratch,
+            )
+            .unwrap();
+        assert_eq!(batch.status, pointwise.status, "{} / {}", batch.reason, pointwise.reason);
+        assert_eq!(batch.pose, pointwise.pose);
+        assert_eq!(
+            (batch.inliers, batch.correspondences),
+            (pointwise.inliers, pointwise.correspondences)
+        );
+    }
+}

@@ -314,6 +314,11 @@ impl InvertedIndex {
         }
     }
 
+    /// Live posting-list length of every word that has one (for the dashboard's histogram).
+    pub fn posting_list_lengths(&self) -> impl Iterator<Item = u64> + '_ {
+        self.live_per_word.iter().filter(|&&n| n > 0).map(|&n| u64::from(n))
+    }
+
     /// Heap bytes held by the index (capacities, not lengths; hash map estimated).
     pub fn memory_bytes(&self) -> usize {
         let postings: usize =

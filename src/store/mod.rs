@@ -20,6 +20,48 @@ use crate::model::{
 
 pub use sqlite::SqliteStore;
 
+use crate::lifelong::{CullPlan, CullPolicy, ExperienceId, MapSettings, PlaceKey};
+
+/// One experience of a place as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredExperience {
+    pub id: ExperienceId,
+    /// The session whose keyframe created it.
+    pub session: SessionId,
+    pub visits: u64,
+    pub keyframes: Vec<KeyframeId>,
+}
+
+/// Relocalization attempts of one floor-plan cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionAttempts {
+    pub cell_x: i64,
+    pub cell_y: i64,
+    pub attempts: u64,
+    pub localized: u64,
+}
+
+/// What the dashboard reads besides [`MapCounts`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LifelongCounts {
+    pub places: u64,
+    pub experiences: u64,
+    /// Per place, its number of experiences.
+    pub experiences_per_place: Vec<u32>,
+    pub place_visits: u64,
+    /// Attempts by status (`localized`, `not_localized`, ...).
+    pub attempts_by_status: Vec<(String, u64)>,
+    pub regions: Vec<RegionAttempts>,
+    /// `(map keyframes, seconds)` of the most recent attempts, for the query cost per keyframe.
+    pub cost_samples: Vec<(u64, f64)>,
+    /// `(distance driven on the map, stored keyframes)` after each upload batch.
+    pub growth: Vec<(f64, u64)>,
+    /// Total distance driven by every session (metres).
+    pub distance_m: f64,
+    /// Size of the database file (all maps; SQLite pages × page size).
+    pub database_bytes: u64,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     /// The addressed entity does not exist (`what` is e.g. "map", "session").
@@ -66,11 +108,14 @@ pub trait MapStore: Send + Sync + 'static {
     async fn delete_map(&self, map: MapId) -> StoreResult<()>;
 
     /// The first session of a map defines the map frame (`T_map←session` = identity).
+    /// A new open session. It lives in the map frame when it is the map's first session or when
+    /// `in_map_frame` (a robot that relocalized on boot and uploads map-frame poses).
     async fn create_session(
         &self,
         map: MapId,
         robot: &str,
         label: Option<&str>,
+        in_map_frame: bool,
     ) -> StoreResult<SessionInfo>;
     async fn list_sessions(&self, map: MapId) -> StoreResult<Vec<SessionInfo>>;
     async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
@@ -134,6 +179,38 @@ pub trait MapStore: Send + Sync + 'static {
         map: MapId,
         max_keyframes: usize,
     ) -> StoreResult<Vec<Vec<Descriptor>>>;
+
+    /// Several keyframes as stored, in the order asked for; unknown ids are left out (two
+    /// statements however many: what a relocalization's candidate set needs).
+    async fn get_keyframes(
+        &self,
+        map: MapId,
+        keyframes: &[KeyframeId],
+    ) -> StoreResult<Vec<StoredKeyframe>>;
+
+    /// The map's lifelong settings (`{}` in the row gives the defaults).
+    async fn map_settings(&self, map: MapId) -> StoreResult<MapSettings>;
+    async fn set_map_settings(&self, map: MapId, settings: &MapSettings) -> StoreResult<()>;
+    /// The stored experiences of one place, each with the keyframes that witness it.
+    async fn place_experiences(
+        &self,
+        map: MapId,
+        place: &PlaceKey,
+    ) -> StoreResult<Vec<StoredExperience>>;
+    /// A cull pass over `candidates` (every keyframe when `None`), planned and — unless
+    /// `dry_run` — applied in one write transaction.
+    async fn cull(
+        &self,
+        map: MapId,
+        candidates: Option<Vec<KeyframeId>>,
+        policy: &CullPolicy,
+        dry_run: bool,
+    ) -> StoreResult<CullPlan>;
+    /// Places, experiences, attempt log and growth samples, for the dashboard.
+    async fn lifelong_stats(&self, map: MapId) -> StoreResult<LifelongCounts>;
+    /// Points whose stored `observers` differs from a recount over every keyframe's
+    /// observations: `(point, stored, recounted)`. Empty when the invariant holds.
+    async fn observer_audit(&self, map: MapId) -> StoreResult<Vec<(PointId, u32, u32)>>;
 
     /// Append to the relocalization attempt log.
     async fn log_reloc_attempt(&self, map: MapId, attempt: &RelocAttempt) -> StoreResult<()>;

@@ -20,10 +20,11 @@ use sqlx::sqlite::{
 use sqlx::{AssertSqlSafe, Row, Sqlite, Transaction};
 use tokio::sync::Mutex;
 
-use super::{MapStore, StoreError, StoreResult, TrajectoryPose};
+use super::{LifelongCounts, MapStore, StoreError, StoreResult, StoredExperience, TrajectoryPose};
 use crate::codec;
 use crate::features::Descriptor;
 use crate::geometry::Pose;
+use crate::lifelong::{CullPlan, CullPolicy, MapSettings, PlaceKey};
 use crate::model::{
     BatchOutcome, JobId, JobInfo, JobState, KeyframeId, MapCounts, MapId, MapInfo, NewBatch,
     PointId, PointSource, RelocAttempt, SessionId, SessionInfo, SessionState, StoredKeyframe,
@@ -46,6 +47,21 @@ fn now() -> f64 {
 }
 
 /// `(?,?,…),(?,?,…)` for `rows` rows of `cols` parameters.
+mod lifelong;
+
+/// Integers as a JSON array, for `IN (SELECT value FROM json_each(?))` (one bound value).
+fn json_ids(ids: impl Iterator<Item = i64>) -> String {
+    let mut s = String::from("[");
+    for (i, id) in ids.enumerate() {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push_str(&id.to_string());
+    }
+    s.push(']');
+    s
+}
+
 fn placeholders(rows: usize, cols: usize) -> String {
     let one = format!("({})", vec!["?"; cols].join(","));
     vec![one; rows].join(",")
@@ -372,6 +388,7 @@ impl MapStore for SqliteStore {
         map: MapId,
         robot: &str,
         label: Option<&str>,
+        in_map_frame: bool,
     ) -> StoreResult<SessionInfo> {
         let _w = self.writer.lock().await;
         let mut tx = self.begin_write().await?;
@@ -383,7 +400,7 @@ impl MapStore for SqliteStore {
         .fetch_one(&mut *tx)
         .await?;
         // The first session of a map defines the map frame.
-        let map_from_session = (framed == 0).then(Pose::identity);
+        let map_from_session = (framed == 0 || in_map_frame).then(Pose::identity);
         let created_at = now();
         sqlx::query(
             "INSERT INTO sessions (map_id, session_id, robot, label, state, map_from_session, \
@@ -652,11 +669,49 @@ impl MapStore for SqliteStore {
                 .await?;
             }
         }
-        for (kf, (id, obs)) in fresh.iter().zip(&keyframe_rows) {
+        // Places and experiences the novelty gate assigned: a batch's new experiences are
+        // created by their first stored keyframe (a duplicate retry creates none).
+        let at = now();
+        let mut place_ids: HashMap<crate::lifelong::PlaceKey, i64> = HashMap::new();
+        let mut created: HashMap<usize, crate::lifelong::ExperienceId> = HashMap::new();
+        let mut assigned: Vec<(Option<i64>, Option<i64>)> = Vec::with_capacity(fresh.len());
+        for (kf, (id, _)) in fresh.iter().zip(&keyframe_rows) {
+            let Some(a) = kf.place else {
+                assigned.push((None, None));
+                continue;
+            };
+            let place_id = match place_ids.get(&a.place) {
+                Some(p) => *p,
+                None => {
+                    let p = lifelong::resolve_place(&mut tx, map, &a.place).await?;
+                    place_ids.insert(a.place, p);
+                    p
+                }
+            };
+            let experience = match a.experience {
+                crate::model::ExperienceSlot::Existing(e) => e,
+                crate::model::ExperienceSlot::New(n) => match created.get(&n) {
+                    Some(e) => *e,
+                    None => {
+                        let e =
+                            lifelong::create_experience(&mut tx, map, place_id, *id, session, at)
+                                .await?;
+                        created.insert(n, e);
+                        e
+                    }
+                },
+            };
+            assigned.push((Some(place_id), Some(experience.0 as i64)));
+        }
+        outcome.novel_experiences = created.len() as u64;
+        lifelong::record_visits(&mut tx, map, &batch.visits).await?;
+        for ((kf, (id, obs)), (place_id, experience_id)) in
+            fresh.iter().zip(&keyframe_rows).zip(&assigned)
+        {
             sqlx::query(
                 "INSERT INTO keyframes (map_id, keyframe_id, session_id, client_id, timestamp, \
-                 pose, camera, n_features, keypoints, descriptors, observations, depth) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                 pose, camera, n_features, keypoints, descriptors, observations, depth, \
+                 place_id, experience_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             )
             .bind(map.0)
             .bind(*id)
@@ -670,6 +725,8 @@ impl MapStore for SqliteStore {
             .bind(crate::features::Descriptor::slice_to_bytes(&kf.descriptors))
             .bind(codec::observations_to_blob(obs))
             .bind(depth_blob(&kf.points))
+            .bind(place_id)
+            .bind(experience_id)
             .execute(&mut *tx)
             .await?;
         }
@@ -684,6 +741,13 @@ impl MapStore for SqliteStore {
             insert_bows(&mut tx, map, vocabulary, &rows).await?;
             outcome.indexed = rows.len() == fresh.len();
         }
+        let travelled: Vec<[f64; 3]> = batch
+            .travelled
+            .iter()
+            .filter(|(c, _)| !stored_ids.contains(c))
+            .map(|(_, p)| *p)
+            .collect();
+        lifelong::record_travel(&mut tx, map, session, &travelled, fresh.len(), at).await?;
         sqlx::query("UPDATE maps SET next_keyframe = ?, next_point = ? WHERE map_id = ?")
             .bind(next_keyframe)
             .bind(next_point)
@@ -695,68 +759,97 @@ impl MapStore for SqliteStore {
     }
 
     async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe> {
-        let row = sqlx::query(
-            "SELECT k.session_id, k.client_id, k.timestamp, k.pose, k.camera, k.keypoints, \
-             k.descriptors, k.observations, k.depth, s.map_from_session FROM keyframes k \
-             JOIN sessions s ON s.map_id = k.map_id AND s.session_id = k.session_id \
-             WHERE k.map_id = ? AND k.keyframe_id = ?",
-        )
-        .bind(map.0)
-        .bind(keyframe.0)
-        .fetch_optional(&self.pool)
-        .await?;
-        let Some(row) = row else {
-            return Err(if self.map_exists(map).await? {
+        match self.get_keyframes(map, &[keyframe]).await?.pop() {
+            Some(k) => Ok(k),
+            None => Err(if self.map_exists(map).await? {
                 StoreError::NotFound { what: "keyframe" }
             } else {
                 StoreError::NotFound { what: "map" }
+            }),
+        }
+    }
+
+    async fn get_keyframes(
+        &self,
+        map: MapId,
+        keyframes: &[KeyframeId],
+    ) -> StoreResult<Vec<StoredKeyframe>> {
+        // Two statements for any number of keyframes: the rows, then the union of their points.
+        let rows = sqlx::query(
+            "SELECT k.keyframe_id, k.session_id, k.client_id, k.timestamp, k.pose, k.camera, \
+             k.keypoints, k.descriptors, k.observations, k.depth, s.map_from_session \
+             FROM keyframes k JOIN sessions s ON s.map_id = k.map_id \
+             AND s.session_id = k.session_id WHERE k.map_id = ? \
+             AND k.keyframe_id IN (SELECT value FROM json_each(?))",
+        )
+        .bind(map.0)
+        .bind(json_ids(keyframes.iter().map(|k| k.0)))
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        let mut wanted: Vec<PointId> = Vec::new();
+        for row in &rows {
+            let pose = codec::pose_from_blob(row.get::<&[u8], _>("pose"))?;
+            let frame: Option<Vec<u8>> = row.get("map_from_session");
+            let map_pose =
+                frame.as_deref().map(codec::pose_from_blob).transpose()?.map(|t| t * pose);
+            let observations = codec::observations_from_blob(row.get::<&[u8], _>("observations"))?;
+            let depth = match row.get::<Option<&[u8]>, _>("depth") {
+                Some(b) => codec::depth_from_blob(b)?,
+                None => vec![None; observations.len()],
+            };
+            wanted.extend(observations.iter().flatten().copied());
+            out.push(StoredKeyframe {
+                id: KeyframeId(row.get("keyframe_id")),
+                session: SessionId(row.get("session_id")),
+                client_id: row.get("client_id"),
+                timestamp: row.get("timestamp"),
+                pose,
+                map_pose,
+                camera: codec::camera_from_blob(row.get::<&[u8], _>("camera"))?,
+                keypoints: codec::keypoints_from_blob(row.get::<&[u8], _>("keypoints"))?,
+                descriptors: codec::descriptors_from_blob(row.get::<&[u8], _>("descriptors"))?,
+                observations,
+                depth,
+                points: Vec::new(),
             });
-        };
-        let pose = codec::pose_from_blob(row.get::<&[u8], _>("pose"))?;
-        let frame: Option<Vec<u8>> = row.get("map_from_session");
-        let map_pose = frame.as_deref().map(codec::pose_from_blob).transpose()?.map(|t| t * pose);
-        let observations = codec::observations_from_blob(row.get::<&[u8], _>("observations"))?;
-        let depth = match row.get::<Option<&[u8]>, _>("depth") {
-            Some(b) => codec::depth_from_blob(b)?,
-            None => vec![None; observations.len()],
-        };
-        let mut ids: Vec<PointId> = observations.iter().flatten().copied().collect();
-        ids.sort_unstable();
-        ids.dedup();
-        let mut points = Vec::with_capacity(ids.len());
-        for chunk in ids.chunks(ROWS_PER_STATEMENT) {
-            let sql = format!(
+        }
+        wanted.sort_unstable();
+        wanted.dedup();
+        let mut points: HashMap<PointId, StoredPoint> = HashMap::with_capacity(wanted.len());
+        for chunk in wanted.chunks(JSON_ROWS_PER_STATEMENT) {
+            let rows = sqlx::query(
                 "SELECT point_id, local_id, position, observers FROM map_points \
-                 WHERE map_id = ? AND point_id IN ({}) ORDER BY point_id",
-                vec!["?"; chunk.len()].join(",")
-            );
-            let mut q = sqlx::query(AssertSqlSafe(sql)).bind(map.0);
-            for id in chunk {
-                q = q.bind(*id as i64);
-            }
-            for r in q.fetch_all(&self.pool).await? {
-                points.push(StoredPoint {
-                    id: r.get::<i64, _>(0) as PointId,
-                    local_id: r.get::<Option<i64>, _>(1).map(|l| l as u64),
-                    position: codec::position_from_blob(r.get::<&[u8], _>(2))?,
-                    observers: r.get::<i64, _>(3) as u32,
-                });
+                 WHERE map_id = ? AND point_id IN (SELECT value FROM json_each(?))",
+            )
+            .bind(map.0)
+            .bind(json_ids(chunk.iter().map(|&p| p as i64)))
+            .fetch_all(&self.pool)
+            .await?;
+            for r in rows {
+                let id = r.get::<i64, _>(0) as PointId;
+                points.insert(
+                    id,
+                    StoredPoint {
+                        id,
+                        local_id: r.get::<Option<i64>, _>(1).map(|l| l as u64),
+                        position: codec::position_from_blob(r.get::<&[u8], _>(2))?,
+                        observers: r.get::<i64, _>(3) as u32,
+                    },
+                );
             }
         }
-        Ok(StoredKeyframe {
-            id: keyframe,
-            session: SessionId(row.get("session_id")),
-            client_id: row.get("client_id"),
-            timestamp: row.get("timestamp"),
-            pose,
-            map_pose,
-            camera: codec::camera_from_blob(row.get::<&[u8], _>("camera"))?,
-            keypoints: codec::keypoints_from_blob(row.get::<&[u8], _>("keypoints"))?,
-            descriptors: codec::descriptors_from_blob(row.get::<&[u8], _>("descriptors"))?,
-            observations,
-            depth,
-            points,
-        })
+        for kf in &mut out {
+            let mut ids: Vec<PointId> = kf.observations.iter().flatten().copied().collect();
+            ids.sort_unstable();
+            ids.dedup();
+            kf.points = ids.iter().filter_map(|id| points.get(id).cloned()).collect();
+        }
+        // In the order asked for (the pipeline's candidate order).
+        let order: HashMap<i64, usize> =
+            keyframes.iter().enumerate().map(|(i, k)| (k.0, i)).collect();
+        out.sort_unstable_by_key(|k| order.get(&k.id.0).copied().unwrap_or(usize::MAX));
+        Ok(out)
     }
 
     async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>> {
@@ -1117,12 +1210,82 @@ impl MapStore for SqliteStore {
         Ok(done.rows_affected())
     }
 
+    async fn map_settings(&self, map: MapId) -> StoreResult<MapSettings> {
+        let text: Option<String> = sqlx::query_scalar("SELECT settings FROM maps WHERE map_id = ?")
+            .bind(map.0)
+            .fetch_optional(&self.pool)
+            .await?;
+        let text = text.ok_or(StoreError::NotFound { what: "map" })?;
+        MapSettings::from_json(&text)
+            .map_err(|e| StoreError::Backend(format!("stored settings of map {map}: {e}")))
+    }
+
+    async fn set_map_settings(&self, map: MapId, settings: &MapSettings) -> StoreResult<()> {
+        settings.validate().map_err(|e| StoreError::Invalid {
+            code: "invalid_settings",
+            message: e.to_string(),
+        })?;
+        let text =
+            serde_json::to_string(settings).map_err(|e| StoreError::Backend(e.to_string()))?;
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        Self::require_map(&mut tx, map).await?;
+        sqlx::query("UPDATE maps SET settings = ? WHERE map_id = ?")
+            .bind(text)
+            .bind(map.0)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn place_experiences(
+        &self,
+        map: MapId,
+        place: &PlaceKey,
+    ) -> StoreResult<Vec<StoredExperience>> {
+        lifelong::place_experiences(&self.pool, map, place).await
+    }
+
+    async fn cull(
+        &self,
+        map: MapId,
+        candidates: Option<Vec<KeyframeId>>,
+        policy: &CullPolicy,
+        dry_run: bool,
+    ) -> StoreResult<CullPlan> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        Self::require_map(&mut tx, map).await?;
+        let plan = lifelong::cull(&mut tx, map, candidates.as_deref(), policy, dry_run).await?;
+        if dry_run {
+            tx.rollback().await?;
+        } else {
+            tx.commit().await?;
+        }
+        Ok(plan)
+    }
+
+    async fn lifelong_stats(&self, map: MapId) -> StoreResult<LifelongCounts> {
+        if !self.map_exists(map).await? {
+            return Err(StoreError::NotFound { what: "map" });
+        }
+        lifelong::stats(&self.pool, map).await
+    }
+
+    async fn observer_audit(&self, map: MapId) -> StoreResult<Vec<(PointId, u32, u32)>> {
+        if !self.map_exists(map).await? {
+            return Err(StoreError::NotFound { what: "map" });
+        }
+        lifelong::observer_audit(&self.pool, map).await
+    }
+
     async fn log_reloc_attempt(&self, map: MapId, a: &RelocAttempt) -> StoreResult<()> {
         let _w = self.writer.lock().await;
         sqlx::query(
             "INSERT INTO reloc_attempts (map_id, attempt_id, at, session_id, status, keyframe_id, \
-             region_x, region_y, inliers, correspondences, latency_us) \
-             SELECT ?1, COALESCE(MAX(attempt_id), 0) + 1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10 \
+             region_x, region_y, inliers, correspondences, latency_us, map_keyframes) \
+             SELECT ?1, COALESCE(MAX(attempt_id), 0) + 1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11 \
              FROM reloc_attempts WHERE map_id = ?1",
         )
         .bind(map.0)
@@ -1135,6 +1298,7 @@ impl MapStore for SqliteStore {
         .bind(a.inliers as i64)
         .bind(a.correspondences as i64)
         .bind(a.latency_us as i64)
+        .bind(a.map_keyframes as i64)
         .execute(&self.pool)
         .await?;
         Ok(())

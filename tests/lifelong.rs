@@ -1,0 +1,284 @@
+//! Lifelong bounds over HTTP and SQLite: the textbook cull, observer counts against a recount
+//! after random uploads and culls, and the novelty gate on simulated day / night sessions.
+
+mod common;
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use common::{Rng, TestServer, camera};
+use lifemap::api::dto::{KeyframeBatch, KeyframeUpload, PointDto, PoseDto};
+use lifemap::client::{SessionFile, WireFormat};
+use lifemap::geometry::Pose;
+use lifemap::model::MapId;
+use lifemap::sim::{self, Appearance, SimConfig};
+use lifemap::store::{MapStore, SqliteStore};
+use serde_json::{Value, json};
+
+/// A keyframe observing exactly `landmarks` (one keypoint each) at a pose looking along +x.
+fn keyframe_seeing(rng: &mut Rng, client_id: &str, landmarks: &[u64]) -> KeyframeUpload {
+    let n = landmarks.len();
+    let desc: Vec<u8> = (0..n * 32).map(|_| rng.next_u64() as u8).collect();
+    KeyframeUpload {
+        client_id: client_id.to_owned(),
+        timestamp: 1.0 + rng.uniform(),
+        pose: PoseDto { position: [0.0, 0.0, 1.0], orientation: [0.0, 0.0, 0.0, 1.0] },
+        camera: camera(),
+        keypoints: (0..n).map(|i| [10.0 + 20.0 * i as f64, 240.0, 0.0, -1.0]).collect(),
+        descriptors: BASE64.encode(&desc),
+        landmarks: Some(landmarks.iter().map(|&l| Some(l)).collect()),
+        depth: None,
+    }
+}
+
+fn points(ids: impl Iterator<Item = u64>) -> Vec<PointDto> {
+    ids.map(|id| PointDto { id, position: [id as f64 * 0.1, 0.5, 4.0] }).collect()
+}
+
+async fn put_settings(t: &TestServer, map: &str, settings: Value) {
+    let res = t
+        .client()
+        .http()
+        .put(t.client().url(&format!("/v1/maps/{map}/settings")))
+        .json(&settings)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 200, "{}", res.text().await.unwrap());
+}
+
+async fn post_cull(t: &TestServer, map: &str, body: Value) -> Value {
+    let res = t
+        .client()
+        .http()
+        .post(t.client().url(&format!("/v1/maps/{map}/cull")))
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 200);
+    res.json().await.unwrap()
+}
+
+async fn audit(t: &TestServer, map: &str) -> Vec<(u32, u32, u32)> {
+    let store = SqliteStore::open(&t.db_path()).await.unwrap();
+    let out = store.observer_audit(MapId(map.parse().unwrap())).await.unwrap();
+    store.close().await;
+    out
+}
+
+#[tokio::test]
+async fn textbook_six_keyframes_cull_to_five() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = common::map_and_session(&client, "textbook").await;
+    // Unplaced keyframes (the gate is off), so the pass may cull them.
+    put_settings(
+        &t,
+        &map,
+        json!({"novelty_gate": false, "cull_on_upload": false, "cull": {"cull_unplaced": true}}),
+    )
+    .await;
+    let sets: [&[u64]; 6] = [
+        &[1, 2, 3, 4, 5],
+        &[2, 3, 4, 5, 6],
+        &[3, 4, 5, 6],
+        &[3, 4, 5, 6, 7],
+        &[4, 5, 6, 7, 8],
+        &[20, 21, 22, 23, 24],
+    ];
+    let mut rng = Rng(5);
+    let batch = KeyframeBatch {
+        keyframes: sets
+            .iter()
+            .enumerate()
+            .map(|(i, s)| keyframe_seeing(&mut rng, &format!("KF{i}"), s))
+            .collect(),
+        points: points((1..=8).chain(20..=24)),
+    };
+    let ids = client.upload(&map, &session, &batch, WireFormat::Json).await.unwrap().accepted;
+    assert_eq!(ids.len(), 6);
+
+    let before = t.row_counts().await;
+    let dry = post_cull(&t, &map, json!({"dry_run": true, "keyframes": ids})).await;
+    assert_eq!(dry["culled"], json!([ids[2]]), "{dry}");
+    assert_eq!(t.row_counts().await, before, "a dry run changes nothing");
+    let verdicts = dry["keyframes"].as_array().unwrap();
+    assert_eq!(verdicts[2]["redundancy"], json!(1.0));
+    assert_eq!(verdicts[5]["redundancy"], json!(0.0));
+    assert_eq!(verdicts[5]["reason"], "not_redundant");
+
+    let done = post_cull(&t, &map, json!({"keyframes": ids})).await;
+    assert_eq!(done["culled"], dry["culled"], "the plan is the same applied or not");
+    let stats: Value = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    assert_eq!(stats["keyframes"], 5);
+    assert_eq!(stats["map_points"], 13, "every map point still has an observer");
+    let res =
+        client.http().get(client.url(&format!("/v1/maps/{map}/keyframes/{}", ids[2]))).send().await;
+    assert_eq!(res.unwrap().status(), 404);
+    assert!(audit(&t, &map).await.is_empty());
+    // A second pass finds nothing more to remove.
+    let again = post_cull(&t, &map, json!({})).await;
+    assert_eq!(again["culled"], json!([]));
+
+    // The dashboard and the Prometheus export agree on the sizes.
+    assert_eq!(stats["relocalization"]["attempts"], 0);
+    assert!(stats["posting_lengths"].is_object() && stats["growth"].is_object(), "{stats}");
+    let metrics = client.http().get(client.url("/metrics")).send().await.unwrap();
+    assert_eq!(metrics.status(), 200);
+    let text = metrics.text().await.unwrap();
+    assert!(text.contains(&format!("lifemap_keyframes{{map=\"{map}\"}} 5")), "{text}");
+    assert!(text.contains("lifemap_http_request_duration_seconds_count{method=\"POST\",route=\"/v1/maps/{map}/cull\",status=\"200\"} 3"), "{text}");
+}
+
+/// Random uploads (landmark sets drawn from a small pool, so counts overlap), culls with random
+/// thresholds, map deletes: after each step the stored observer counts equal a recount.
+#[tokio::test]
+async fn observer_counts_equal_a_recount_after_any_sequence() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let mut rng = Rng(42);
+    for case in 0..4 {
+        let (map, session) = common::map_and_session(&client, &format!("prop-{case}")).await;
+        put_settings(&t, &map, json!({"novelty_gate": false, "cull": {"cull_unplaced": true}}))
+            .await;
+        let mut next_kf = 0;
+        for step in 0..8 {
+            match rng.next_u64() % 3 {
+                0 | 1 => {
+                    let n = 1 + (rng.next_u64() % 6) as usize;
+                    let keyframes: Vec<KeyframeUpload> = (0..n)
+                        .map(|_| {
+                            let k = 2 + (rng.next_u64() % 10) as usize;
+                            let mut ids: Vec<u64> =
+                                (0..k).map(|_| 1 + rng.next_u64() % 25).collect();
+                            ids.sort_unstable();
+                            ids.dedup();
+                            next_kf += 1;
+                            keyframe_seeing(&mut rng, &format!("kf{next_kf}"), &ids)
+                        })
+                        .collect();
+                    let batch = KeyframeBatch { keyframes, points: points(1..=25) };
+                    client.upload(&map, &session, &batch, WireFormat::Bincode).await.unwrap();
+                }
+                _ => {
+                    let threshold = 0.3 + 0.7 * rng.uniform();
+                    let others = 1 + rng.next_u64() % 3;
+                    post_cull(
+                        &t,
+                        &map,
+                        json!({"policy": {"redundancy_threshold": threshold,
+                                          "min_other_observers": others, "cull_unplaced": true}}),
+                    )
+                    .await;
+                }
+            }
+            assert_eq!(audit(&t, &map).await, vec![], "case {case} step {step}");
+        }
+        if case % 2 == 1 {
+            client.http().delete(client.url(&format!("/v1/maps/{map}"))).send().await.unwrap();
+        }
+    }
+}
+
+#[tokio::test]
+async fn bad_settings_and_policies_are_rejected_without_change() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, _) = common::map_and_session(&client, "settings").await;
+    let url = client.url(&format!("/v1/maps/{map}/settings"));
+    let before: Value = client.get_json(&format!("/v1/maps/{map}/settings")).await.unwrap();
+    for bad in [
+        json!({"cull": {"redundancy_threshold": 0}}),
+        json!({"query_budget_seconds": -1}),
+        json!({"places": {"cell_size": 0, "heading_bins": 8}}),
+    ] {
+        let res = client.http().put(&url).json(&bad).send().await.unwrap();
+        assert_eq!(res.status(), 422, "{bad}");
+        let e: Value = res.json().await.unwrap();
+        assert!(
+            ["invalid_settings", "invalid_body"].contains(&e["error"]["code"].as_str().unwrap())
+        );
+    }
+    let res = client.http().put(&url).json(&json!({"nope": 1})).send().await.unwrap();
+    assert_eq!(res.status(), 422);
+    let after: Value = client.get_json(&format!("/v1/maps/{map}/settings")).await.unwrap();
+    assert_eq!(before, after);
+    let res = client
+        .http()
+        .post(client.url(&format!("/v1/maps/{map}/cull")))
+        .json(&json!({"policy": {"min_other_observers": 0}}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 422);
+}
+
+/// Sessions whose poses and points are expressed in the map frame (session 0's frame), as a
+/// robot that relocalized on boot would upload them.
+fn in_map_frame(file: &mut SessionFile, map_from_session: &Pose) {
+    for k in &mut file.keyframes {
+        let p = &k.pose;
+        let pose = lifemap::geometry::se3::from_position_quaternion(p.position, p.orientation);
+        let t = map_from_session * pose;
+        let (position, orientation) = lifemap::geometry::se3::to_position_quaternion(&t);
+        k.pose = PoseDto { position, orientation };
+    }
+    for p in &mut file.points {
+        let q = map_from_session * nalgebra::Point3::from(p.position);
+        p.position = [q.x, q.y, q.z];
+    }
+}
+
+#[tokio::test]
+async fn novelty_gate_learns_one_experience_per_appearance() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let mut config = SimConfig::small();
+    config.sessions = vec![Appearance::Day, Appearance::Day, Appearance::Night, Appearance::Day];
+    config.drift.heading_bias_deg_per_m = 0.0;
+    config.drift.scale_error = 0.0;
+    config.drift.heading_noise_deg_per_sqrt_m = 0.0;
+    config.drift.turn_noise_deg_per_sqrt_rad = 0.0;
+    config.drift.distance_noise_per_sqrt_m = 0.0;
+    // Every session drives the same route, so the day sessions visit the first one's places.
+    config.route.stagger_starts = false;
+    // A night that changes most of the scene: 90 % of the landmarks look different. (With the
+    // simulator's default 40 % the day experience still verifies most night keyframes, and
+    // then the gate rightly adds nothing: the map already localizes them.)
+    config.appearance.night_changed_fraction = 0.9;
+    let world = sim::simulate(&config).unwrap();
+    let map = client.create_map("experiences").await.unwrap().id;
+    let map_from_world = world.sessions[0].world_from_session.inverse();
+    let mut novel = Vec::new();
+    let mut revisits = Vec::new();
+    for (i, s) in world.sessions.iter().enumerate() {
+        let mut file = lifemap::demo::upload_file(s, config.seed).unwrap();
+        in_map_frame(&mut file, &(map_from_world * s.world_from_session));
+        let session = client.create_session_in(&map, "amr", Some(&s.name), true).await.unwrap().id;
+        let (mut n, mut r) = (0, 0);
+        for batch in file.batches(40) {
+            let res = client.upload(&map, &session, &batch, WireFormat::Bincode).await.unwrap();
+            n += res.novel_experiences;
+            r += res.revisits.len();
+        }
+        novel.push(n);
+        revisits.push(r);
+        if i == 0 {
+            client.train_vocabulary(&map, 10, 4).await.unwrap();
+        }
+    }
+    let stats: Value = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    let places = stats["places"].as_u64().unwrap();
+    eprintln!("novel experiences per session {novel:?}, revisits {revisits:?}, places {places}");
+    eprintln!("experiences per place {}", stats["experiences_per_place"]);
+    assert!(novel[0] > 10, "the first session creates the places");
+    // Same appearance: (almost) no new experiences. Measured: 2 of 20 places, where the
+    // keyframe sees too few features for the inlier gate, get a second day experience.
+    assert!(novel[1] * 10 <= novel[0], "second day session: {novel:?}");
+    assert!(novel[3] * 10 <= novel[0], "third day session: {novel:?}");
+    // Night: about one experience per place visited.
+    assert!(novel[2] * 10 >= novel[0] * 9, "night session adds its appearance: {novel:?}");
+    assert!(novel[2] <= places, "at most one night experience per place");
+    assert!(revisits[1] > 0 && revisits[3] > 0, "known appearances are not stored again");
+    assert!(stats["experiences_per_place"]["max"].as_u64().unwrap() <= 4);
+}
