@@ -180,6 +180,17 @@ enum BenchCommand {
         #[arg(long, default_value_t = 1000)]
         words: usize,
     },
+    /// Lifelong growth: a ~200 m patrol lap after lap, day/night alternating, uploaded over
+    /// HTTP to an unbounded map and to one with the novelty gate and culling.
+    Lifelong {
+        #[arg(long, default_value_t = 50)]
+        laps: usize,
+        /// Fraction of landmarks that look different at night.
+        #[arg(long, default_value_t = 0.9)]
+        night_changed_fraction: f64,
+        #[arg(long, default_value = "lifelong-growth.png")]
+        plot: PathBuf,
+    },
     /// Time to the optimum on the public pose-graph sets against GTSAM's anchors.
     Graph {
         /// The folder with the `.g2o` files.
@@ -398,6 +409,45 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 r.rebuild_seconds,
                 r.rebuild_seconds_per_100k,
                 r.database_bytes / 1_000_000
+            );
+            println!("{}", serde_json::to_string(&r)?);
+        }
+        BenchCommand::Lifelong { laps, night_changed_fraction, plot } => {
+            let config = lifemap::bench::lifelong::LifelongBenchConfig {
+                laps,
+                night_changed_fraction,
+                plot,
+                ..Default::default()
+            };
+            let r = lifemap::bench::lifelong::run(&config).await?;
+            for p in [&r.unbounded, &r.bounded] {
+                println!(
+                    "{:9}: keyframes after lap 1/2/last {}/{}/{}, experiences {} over {} places, \
+                     database {:.1} MB, recall {:.1} % ({} / {} correct, {} wrong), latency p50 \
+                     {:.1} ms p99 {:.1} ms, upload {:.0} s",
+                    p.policy,
+                    p.keyframes_after_lap.first().unwrap_or(&0),
+                    p.keyframes_after_lap.get(2).unwrap_or(&0),
+                    p.keyframes_after_lap.last().unwrap_or(&0),
+                    p.experiences,
+                    p.places,
+                    p.database_bytes as f64 / 1e6,
+                    100.0 * p.recall,
+                    p.correct,
+                    p.queries,
+                    p.wrong,
+                    p.latency_ms_p50,
+                    p.latency_ms_p99,
+                    p.upload_seconds
+                );
+            }
+            println!(
+                "bounded growth after {} laps / after lap 2: {:.3} (target <= 1.25); recall \
+                 bounded - unbounded: {:+.1} pp (target >= -2); plot {}",
+                r.laps,
+                r.growth_ratio,
+                r.recall_delta_pp,
+                r.plot.display()
             );
             println!("{}", serde_json::to_string(&r)?);
         }

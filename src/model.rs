@@ -178,6 +178,9 @@ pub struct BatchOutcome {
     pub duplicates: Vec<String>,
     pub culled: Vec<KeyframeId>,
     pub novel_experiences: u64,
+    /// Stored landmarks whose position this batch changed (cached keyframes of the session
+    /// that observe them are stale).
+    pub moved_points: usize,
 }
 
 /// A map point as stored.

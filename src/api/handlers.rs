@@ -258,6 +258,9 @@ pub async fn upload_keyframes(
             (*id, points.clone(), bow)
         })
         .collect();
+    if outcome.moved_points > 0 {
+        engine.keyframes.invalidate_session(session);
+    }
     if let Err(e) = engine.add_keyframes(vocabulary, &added) {
         tracing::error!(error = %e, "engine update failed after commit; reload the map");
     }

@@ -79,9 +79,14 @@ pub async fn relocalize(
     .await
     .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??;
 
-    // 2. Load them (culled meanwhile: simply absent).
+    // 2. Load them: decoded keyframes come from the engine's cache, the rest from the store in
+    //    one read (culled meanwhile: simply absent).
     let wanted: Vec<KeyframeId> = wanted.into_iter().map(|id| KeyframeId(id as i64)).collect();
-    let loaded = state.store.get_keyframes(map, &wanted).await?;
+    let (mut loaded, misses) = engine.keyframes.get_many(&wanted);
+    if !misses.is_empty() {
+        let fresh = state.store.get_keyframes(map, &misses).await?;
+        loaded.extend(engine.keyframes.insert_many(fresh));
+    }
 
     // 3. The pipeline, off the reactor.
     let relocalizer = state.relocalizer.clone();
@@ -91,7 +96,22 @@ pub async fn relocalize(
         let map_keyframes = place.index.len() as u64;
         let covis =
             engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
-        let view = StoreMapView::new(loaded, &covis);
+        // Feature vectors under the active vocabulary, computed once per cached keyframe.
+        let levels_up = relocalizer.config.levels_up;
+        let with_fv = loaded
+            .into_iter()
+            .map(|k| {
+                let fv = k.feature_vector(place.vocabulary_id).unwrap_or_else(|| {
+                    let fv = std::sync::Arc::new(
+                        vocabulary.transform_with_features(&k.keyframe.descriptors, levels_up).1,
+                    );
+                    k.set_feature_vector(place.vocabulary_id, fv.clone());
+                    fv
+                });
+                (k, Some(fv))
+            })
+            .collect();
+        let view = StoreMapView::new(with_fv, &covis);
         let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
         relocalizer
             .relocalize(&view, &place.index, &vocabulary, &query)

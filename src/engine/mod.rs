@@ -15,6 +15,7 @@ use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
 use crate::store::{MapStore, StoreError};
 use crate::vocab::{BowVector, Vocabulary};
 
+pub mod cache;
 pub mod reloc_view;
 
 /// Keyframes sharing fewer map points than this are not covisible (ORB-SLAM uses 15).
@@ -31,6 +32,8 @@ pub struct PlaceIndex {
 pub struct MapEngine {
     pub places: RwLock<Option<PlaceIndex>>,
     pub covisibility: RwLock<CovisibilityGraph>,
+    /// Decoded keyframes (with feature vectors) for relocalization.
+    pub keyframes: cache::KeyframeCache,
 }
 
 impl Default for MapEngine {
@@ -38,6 +41,7 @@ impl Default for MapEngine {
         MapEngine {
             places: RwLock::new(None),
             covisibility: RwLock::new(CovisibilityGraph::new(MIN_SHARED_POINTS)),
+            keyframes: cache::KeyframeCache::default(),
         }
     }
 }
@@ -96,6 +100,7 @@ impl MapEngine {
     }
 
     /// Install a vocabulary and the index built from the stored BoW vectors under it.
+    /// (Cached feature vectors carry their vocabulary id, so they need no flush.)
     pub fn install(&self, index: PlaceIndex) -> Result<(), StoreError> {
         *self.places.write().map_err(poisoned)? = Some(index);
         Ok(())
@@ -209,6 +214,7 @@ impl MapEngine {
         if keyframes.is_empty() {
             return Ok(());
         }
+        self.keyframes.remove(keyframes);
         {
             let mut covis = self.covisibility.write().map_err(poisoned)?;
             for k in keyframes {

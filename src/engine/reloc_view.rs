@@ -8,17 +8,17 @@
 //! `T_map←session · p_session`, depth points as `T_map←session · T_session←kf · back_project`.
 
 use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
 
 use nalgebra::Point3;
 
-use crate::features::{Descriptor, Keypoint};
-use crate::geometry::Pose;
+use super::cache::{CachedKeyframe, KeyframeCache};
 use crate::model::StoredKeyframe;
 use crate::reloc::{KeyframeView, MapView, RelocConfig};
 use crate::retrieval::{
     Covisibility, CovisibilityGraph, InvertedIndex, KeyframeId, MapPointId, QueryScratch,
 };
-use crate::vocab::BowVector;
+use crate::vocab::{BowVector, FeatureVector};
 
 /// Depth points get ids with the top bit set: `1 << 63 | keyframe << 20 | keypoint`.
 fn depth_point_id(keyframe: KeyframeId, keypoint: usize) -> MapPointId {
@@ -50,54 +50,61 @@ pub fn candidate_keyframes(
     out
 }
 
-struct OwnedKeyframe {
-    keypoints: Vec<Keypoint>,
-    descriptors: Vec<Descriptor>,
+struct ViewKeyframe {
+    source: Arc<CachedKeyframe>,
     points: Vec<Option<MapPointId>>,
-    t_map_keyframe: Option<Pose>,
+    /// Map-frame positions, index-aligned with `points` (`MapView::positions_in_map`).
+    positions: Vec<Option<Point3<f64>>>,
+    feature_vector: Option<Arc<FeatureVector>>,
 }
 
 pub struct StoreMapView<'a> {
-    keyframes: HashMap<KeyframeId, OwnedKeyframe>,
+    keyframes: HashMap<KeyframeId, ViewKeyframe>,
     points: HashMap<MapPointId, Point3<f64>>,
     covisibility: &'a CovisibilityGraph,
 }
 
 impl<'a> StoreMapView<'a> {
-    pub fn new(loaded: Vec<StoredKeyframe>, covisibility: &'a CovisibilityGraph) -> Self {
+    /// A view over loaded keyframes; `feature_vector` gives each one's cached direct index under
+    /// the relocalizer's vocabulary and `levels_up` (`None`: the pipeline recomputes it).
+    pub fn new(
+        loaded: Vec<(Arc<CachedKeyframe>, Option<Arc<FeatureVector>>)>,
+        covisibility: &'a CovisibilityGraph,
+    ) -> Self {
         let mut keyframes = HashMap::with_capacity(loaded.len());
         let mut points = HashMap::new();
-        for kf in loaded {
+        for (source, feature_vector) in loaded {
+            let kf = &source.keyframe;
             let id = kf.id.0 as KeyframeId;
             // T_map←session = T_map←kf · T_session←kf⁻¹ (only for sessions in the map frame).
             let map_from_session = kf.map_pose.map(|m| m * kf.pose.inverse());
-            let positions: HashMap<u32, [f64; 3]> =
+            let session_positions: HashMap<u32, [f64; 3]> =
                 kf.points.iter().map(|p| (p.id, p.position)).collect();
-            let ids = (0..kf.keypoints.len())
+            let (ids, positions): (Vec<_>, Vec<_>) = (0..kf.keypoints.len())
                 .map(|i| {
-                    let frame = map_from_session?;
+                    let Some(frame) = map_from_session else { return (None, None) };
                     if let Some(pid) = kf.observations[i] {
-                        let p = positions.get(&pid)?;
-                        points.entry(pid as MapPointId).or_insert_with(|| frame * Point3::from(*p));
-                        return Some(pid as MapPointId);
+                        let Some(p) = session_positions.get(&pid) else { return (None, None) };
+                        let q = frame * Point3::from(*p);
+                        points.entry(pid as MapPointId).or_insert(q);
+                        return (Some(pid as MapPointId), Some(q));
                     }
-                    let p = kf.depth_point(i)?;
+                    let Some(p) = kf.depth_point(i) else { return (None, None) };
                     let did = depth_point_id(id, i);
-                    points.insert(did, frame * p);
-                    Some(did)
+                    let q = frame * p;
+                    points.insert(did, q);
+                    (Some(did), Some(q))
                 })
-                .collect();
-            keyframes.insert(
-                id,
-                OwnedKeyframe {
-                    keypoints: kf.keypoints,
-                    descriptors: kf.descriptors,
-                    points: ids,
-                    t_map_keyframe: kf.map_pose,
-                },
-            );
+                .unzip();
+            keyframes.insert(id, ViewKeyframe { source, points: ids, positions, feature_vector });
         }
         StoreMapView { keyframes, points, covisibility }
+    }
+
+    /// A view over keyframes read straight from the store (no cache, no feature vectors).
+    pub fn from_stored(loaded: Vec<StoredKeyframe>, covisibility: &'a CovisibilityGraph) -> Self {
+        let wrapped = KeyframeCache::new(0).insert_many(loaded);
+        StoreMapView::new(wrapped.into_iter().map(|k| (k, None)).collect(), covisibility)
     }
 }
 
@@ -110,13 +117,18 @@ impl Covisibility for StoreMapView<'_> {
 impl MapView for StoreMapView<'_> {
     fn keyframe(&self, id: KeyframeId) -> Option<KeyframeView<'_>> {
         let k = self.keyframes.get(&id)?;
+        let stored = &k.source.keyframe;
         Some(KeyframeView {
-            keypoints: &k.keypoints,
-            descriptors: &k.descriptors,
+            keypoints: &stored.keypoints,
+            descriptors: &stored.descriptors,
             points: &k.points,
-            feature_vector: None,
-            t_map_keyframe: k.t_map_keyframe,
+            feature_vector: k.feature_vector.as_deref(),
+            t_map_keyframe: stored.map_pose,
         })
+    }
+
+    fn positions_in_map(&self, id: KeyframeId) -> Option<&[Option<Point3<f64>>]> {
+        self.keyframes.get(&id).map(|k| k.positions.as_slice())
     }
 
     fn point_in_map(&self, id: MapPointId) -> Option<Point3<f64>> {

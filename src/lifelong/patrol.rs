@@ -33,6 +33,8 @@ pub struct PatrolConfig {
     /// Aisles of the warehouse (the rack length is then chosen to hit the lap length); `None`
     /// searches the aisle count too, which tends to pick many short aisles.
     pub aisles: Option<usize>,
+    /// How strongly `night` / `pallets_moved` differ from `day` (the sim's defaults).
+    pub appearance: crate::sim::config::AppearanceConfig,
 }
 
 impl Default for PatrolConfig {
@@ -46,6 +48,7 @@ impl Default for PatrolConfig {
             max_features: 1000,
             landmarks_per_bay: 600,
             aisles: Some(4),
+            appearance: crate::sim::config::AppearanceConfig::default(),
         }
     }
 }
@@ -106,6 +109,7 @@ impl PatrolLoop {
         sim.observation.max_features = config.max_features;
         sim.world.landmarks_per_bay = config.landmarks_per_bay;
         sim.world.annex_aisles = 0;
+        sim.appearance = config.appearance.clone();
         sim.queries.count = 0;
         let (aisles, bays) = closest_loop(&sim, config.aisles, config.target_lap_length_m);
         sim.world.aisles = aisles;

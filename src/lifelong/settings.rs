@@ -23,6 +23,13 @@ pub struct MapSettings {
     pub novelty: NoveltyPolicy,
     /// Run the novelty gate on uploads from sessions in the map frame.
     pub novelty_gate: bool,
+    /// An experience verifies a keyframe when the relocalization pipeline localizes it against
+    /// the experience's keyframes (binomial inlier gate) with at least this fraction of the
+    /// keyframe's features as inliers. The gate alone is too permissive for *novelty*: a night
+    /// frame that keeps 10 % of its features still localizes (the pipeline is built to), yet a
+    /// map without a night experience answers later night queries with a fraction of the
+    /// inliers and far less accurately.
+    pub novelty_min_inlier_fraction: f64,
     /// S in the break-even size M = S / c_q (seconds a query may take).
     pub query_budget_seconds: f64,
     /// Side of the floor-plan grid cells that relocalization attempts are grouped by (metres).
@@ -33,6 +40,9 @@ pub struct MapSettings {
 /// heading: that many per experience keep a first mapping pass whole, while every later pass
 /// under a known appearance verifies against them and adds nothing.
 pub const DEFAULT_KEYFRAMES_PER_EXPERIENCE: usize = 4;
+
+/// See [`MapSettings::novelty_min_inlier_fraction`] (measured in `lifemap bench lifelong`).
+pub const DEFAULT_NOVELTY_MIN_INLIER_FRACTION: f64 = 0.10;
 
 impl Default for MapSettings {
     fn default() -> Self {
@@ -45,6 +55,7 @@ impl Default for MapSettings {
                 ..NoveltyPolicy::default()
             },
             novelty_gate: true,
+            novelty_min_inlier_fraction: DEFAULT_NOVELTY_MIN_INLIER_FRACTION,
             query_budget_seconds: DEFAULT_QUERY_BUDGET_SECONDS,
             region_size_m: DEFAULT_REGION_SIZE_M,
         }
@@ -64,6 +75,12 @@ impl MapSettings {
                     "{name} must be finite and positive, got {v}"
                 )));
             }
+        }
+        if !(0.0..=1.0).contains(&self.novelty_min_inlier_fraction) {
+            return Err(LifelongError::InvalidParameter(format!(
+                "novelty_min_inlier_fraction must lie in [0, 1], got {}",
+                self.novelty_min_inlier_fraction
+            )));
         }
         Ok(())
     }

@@ -82,9 +82,10 @@ pub struct SizeReport {
     /// End-to-end latency (µs, wall clock).
     pub p50_us: u64,
     pub p99_us: u64,
-    /// The same per query in CPU time of the calling thread (µs; Linux `schedstat`, `None`
-    /// elsewhere): what the latency would be on an idle core. On a shared machine the wall-clock
-    /// tail is mostly time spent waiting for a core, which this separates out.
+    /// The same per query in CPU time of the calling thread (µs; 64-bit Linux, `None`
+    /// elsewhere). On a shared machine the wall-clock tail is largely time spent waiting for a
+    /// core, which this excludes (it still includes slowdowns from shared caches and
+    /// hyperthreads).
     pub cpu_p50_us: Option<u64>,
     pub cpu_p99_us: Option<u64>,
     /// Median per stage (µs).
@@ -299,11 +300,29 @@ fn run_size(
     }
 }
 
-/// CPU time consumed by the calling thread so far (ns), from `/proc/thread-self/schedstat`
-/// (first field). Costs a few µs, outside the timed pipeline.
+/// CPU time consumed by the calling thread so far (ns): `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`
+/// (exact; `/proc/thread-self/schedstat` only advances at scheduler ticks). 64-bit Linux only.
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
 fn thread_cpu_ns() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    s.split_whitespace().next()?.parse().ok()
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable `struct timespec` (two 64-bit fields on 64-bit Linux)
+    // and the clock id is a constant the kernel knows; the call writes nothing else.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
+}
+
+#[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
+fn thread_cpu_ns() -> Option<u64> {
+    None
 }
 
 fn rate(c: &ClassCounts, n: usize) -> String {

@@ -18,9 +18,11 @@ pub struct RelocConfig {
     /// Retrieval grouping. ORB-SLAM keeps candidates with ≥ 0.8 of the most common words and
     /// groups ≥ 0.75 of the best group score; we keep 0.6 / all groups and let `top_k` cut.
     pub grouping: GroupingParams,
-    /// Covisible neighbours of a candidate whose map points join its correspondence search (5):
+    /// Covisible neighbours of a candidate whose map points join its correspondence search (10):
     /// one keyframe sees only part of what the query sees when the query is a metre away.
-    /// (10 gains ~1 point of recall on the simulator for ~2× the gathering time.)
+    /// Neighbours mostly re-observe the candidate's points, which the union gathers once, so
+    /// going from 5 to 10 costs ~10 % more matching time and gains ~3 points of same-appearance
+    /// recall on the simulator (`lifemap bench reloc`, 10 k keyframes: 92.9 % → 96.3 %).
     pub group_neighbours: usize,
     /// Direct-index level for feature-vector matching (DBoW2 / ORB-SLAM: 4 for a 6-level tree).
     pub levels_up: u32,
@@ -68,7 +70,7 @@ impl Default for RelocConfig {
                 min_group_score_ratio: 0.0,
                 ..GroupingParams::default()
             },
-            group_neighbours: 5,
+            group_neighbours: 10,
             levels_up: DEFAULT_LEVELS_UP,
             matching: MatchOptions { ratio: 0.75, max_distance: TH_LOW, check_orientation: true },
             brute_force_below: 30,

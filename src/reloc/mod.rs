@@ -21,6 +21,15 @@
 //! Pure module: the map is read through the [`MapView`] trait (the lead implements it over the
 //! store; [`InMemoryMap`] is the reference implementation for tests and benches).
 //!
+//! Latency. A query reads ~10² keyframes (16 places × candidate + 10 covisible neighbours):
+//! ~6·10⁴–10⁵ observations of ~2–3·10⁴ distinct points, from a map far larger than the
+//! caches, so the correspondence search is memory-bound. Hence: keyframes are read once each (a keyframe shared
+//! by places only re-marks its points), points are deduplicated in a reused generation-stamped
+//! table ([`RelocScratch`] keeps every buffer across queries), positions and keypoint angles are
+//! read only for the few points a query descriptor comes close to (from the optional batch
+//! [`MapView::positions_in_map`], else `point_in_map`), and [`InMemoryMap`] stores each
+//! keyframe's features in vocabulary-node order so the search streams them sequentially.
+//!
 //! Frames. Map points are handed to the pipeline **in the map frame** (`MapView::point_in_map`),
 //! so PnP yields `T_map←camera` directly; no keyframe pose enters the estimate. Where do keyframe
 //! poses come in? Stores keep points in their *session* frame (uploaded) or in the keyframe's

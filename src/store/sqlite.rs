@@ -547,6 +547,7 @@ impl MapStore for SqliteStore {
             .iter()
             .filter_map(|(local, pos)| local_to_point.get(local).map(|id| (*id, *pos)))
             .collect();
+        outcome.moved_points = existing_updates.len();
         let mut new_points: Vec<PointRow> = Vec::new();
         let mut new_index: HashMap<PointId, usize> = HashMap::new();
         let alloc = |next_point: &mut i64| -> StoreResult<PointId> {

@@ -7,9 +7,10 @@
 //!
 //! **Verification.** A keyframe is checked against each stored experience of its place by the
 //! relocalization pipeline itself, run over just that experience's keyframes (their own small
-//! inverted index): the experience *verifies* the keyframe when the pipeline answers `localized`,
-//! i.e. its binomial inlier gate passes at the map's false-accept budget. Relocalization queries
-//! therefore see the same notion of "known appearance" that the gate used.
+//! inverted index): the experience *verifies* the keyframe when the pipeline answers `localized`
+//! (its binomial inlier gate passes at the map's false-accept budget) with at least
+//! `novelty_min_inlier_fraction` of the keyframe's features as inliers — the appearance is not
+//! just recognisable but well represented.
 //!
 //! **A session does not verify against itself.** Experiences created by the uploading session
 //! (earlier in this batch or in an earlier batch) count as verified, and the session's keyframe
@@ -78,6 +79,7 @@ struct PipelineVerifier<'a> {
     keyframes: &'a HashMap<KeyframeId, StoredKeyframe>,
     sessions: HashMap<ExperienceId, SessionId>,
     tried: std::cell::Cell<usize>,
+    min_inlier_fraction: f64,
 }
 
 impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
@@ -112,7 +114,7 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
         }
         let index = InvertedIndex::rebuild(Scoring::L1, bows)
             .map_err(|e| StoreError::Backend(e.to_string()))?;
-        let view = StoreMapView::new(loaded, &covis);
+        let view = StoreMapView::from_stored(loaded, &covis);
         let query = Query {
             camera: kf.camera,
             keypoints: kf.keypoints,
@@ -132,7 +134,8 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
             "novelty verification"
         );
         Ok(Verification {
-            verified: outcome.status == RelocStatus::Localized,
+            verified: outcome.status == RelocStatus::Localized
+                && fraction >= self.min_inlier_fraction,
             inliers: outcome.inliers as u32,
             false_accept_probability: outcome.false_accept_probability,
         })
@@ -159,6 +162,7 @@ pub async fn gate_batch(
     let gate = NoveltyGate::new(settings.novelty)
         .map_err(|e| StoreError::Invalid { code: "invalid_settings", message: e.to_string() })?;
     let grid = settings.places;
+    let min_inlier_fraction = settings.novelty_min_inlier_fraction;
     // Phase 1 (async): the places of the batch and their stored experiences with keyframes.
     let places: Vec<Option<PlaceKey>> =
         batch.keyframes.iter().map(|k| grid.place_of(&(map_from_session * k.pose)).ok()).collect();
@@ -197,6 +201,7 @@ pub async fn gate_batch(
             keyframes: &keyframes,
             sessions,
             tried: std::cell::Cell::new(0),
+            min_inlier_fraction,
         };
         let mut verifier = verifier;
         let mut kept = Vec::with_capacity(batch.keyframes.len());

@@ -1,0 +1,312 @@
+//! `lifemap bench lifelong`: the growth benchmark of issue 5, run against the real server.
+//!
+//! A ~200 m patrol loop (keyframe every 0.5 m, ~400 per lap) is driven lap after lap, the
+//! appearance alternating day / night; each lap is one session uploaded over HTTP in batches of
+//! 50 with map-frame poses (the patrol is drift-free, as a robot that relocalized on boot). Two
+//! maps, two policies:
+//! - `unbounded`: no novelty gate, no culling — the map grows by a lap every lap;
+//! - `bounded`: the defaults — novelty gate (verification by the relocalization pipeline) and
+//!   the cull pass after each batch.
+//!
+//! After every lap the stored keyframes are read from `GET /stats`. At the end, held-out
+//! queries (every 5th keyframe of two further laps, one per appearance, never uploaded) are
+//! relocalized over HTTP against both maps: recall of correct poses (< 10 cm, < 2°), wrong
+//! answers (> 0.5 m or 5°), and latency. Keyframes against laps for both policies are drawn to
+//! a PNG.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use base64::Engine as _;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use serde::Serialize;
+use serde_json::{Value, json};
+
+use crate::api::ApiConfig;
+use crate::client::{Client, WireFormat};
+use crate::features::Descriptor;
+use crate::geometry::{Pose, se3};
+use crate::lifelong::{PatrolConfig, PatrolLoop};
+use crate::server::{RunningServer, ServerConfig};
+
+#[derive(Debug, Clone)]
+pub struct LifelongBenchConfig {
+    pub laps: usize,
+    pub batch: usize,
+    /// Fraction of landmarks whose descriptor changes at night (the sim's default is 0.4; a
+    /// stronger night makes the second appearance one the day experience cannot verify).
+    pub night_changed_fraction: f64,
+    pub plot: PathBuf,
+    pub query_every: usize,
+}
+
+impl Default for LifelongBenchConfig {
+    fn default() -> Self {
+        LifelongBenchConfig {
+            laps: 50,
+            batch: 50,
+            night_changed_fraction: 0.9,
+            plot: PathBuf::from("lifelong-growth.png"),
+            query_every: 5,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PolicyReport {
+    pub policy: &'static str,
+    /// Stored keyframes after each lap.
+    pub keyframes_after_lap: Vec<u64>,
+    pub experiences: u64,
+    pub places: u64,
+    pub experiences_per_place: Value,
+    pub database_bytes: u64,
+    pub upload_seconds: f64,
+    pub queries: usize,
+    pub correct: usize,
+    pub wrong: usize,
+    pub recall: f64,
+    pub latency_ms_p50: f64,
+    pub latency_ms_p99: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LifelongBenchReport {
+    pub lap_length_m: f64,
+    pub laps: usize,
+    pub unbounded: PolicyReport,
+    pub bounded: PolicyReport,
+    /// Bounded keyframes after the last lap / after lap 2 (target ≤ 1.25).
+    pub growth_ratio: f64,
+    /// Recall difference bounded − unbounded, percentage points (target ≥ −2).
+    pub recall_delta_pp: f64,
+    pub plot: PathBuf,
+}
+
+struct HeldOut {
+    camera: Value,
+    keypoints: Vec<[f64; 4]>,
+    descriptors: String,
+    truth: Pose,
+}
+
+fn held_out(patrol: &PatrolLoop, laps: usize, every: usize) -> anyhow::Result<Vec<HeldOut>> {
+    let mut out = Vec::new();
+    for lap in [laps, laps + 1] {
+        let l = patrol.lap(lap)?;
+        for (k, truth) in l.session.keyframes.iter().zip(&l.map_poses).step_by(every.max(1)) {
+            out.push(HeldOut {
+                camera: serde_json::to_value(k.camera)?,
+                keypoints: k
+                    .keypoints
+                    .iter()
+                    .map(|p| [p.x as f64, p.y as f64, p.octave as f64, p.angle as f64])
+                    .collect(),
+                descriptors: BASE64.encode(Descriptor::slice_to_bytes(&k.descriptors)),
+                truth: *truth,
+            });
+        }
+    }
+    Ok(out)
+}
+
+async fn stats(client: &Client, map: &str) -> anyhow::Result<Value> {
+    client.get_json(&format!("/v1/maps/{map}/stats")).await
+}
+
+/// Wait for the automatic vocabulary, then train the k10 L6 one (retrying while a job runs).
+async fn vocabulary(client: &Client, map: &str) -> anyhow::Result<()> {
+    for attempt in 0..600 {
+        match client.train_vocabulary(map, 10, 6).await {
+            Ok(_) => return Ok(()),
+            Err(e) if attempt < 599 && e.to_string().contains("job") => {
+                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    anyhow::bail!("vocabulary training never started")
+}
+
+async fn run_policy(
+    policy: &'static str,
+    patrol: &PatrolLoop,
+    config: &LifelongBenchConfig,
+    queries: &[HeldOut],
+) -> anyhow::Result<PolicyReport> {
+    let dir = tempfile::tempdir()?;
+    let server_config = ServerConfig {
+        db: dir.path().join("lifelong.db"),
+        listen: "127.0.0.1:0".parse()?,
+        api: ApiConfig::default(),
+    };
+    let server = RunningServer::start(&server_config).await?;
+    let client = Client::new(&server.url());
+    let map = client.create_map(policy).await?.id;
+    if policy == "unbounded" {
+        let res = client
+            .http()
+            .put(client.url(&format!("/v1/maps/{map}/settings")))
+            .json(&json!({"novelty_gate": false, "cull_on_upload": false}))
+            .send()
+            .await?;
+        anyhow::ensure!(res.status().is_success(), "settings: {}", res.text().await?);
+    }
+    let started = Instant::now();
+    let mut keyframes_after_lap = Vec::with_capacity(config.laps);
+    for lap in 0..config.laps {
+        let l = patrol.lap(lap)?;
+        let file = crate::demo::upload_file(&l.session, lap as u64)?;
+        let session =
+            client.create_session_in(&map, "patrol", Some(&format!("lap-{lap}")), true).await?.id;
+        for batch in file.batches(config.batch) {
+            client.upload(&map, &session, &batch, WireFormat::Bincode).await?;
+        }
+        if lap == 0 {
+            vocabulary(&client, &map).await?;
+        }
+        let s = stats(&client, &map).await?;
+        let kf = s["keyframes"].as_u64().unwrap_or(0);
+        println!(
+            "  {policy:9} lap {lap:3} ({:5}): {kf:6} keyframes, {:5} experiences",
+            patrol.appearance_of(lap).label(),
+            s["experiences"]
+        );
+        keyframes_after_lap.push(kf);
+    }
+    let upload_seconds = started.elapsed().as_secs_f64();
+
+    let (mut correct, mut wrong) = (0, 0);
+    let mut latencies = Vec::with_capacity(queries.len());
+    for q in queries {
+        let body =
+            json!({"camera": q.camera, "keypoints": q.keypoints, "descriptors": q.descriptors});
+        let t = Instant::now();
+        let r: Value = client
+            .http()
+            .post(client.url(&format!("/v1/maps/{map}/relocalize")))
+            .json(&body)
+            .send()
+            .await?
+            .json()
+            .await?;
+        latencies.push(t.elapsed().as_secs_f64() * 1e3);
+        if r["status"] != "localized" {
+            continue;
+        }
+        let p = &r["pose"];
+        let parse = |v: &Value, n: usize| -> Vec<f64> {
+            (0..n).map(|i| v[i].as_f64().unwrap_or(f64::NAN)).collect()
+        };
+        let (t3, q4) = (parse(&p["position"], 3), parse(&p["orientation"], 4));
+        let pose =
+            se3::from_position_quaternion([t3[0], t3[1], t3[2]], [q4[0], q4[1], q4[2], q4[3]]);
+        let (dr, dt) = se3::pose_error(&q.truth, &pose);
+        if dt < 0.10 && dr.to_degrees() < 2.0 {
+            correct += 1;
+        } else if dt > 0.5 || dr.to_degrees() > 5.0 {
+            wrong += 1;
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let pct = |p: f64| {
+        latencies.get(((latencies.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0.0)
+    };
+    let s = stats(&client, &map).await?;
+    server.stop().await?;
+    let database_bytes = std::fs::metadata(&server_config.db).map(|m| m.len()).unwrap_or(0);
+    Ok(PolicyReport {
+        policy,
+        keyframes_after_lap,
+        experiences: s["experiences"].as_u64().unwrap_or(0),
+        places: s["places"].as_u64().unwrap_or(0),
+        experiences_per_place: s["experiences_per_place"].clone(),
+        database_bytes,
+        upload_seconds,
+        queries: queries.len(),
+        correct,
+        wrong,
+        recall: correct as f64 / queries.len().max(1) as f64,
+        latency_ms_p50: pct(0.5),
+        latency_ms_p99: pct(0.99),
+    })
+}
+
+pub async fn run(config: &LifelongBenchConfig) -> anyhow::Result<LifelongBenchReport> {
+    let appearance = crate::sim::config::AppearanceConfig {
+        night_changed_fraction: config.night_changed_fraction,
+        ..Default::default()
+    };
+    let patrol = PatrolLoop::new(&PatrolConfig { appearance, ..PatrolConfig::default() })?;
+    println!(
+        "patrol: {:.1} m per lap, {} laps, {} keyframes in lap 0",
+        patrol.lap_length(),
+        config.laps,
+        patrol.lap(0)?.session.keyframes.len()
+    );
+    let queries = held_out(&patrol, config.laps, config.query_every)?;
+    let unbounded = run_policy("unbounded", &patrol, config, &queries).await?;
+    let bounded = run_policy("bounded", &patrol, config, &queries).await?;
+    let after = |r: &PolicyReport, lap: usize| r.keyframes_after_lap.get(lap).copied().unwrap_or(0);
+    let lap2 = after(&bounded, 2.min(config.laps.saturating_sub(1)));
+    let last = bounded.keyframes_after_lap.last().copied().unwrap_or(0);
+    draw_plot(&config.plot, &[&unbounded.keyframes_after_lap, &bounded.keyframes_after_lap])
+        .context("drawing the plot")?;
+    Ok(LifelongBenchReport {
+        lap_length_m: patrol.lap_length(),
+        laps: config.laps,
+        growth_ratio: last as f64 / lap2.max(1) as f64,
+        recall_delta_pp: 100.0 * (bounded.recall - unbounded.recall),
+        unbounded,
+        bounded,
+        plot: config.plot.clone(),
+    })
+}
+
+/// Keyframes (y) against laps (x), one polyline per series: red = unbounded, blue = bounded,
+/// grey grid lines every 10 laps and every 10 % of the y range.
+fn draw_plot(path: &Path, series: &[&Vec<u64>]) -> anyhow::Result<()> {
+    const W: u32 = 800;
+    const H: u32 = 500;
+    const M: u32 = 40;
+    let mut img = image::RgbImage::from_pixel(W, H, image::Rgb([255, 255, 255]));
+    let laps = series.iter().map(|s| s.len()).max().unwrap_or(1).max(2);
+    let top = series.iter().flat_map(|s| s.iter()).copied().max().unwrap_or(1).max(1) as f64;
+    let x_of = |lap: usize| M as f64 + (W - 2 * M) as f64 * lap as f64 / (laps - 1) as f64;
+    let y_of = |v: f64| (H - M) as f64 - (H - 2 * M) as f64 * v / top;
+    let grey = image::Rgb([220, 220, 220]);
+    for lap in (0..laps).step_by(10) {
+        line(&mut img, (x_of(lap), y_of(0.0)), (x_of(lap), y_of(top)), grey);
+    }
+    for i in 0..=10 {
+        let v = top * i as f64 / 10.0;
+        line(&mut img, (x_of(0), y_of(v)), (x_of(laps - 1), y_of(v)), grey);
+    }
+    let black = image::Rgb([0, 0, 0]);
+    line(&mut img, (x_of(0), y_of(0.0)), (x_of(laps - 1), y_of(0.0)), black);
+    line(&mut img, (x_of(0), y_of(0.0)), (x_of(0), y_of(top)), black);
+    let colours = [image::Rgb([200, 30, 30]), image::Rgb([30, 60, 200])];
+    for (s, c) in series.iter().zip(colours) {
+        for (i, w) in s.windows(2).enumerate() {
+            let a = (x_of(i), y_of(w[0] as f64));
+            let b = (x_of(i + 1), y_of(w[1] as f64));
+            for d in [-1.0, 0.0, 1.0] {
+                line(&mut img, (a.0, a.1 + d), (b.0, b.1 + d), c);
+            }
+        }
+    }
+    img.save(path)?;
+    Ok(())
+}
+
+fn line(img: &mut image::RgbImage, a: (f64, f64), b: (f64, f64), c: image::Rgb<u8>) {
+    let steps = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+    for i in 0..=steps {
+        let t = i as f64 / steps as f64;
+        let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+        if x >= 0.0 && y >= 0.0 && (x as u32) < img.width() && (y as u32) < img.height() {
+            img.put_pixel(x as u32, y as u32, c);
+        }
+    }
+}
