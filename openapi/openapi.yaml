@@ -390,6 +390,78 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/merge:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    post:
+      operationId: merge
+      tags: [jobs]
+      summary: Merge sessions into the map frame
+      description: |
+        Starts a background job (`GET /v1/jobs/{job}` for progress and the report). Every
+        keyframe of each listed session is relocalized against the map-frame keyframes (and
+        against its own earlier path for intra-session loops); a session's alignment is accepted
+        only when at least 3 closures agree within 0.5 m / 5°; one pose graph over every
+        involved session (odometry, consensus closures with Dynamic Covariance Scaling, gauge
+        prior) is optimised; keyframe poses, landmark positions (with their first observer) and
+        `map_from_session` are written in one transaction, and the merged sessions' state
+        becomes `merged`. A session that cannot be connected is reported `unconnected` and left
+        as it was. The report (`report.merge`) lists closures tried / verified / used / rejected
+        by consistency, per-session alignment and seam gaps, graph cost before / after,
+        down-weighted loop factors and, with `ground_truth`, ATE before / after.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/MergeRequest'
+          application/x-bincode:
+            schema:
+              $ref: '#/components/schemas/MergeRequest'
+      responses:
+        '202':
+          description: The merge job was queued.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobAccepted'
+        '400':
+          description: '`malformed_json`, `malformed_bincode` or `unreadable_body`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapOrSessionNotFound'
+        '409':
+          description: '`vocabulary_missing`: closures are found by relocalization, which needs the map''s vocabulary.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '413':
+          description: '`payload_too_large`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: '`unsupported_media_type`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: |
+            `invalid_body` (not a `MergeRequest`), `invalid_sessions` (no session, more than 64,
+            or one listed twice), `invalid_quaternion` / `non_finite_number` in a ground-truth
+            pose.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
   /v1/maps/{map}/sessions:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -1226,6 +1298,28 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/Map'
+    MergeRequest:
+      type: object
+      required: [sessions]
+      properties:
+        sessions:
+          description: Ids of the sessions to merge (1–64). Every session already in the map frame takes part as the target.
+          type: array
+          items:
+            type: string
+        ground_truth:
+          description: Optional true `T_map←camera` (any fixed frame) per keyframe, for the report's ATE.
+          type: array
+          items:
+            type: object
+            required: [session, client_id, pose]
+            properties:
+              session:
+                type: string
+              client_id:
+                type: string
+              pose:
+                $ref: '#/components/schemas/Pose'
     MapSettings:
       type: object
       description: Per-map lifelong settings; every field optional with the default shown.

@@ -12,6 +12,7 @@ pub mod geometry;
 pub mod graph;
 pub mod lifelong;
 pub mod matching;
+pub mod merge;
 pub mod model;
 pub mod orb;
 pub mod reloc;

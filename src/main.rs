@@ -191,6 +191,9 @@ enum BenchCommand {
         #[arg(long, default_value = "lifelong-growth.png")]
         plot: PathBuf,
     },
+    /// Merge time for two simulated ~2000-keyframe drifting sessions (closure search,
+    /// consensus, graph solve) and the ATE before / after.
+    Merge,
     /// Time to the optimum on the public pose-graph sets against GTSAM's anchors.
     Graph {
         /// The folder with the `.g2o` files.
@@ -450,6 +453,13 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 r.plot.display()
             );
             println!("{}", serde_json::to_string(&r)?);
+        }
+        BenchCommand::Merge => {
+            let config = lifemap::merge::BenchMergeConfig::default();
+            let report = tokio::task::spawn_blocking(move || lifemap::merge::bench_merge(&config))
+                .await?
+                .map_err(anyhow::Error::msg)?;
+            println!("{report}");
         }
         BenchCommand::Graph { data } => {
             let report = lifemap::graph::bench_graph(&data)?;

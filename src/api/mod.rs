@@ -5,6 +5,7 @@ pub mod dto;
 pub mod error;
 pub mod extract;
 mod handlers;
+mod merge;
 pub mod metrics;
 mod relocalize;
 mod upkeep;
@@ -78,6 +79,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/maps/{map}/settings"),
     ("put", "/v1/maps/{map}/settings"),
     ("post", "/v1/maps/{map}/cull"),
+    ("post", "/v1/maps/{map}/merge"),
     ("post", "/v1/maps/{map}/sessions"),
     ("get", "/v1/maps/{map}/sessions"),
     ("get", "/v1/maps/{map}/sessions/{session}"),
@@ -104,6 +106,7 @@ pub fn router(state: AppState) -> Router {
         .route("/maps/{map}/stats", get(upkeep::map_stats))
         .route("/maps/{map}/settings", get(upkeep::get_settings).put(upkeep::put_settings))
         .route("/maps/{map}/cull", post(upkeep::cull))
+        .route("/maps/{map}/merge", post(merge::merge))
         .route("/maps/{map}/sessions", post(create_session).get(list_sessions))
         .route("/maps/{map}/sessions/{session}", get(get_session))
         .route("/maps/{map}/sessions/{session}/close", post(close_session))

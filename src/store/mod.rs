@@ -22,6 +22,15 @@ pub use sqlite::SqliteStore;
 
 use crate::lifelong::{CullPlan, CullPolicy, ExperienceId, MapSettings, PlaceKey};
 
+/// What a merge writes back (see [`MapStore::apply_merge`]).
+#[derive(Debug, Clone, Default)]
+pub struct MergeWrite {
+    pub frames: Vec<(SessionId, Pose)>,
+    pub merged: Vec<SessionId>,
+    pub keyframes: Vec<(KeyframeId, Pose)>,
+    pub points: Vec<(PointId, [f64; 3])>,
+}
+
 /// One experience of a place as stored.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StoredExperience {
@@ -211,6 +220,11 @@ pub trait MapStore: Send + Sync + 'static {
     /// Points whose stored `observers` differs from a recount over every keyframe's
     /// observations: `(point, stored, recounted)`. Empty when the invariant holds.
     async fn observer_audit(&self, map: MapId) -> StoreResult<Vec<(PointId, u32, u32)>>;
+
+    /// Write a merge's result in one transaction: each session's new `T_map←session` (sessions
+    /// listed in `merged` also change state to `merged`), keyframes' new `T_session←camera`
+    /// and landmarks' new session-frame positions.
+    async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()>;
 
     /// Append to the relocalization attempt log.
     async fn log_reloc_attempt(&self, map: MapId, attempt: &RelocAttempt) -> StoreResult<()>;

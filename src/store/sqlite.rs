@@ -20,7 +20,9 @@ use sqlx::sqlite::{
 use sqlx::{AssertSqlSafe, Row, Sqlite, Transaction};
 use tokio::sync::Mutex;
 
-use super::{LifelongCounts, MapStore, StoreError, StoreResult, StoredExperience, TrajectoryPose};
+use super::{
+    LifelongCounts, MapStore, MergeWrite, StoreError, StoreResult, StoredExperience, TrajectoryPose,
+};
 use crate::codec;
 use crate::features::Descriptor;
 use crate::geometry::Pose;
@@ -1279,6 +1281,64 @@ impl MapStore for SqliteStore {
             return Err(StoreError::NotFound { what: "map" });
         }
         lifelong::observer_audit(&self.pool, map).await
+    }
+
+    async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        Self::require_map(&mut tx, map).await?;
+        for (session, frame) in &write.frames {
+            let done = sqlx::query(
+                "UPDATE sessions SET map_from_session = ? WHERE map_id = ? AND session_id = ?",
+            )
+            .bind(codec::pose_to_blob(frame))
+            .bind(map.0)
+            .bind(session.0)
+            .execute(&mut *tx)
+            .await?;
+            if done.rows_affected() == 0 {
+                return Err(StoreError::NotFound { what: "session" });
+            }
+        }
+        for session in &write.merged {
+            sqlx::query("UPDATE sessions SET state = 'merged' WHERE map_id = ? AND session_id = ?")
+                .bind(map.0)
+                .bind(session.0)
+                .execute(&mut *tx)
+                .await?;
+        }
+        for chunk in write.keyframes.chunks(JSON_ROWS_PER_STATEMENT) {
+            let mut json = JsonRows::new();
+            for (id, pose) in chunk {
+                json.row(format_args!("{},\"{}\"", id.0, hex(&codec::pose_to_blob(pose))));
+            }
+            sqlx::query(
+                "UPDATE keyframes SET pose = (SELECT unhex(j.value ->> 1) FROM json_each(?1) AS j \
+                 WHERE j.value ->> 0 = keyframes.keyframe_id) WHERE map_id = ?2 \
+                 AND keyframe_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
+            )
+            .bind(json.finish())
+            .bind(map.0)
+            .execute(&mut *tx)
+            .await?;
+        }
+        for chunk in write.points.chunks(JSON_ROWS_PER_STATEMENT) {
+            let mut json = JsonRows::new();
+            for (id, pos) in chunk {
+                json.row(format_args!("{},\"{}\"", id, hex(&codec::position_to_blob(pos))));
+            }
+            sqlx::query(
+                "UPDATE map_points SET position = (SELECT unhex(j.value ->> 1) \
+                 FROM json_each(?1) AS j WHERE j.value ->> 0 = map_points.point_id) \
+                 WHERE map_id = ?2 AND point_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
+            )
+            .bind(json.finish())
+            .bind(map.0)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok(())
     }
 
     async fn log_reloc_attempt(&self, map: MapId, a: &RelocAttempt) -> StoreResult<()> {

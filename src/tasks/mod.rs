@@ -3,6 +3,7 @@
 //! so `GET /v1/jobs/{job}` can follow them. Jobs a previous process left unfinished are marked
 //! failed at start (they are never silently lost).
 
+pub mod merge;
 pub mod vocabulary;
 
 use std::future::Future;

@@ -1,0 +1,182 @@
+//! The merge job (`POST /v1/maps/{map}/merge`): load the sessions, find inter- and intra-session
+//! loop closures with the relocalization pipeline, agree on each session's alignment by
+//! consensus, optimise one pose graph (`crate::merge`), then write keyframe poses, landmark
+//! positions and session frames back in one transaction.
+//!
+//! **What moves.** A keyframe's stored pose is `T_session←camera`; with its session's new frame
+//! `T_map←session` (the merge's, from its first keyframe) the stored pose becomes
+//! `T_map←session⁻¹ · T_map←camera(new)`. A landmark moves with its reference keyframe — the
+//! lowest keyframe id that observes it, i.e. the first to see it —
+//! `p_session(new) = T_map←session⁻¹ · KeyframeUpdate::point_transform() · p_session(old)`.
+//! Depth points live in their keyframe's frame and move with it by construction.
+//!
+//! **Re-indexing.** Bag-of-words vectors and the inverted index do not depend on poses, so they
+//! stay; what the merge invalidates is every decoded keyframe of the involved sessions in the
+//! engine's cache (their map-frame points moved).
+//!
+//! Sessions are loaded whole into memory for the closure search (≈ 60 KB per 1000-feature
+//! keyframe: two 2000-keyframe sessions take ≈ 250 MB while the job runs).
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use super::TaskContext;
+use crate::geometry::Pose;
+use crate::merge::{
+    InMemoryClosureFinder, MergeConfig, MergeInput, SessionRole, SessionStatus, merge_sessions,
+};
+use crate::model::{KeyframeId, PointId, SessionId};
+use crate::reloc::RelocConfig;
+use crate::store::MergeWrite;
+
+/// What the operator asked for.
+#[derive(Debug, Clone)]
+pub struct MergeRequest {
+    pub sessions: Vec<SessionId>,
+    /// Optional ground truth `T_map←camera` per `(session, client_id)` (simulator runs): the
+    /// report then carries ATE before and after.
+    pub ground_truth: HashMap<(SessionId, String), Pose>,
+}
+
+pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Value, String> {
+    let err = |e: crate::store::StoreError| e.to_string();
+    let map = ctx.map;
+    let engine = ctx.engine.map(map);
+    let Some((_, vocabulary)) = engine.vocabulary() else {
+        return Err("the map has no vocabulary yet: train or import one first".into());
+    };
+    // Every session in the map frame takes part (the target), plus the requested ones.
+    let mut involved: Vec<(SessionId, Option<Pose>)> = Vec::new();
+    for s in ctx.store.list_sessions(map).await.map_err(err)? {
+        if s.map_from_session.is_some() || req.sessions.contains(&s.id) {
+            involved.push((s.id, s.map_from_session));
+        }
+    }
+    let mut loaded = Vec::with_capacity(involved.len());
+    for (session, frame) in &involved {
+        let ids: Vec<KeyframeId> = ctx
+            .store
+            .trajectory(map, *session)
+            .await
+            .map_err(err)?
+            .into_iter()
+            .map(|t| t.keyframe)
+            .collect();
+        let keyframes = ctx.store.get_keyframes(map, &ids).await.map_err(err)?;
+        loaded.push((*session, *frame, keyframes));
+    }
+    ctx.progress(0.05).await;
+
+    let progress = Arc::new(Mutex::new(0.05));
+    let progress_in = progress.clone();
+    let work = tokio::task::spawn_blocking(move || -> Result<_, String> {
+        let reloc = RelocConfig::default();
+        let camera = loaded
+            .iter()
+            .flat_map(|(_, _, k)| k.first())
+            .map(|k| k.camera)
+            .next()
+            .ok_or("the sessions have no keyframes")?;
+        let mut finder = InMemoryClosureFinder::new((*vocabulary).clone(), reloc, camera)
+            .map_err(|e| e.to_string())?;
+        let mut input = MergeInput::default();
+        let mut to_store: HashMap<u64, KeyframeId> = HashMap::new();
+        let mut by_store: HashMap<KeyframeId, (usize, usize)> = HashMap::new();
+        let mut truth = HashMap::new();
+        for (si, (session, frame, keyframes)) in loaded.iter().enumerate() {
+            let role = match frame {
+                Some(t) => SessionRole::InMap { t_map_session: *t },
+                None => SessionRole::ToMerge,
+            };
+            let (merge_session, ids) =
+                finder.add_stored_session(*session, keyframes, role).map_err(|e| e.to_string())?;
+            for (ki, (internal, stored)) in ids.iter().enumerate() {
+                to_store.insert(*internal, *stored);
+                by_store.insert(*stored, (si, ki));
+                if let Some(t) = req.ground_truth.get(&(*session, keyframes[ki].client_id.clone()))
+                {
+                    truth.insert(*internal, *t);
+                }
+            }
+            input.sessions.push(merge_session);
+        }
+        if !truth.is_empty() {
+            input.ground_truth = Some(truth);
+        }
+        let config = MergeConfig::default();
+        let mut report_progress = |f: f64| {
+            if let Ok(mut p) = progress_in.lock() {
+                *p = 0.05 + 0.85 * f.clamp(0.0, 1.0);
+            }
+        };
+        let outcome = merge_sessions(&input, &finder, &config, &mut report_progress)
+            .map_err(|e| e.to_string())?;
+
+        // Write-back: frames, keyframe poses, landmark positions (by reference keyframe).
+        let frames: HashMap<SessionId, Pose> =
+            outcome.sessions.iter().map(|s| (s.session, s.t_map_session)).collect();
+        let mut write = MergeWrite::default();
+        let mut point_moves: HashMap<PointId, (KeyframeId, Pose)> = HashMap::new();
+        for u in &outcome.keyframes {
+            let (Some(stored), Some(frame)) = (to_store.get(&u.id), frames.get(&u.session)) else {
+                continue;
+            };
+            write.keyframes.push((*stored, frame.inverse() * u.t_map_camera));
+            let Some(&(si, ki)) = by_store.get(stored) else { continue };
+            let to_session = frame.inverse() * u.point_transform();
+            for p in &loaded[si].2[ki].points {
+                point_moves
+                    .entry(p.id)
+                    .and_modify(|e| {
+                        if *stored < e.0 {
+                            *e = (*stored, to_session);
+                        }
+                    })
+                    .or_insert((*stored, to_session));
+            }
+        }
+        let positions: HashMap<PointId, [f64; 3]> = loaded
+            .iter()
+            .flat_map(|(_, _, k)| k.iter().flat_map(|k| k.points.iter()))
+            .map(|p| (p.id, p.position))
+            .collect();
+        for (id, (_, t)) in &point_moves {
+            if let Some(p) = positions.get(id) {
+                let q = t * nalgebra::Point3::from(*p);
+                write.points.push((*id, [q.x, q.y, q.z]));
+            }
+        }
+        write.points.sort_unstable_by_key(|(id, _)| *id);
+        write.frames = outcome.sessions.iter().map(|s| (s.session, s.t_map_session)).collect();
+        write.merged = outcome
+            .report
+            .sessions
+            .iter()
+            .filter(|s| matches!(s.status, SessionStatus::Merged))
+            .map(|s| SessionId(s.session))
+            .collect();
+        let report = serde_json::to_value(&outcome.report).map_err(|e| e.to_string())?;
+        Ok((write, report))
+    });
+    // Follow the blocking search's progress while it runs.
+    let mut work = work;
+    let (write, report) = loop {
+        tokio::select! {
+            done = &mut work => break done.map_err(|e| e.to_string())??,
+            _ = tokio::time::sleep(std::time::Duration::from_millis(500)) => {
+                let p = progress.lock().map(|p| *p).unwrap_or(0.0);
+                ctx.progress(p).await;
+            }
+        }
+    };
+    ctx.store.apply_merge(map, &write).await.map_err(err)?;
+    for (session, _) in &write.frames {
+        engine.keyframes.invalidate_session(*session);
+    }
+    Ok(serde_json::json!({
+        "merged_sessions": write.merged.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        "keyframes_moved": write.keyframes.len(),
+        "points_moved": write.points.len(),
+        "merge": report,
+    }))
+}
