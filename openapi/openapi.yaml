@@ -1354,6 +1354,15 @@ components:
         novelty_gate:
           description: Run the experience novelty gate on uploads from sessions in the map frame (default true).
           type: boolean
+        novelty_min_inlier_fraction:
+          description: An experience verifies a keyframe when relocalization against it succeeds with at least this fraction of the keyframe's features as inliers (default 0.1).
+          type: number
+          minimum: 0
+          maximum: 1
+        max_experiences_per_place:
+          description: Experiences a place may hold; at the cap an unverified keyframe is dropped as `saturated` (default 4; 0 = no limit).
+          type: integer
+          minimum: 0
         query_budget_seconds:
           description: S of the break-even size M = S / c_q (default 0.2).
           type: number
@@ -1629,6 +1638,11 @@ components:
           minimum: 0
         revisits:
           description: '`client_id`s the novelty gate dropped as verified revisits of a known experience (a visit is recorded, nothing else stored).'
+          type: array
+          items:
+            type: string
+        saturated:
+          description: '`client_id`s the novelty gate dropped because no experience verified them and their place already holds `max_experiences_per_place` experiences.'
           type: array
           items:
             type: string

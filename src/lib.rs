@@ -17,6 +17,7 @@ pub mod model;
 pub mod orb;
 pub mod reloc;
 pub mod retrieval;
+pub mod rng;
 pub mod server;
 pub mod sim;
 pub mod store;

@@ -210,6 +210,8 @@ pub struct StoredKeyframe {
     /// Per keypoint, the depth the client sent (for keypoints without a landmark).
     pub depth: Vec<Option<f32>>,
     pub points: Vec<StoredPoint>,
+    /// The experience of its place this keyframe witnesses (novelty gate), if any.
+    pub experience: Option<crate::lifelong::ExperienceId>,
 }
 
 impl StoredKeyframe {

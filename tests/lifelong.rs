@@ -86,7 +86,7 @@ async fn textbook_six_keyframes_cull_to_five() {
         &[4, 5, 6, 7, 8],
         &[20, 21, 22, 23, 24],
     ];
-    let mut rng = Rng(5);
+    let mut rng = Rng::new(5);
     let batch = KeyframeBatch {
         keyframes: sets
             .iter()
@@ -136,7 +136,7 @@ async fn textbook_six_keyframes_cull_to_five() {
 async fn observer_counts_equal_a_recount_after_any_sequence() {
     let t = TestServer::start().await;
     let client = t.client();
-    let mut rng = Rng(42);
+    let mut rng = Rng::new(42);
     for case in 0..4 {
         let (map, session) = common::map_and_session(&client, &format!("prop-{case}")).await;
         put_settings(&t, &map, json!({"novelty_gate": false, "cull": {"cull_unplaced": true}}))

@@ -108,6 +108,10 @@ pub struct BatchResult {
     /// is recorded; nothing else is stored).
     #[serde(default)]
     pub revisits: Vec<String>,
+    /// Client ids the novelty gate dropped because no experience verified them and their place
+    /// already holds `max_experiences_per_place` experiences.
+    #[serde(default)]
+    pub saturated: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

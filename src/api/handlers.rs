@@ -228,6 +228,7 @@ pub async fn upload_keyframes(
         Some(frame) => {
             crate::upkeep::novelty::gate_batch(
                 state.store.as_ref(),
+                engine.clone(),
                 state.relocalizer.clone(),
                 engine.vocabulary().map(|(_, v)| v),
                 map,
@@ -293,6 +294,7 @@ pub async fn upload_keyframes(
         culled: outcome.culled.iter().map(KeyframeId::to_string).collect(),
         novel_experiences: outcome.novel_experiences,
         revisits: gate.revisits,
+        saturated: gate.saturated,
     }))
 }
 

@@ -162,6 +162,7 @@ mod tests {
             observations: Vec::new(),
             depth: Vec::new(),
             points: Vec::new(),
+            experience: None,
         }
     }
 

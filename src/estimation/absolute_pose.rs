@@ -236,8 +236,8 @@ pub fn estimate_absolute_pose(
 mod tests {
     use super::*;
     use crate::estimation::bench::{anchors_camera, generate_pnp_problems};
-    use crate::estimation::rng::SplitMix64;
     use crate::geometry::se3;
+    use crate::rng::SplitMix64;
     use nalgebra::Vector6;
 
     fn unpack(

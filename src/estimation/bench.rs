@@ -15,8 +15,8 @@ use serde::{Deserialize, Serialize};
 
 use super::absolute_pose::{AbsolutePoseOptions, estimate_absolute_pose};
 use super::error::EstimationError;
-use super::rng::SplitMix64;
 use crate::geometry::{Camera, Pose, se3};
+use crate::rng::SplitMix64;
 
 /// A pose on the wire: position and ROS-order quaternion `[qx, qy, qz, qw]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -22,9 +22,9 @@ pub mod loss;
 pub mod p3p;
 pub mod ransac;
 pub mod refine;
-pub mod rng;
 pub mod stats;
 
+pub use crate::rng::SplitMix64;
 pub use absolute_pose::{
     AbsolutePoseEstimate, AbsolutePoseEstimator, AbsolutePoseOptions, estimate_absolute_pose,
 };
@@ -38,4 +38,3 @@ pub use loss::RobustLoss;
 pub use p3p::p3p;
 pub use ransac::{Ransac, RansacOptions, RansacOutcome, ransac_budget};
 pub use refine::{RefineOptions, RefineReport, pose_covariance, refine_pose};
-pub use rng::SplitMix64;

@@ -382,8 +382,8 @@ fn pose_from_depths(l: &Vector3<f64>, y: &[Vector3<f64>; 3], x: &[Point3<f64>; 3
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimation::rng::SplitMix64;
     use crate::geometry::se3;
+    use crate::rng::SplitMix64;
 
     fn random_pose(rng: &mut SplitMix64) -> Pose {
         let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());

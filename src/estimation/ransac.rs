@@ -12,7 +12,7 @@
 //!   clamped to `[min_iterations, max_iterations]`.
 
 use super::estimator::Estimator;
-use super::rng::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// Options of the robust loop.
 #[derive(Debug, Clone, PartialEq)]

@@ -30,6 +30,11 @@ pub struct MapSettings {
     /// map without a night experience answers later night queries with a fraction of the
     /// inliers and far less accurately.
     pub novelty_min_inlier_fraction: f64,
+    /// Experiences a place may hold (0: no limit). Some frames never verify — a view of a bare
+    /// wall at a turn, too few features for the inlier gate against anything — and without a
+    /// cap every pass would add one more experience there. At the cap an unverified keyframe
+    /// is dropped (reported as `saturated`) instead of growing the place.
+    pub max_experiences_per_place: usize,
     /// S in the break-even size M = S / c_q (seconds a query may take).
     pub query_budget_seconds: f64,
     /// Side of the floor-plan grid cells that relocalization attempts are grouped by (metres).
@@ -44,6 +49,9 @@ pub const DEFAULT_KEYFRAMES_PER_EXPERIENCE: usize = 4;
 /// See [`MapSettings::novelty_min_inlier_fraction`] (measured in `lifemap bench lifelong`).
 pub const DEFAULT_NOVELTY_MIN_INLIER_FRACTION: f64 = 0.10;
 
+/// See [`MapSettings::max_experiences_per_place`]: room for day, night and two more.
+pub const DEFAULT_MAX_EXPERIENCES_PER_PLACE: usize = 4;
+
 impl Default for MapSettings {
     fn default() -> Self {
         MapSettings {
@@ -56,6 +64,7 @@ impl Default for MapSettings {
             },
             novelty_gate: true,
             novelty_min_inlier_fraction: DEFAULT_NOVELTY_MIN_INLIER_FRACTION,
+            max_experiences_per_place: DEFAULT_MAX_EXPERIENCES_PER_PLACE,
             query_budget_seconds: DEFAULT_QUERY_BUDGET_SECONDS,
             region_size_m: DEFAULT_REGION_SIZE_M,
         }

@@ -256,7 +256,7 @@ pub fn match_by_feature_vectors(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimation::rng::SplitMix64;
+    use crate::rng::SplitMix64;
 
     fn random_descriptor(rng: &mut SplitMix64) -> Descriptor {
         Descriptor::from_words([rng.next_u64(), rng.next_u64(), rng.next_u64(), rng.next_u64()])

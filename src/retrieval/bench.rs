@@ -15,7 +15,7 @@ use thiserror::Error;
 
 use super::{InvertedIndex, MinScore, QueryParams, QueryScratch, Scoring};
 use crate::features::Descriptor;
-use crate::vocab::rng::SplitMix64;
+use crate::rng::SplitMix64;
 use crate::vocab::synthetic::{clustered_documents, flip_bits};
 use crate::vocab::{BowVector, DEFAULT_LEVELS_UP, TrainParams, Vocabulary, train};
 

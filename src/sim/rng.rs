@@ -17,14 +17,7 @@
 
 use crate::features::Descriptor;
 
-/// One step of splitmix64 (Steele, Lea & Flood 2014): advances `state` and returns a mixed value.
-pub fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+pub use crate::rng::splitmix64;
 
 /// Mix a seed with a stream tag and an index into a new, decorrelated 64-bit seed.
 pub fn derive_seed(seed: u64, tag: Stream, index: u64) -> u64 {
@@ -190,13 +183,6 @@ mod tests {
         assert_eq!(r.next_u64(), 0);
         assert_eq!(r.next_u64(), 1509978240);
         assert_eq!(r.next_u64(), 1215971899390074240);
-    }
-
-    #[test]
-    fn splitmix_matches_reference_vector() {
-        // splitmix64 seeded with 0 starts 0xE220A8397B1DCDAF (Vigna's reference implementation).
-        let mut s = 0u64;
-        assert_eq!(splitmix64(&mut s), 0xE220_A839_7B1D_CDAF);
     }
 
     #[test]

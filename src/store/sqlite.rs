@@ -780,8 +780,8 @@ impl MapStore for SqliteStore {
         // Two statements for any number of keyframes: the rows, then the union of their points.
         let rows = sqlx::query(
             "SELECT k.keyframe_id, k.session_id, k.client_id, k.timestamp, k.pose, k.camera, \
-             k.keypoints, k.descriptors, k.observations, k.depth, s.map_from_session \
-             FROM keyframes k JOIN sessions s ON s.map_id = k.map_id \
+             k.keypoints, k.descriptors, k.observations, k.depth, k.experience_id, \
+             s.map_from_session FROM keyframes k JOIN sessions s ON s.map_id = k.map_id \
              AND s.session_id = k.session_id WHERE k.map_id = ? \
              AND k.keyframe_id IN (SELECT value FROM json_each(?))",
         )
@@ -815,6 +815,9 @@ impl MapStore for SqliteStore {
                 observations,
                 depth,
                 points: Vec::new(),
+                experience: row
+                    .get::<Option<i64>, _>("experience_id")
+                    .map(|e| crate::lifelong::ExperienceId(e as u64)),
             });
         }
         wanted.sort_unstable();

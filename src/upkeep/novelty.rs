@@ -27,7 +27,11 @@
 
 use std::collections::HashMap;
 
-use crate::engine::reloc_view::StoreMapView;
+use std::sync::Arc;
+
+use crate::engine::MapEngine;
+use crate::engine::cache::CachedKeyframe;
+use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
 use crate::lifelong::{
@@ -36,11 +40,12 @@ use crate::lifelong::{
 };
 use crate::model::{
     ExperienceSlot, KeyframeId, MapId, NewBatch, PlaceAssignment, SessionId, StoredKeyframe,
+    VocabularyId,
 };
 use crate::reloc::{Query, RelocStatus, Relocalizer};
 use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
 use crate::store::{MapStore, StoreError};
-use crate::vocab::Vocabulary;
+use crate::vocab::{BowVector, Vocabulary};
 
 /// What the gate did to a batch.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -51,6 +56,12 @@ pub struct GateReport {
     pub verified: usize,
     /// Verifications run.
     pub tried: usize,
+    /// Client ids of unverified keyframes dropped because their place holds the most
+    /// experiences a place may (`max_experiences_per_place`).
+    pub saturated: Vec<String>,
+    /// Keyframes no experience of their own place verified but the map as a whole did
+    /// (a neighbouring place's experience of the same appearance): dropped as revisits.
+    pub map_wide: usize,
 }
 
 /// Placeholder ids for experiences this batch creates (never collide with stored ids).
@@ -148,6 +159,7 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
 #[allow(clippy::too_many_arguments)]
 pub async fn gate_batch(
     store: &dyn MapStore,
+    engine: Arc<MapEngine>,
     relocalizer: std::sync::Arc<Relocalizer>,
     vocabulary: Option<std::sync::Arc<Vocabulary>>,
     map: MapId,
@@ -163,6 +175,7 @@ pub async fn gate_batch(
         .map_err(|e| StoreError::Invalid { code: "invalid_settings", message: e.to_string() })?;
     let grid = settings.places;
     let min_inlier_fraction = settings.novelty_min_inlier_fraction;
+    let max_experiences = settings.max_experiences_per_place;
     // Phase 1 (async): the places of the batch and their stored experiences with keyframes.
     let places: Vec<Option<PlaceKey>> =
         batch.keyframes.iter().map(|k| grid.place_of(&(map_from_session * k.pose)).ok()).collect();
@@ -190,9 +203,24 @@ pub async fn gate_batch(
     }
     let keyframes: HashMap<KeyframeId, StoredKeyframe> =
         store.get_keyframes(map, &wanted).await?.into_iter().map(|k| (k.id, k)).collect();
+    let second = second_chance_candidates(store, &engine, &relocalizer, map, &batch).await?;
 
     // Phase 2 (CPU): the decisions, in upload order, each seeing the ones before it.
     tokio::task::spawn_blocking(move || {
+        let places_lock = engine.places.read().map_err(|_| poisoned())?;
+        let covis = engine.covisibility.read().map_err(|_| poisoned())?;
+        let map_wide = match (&*places_lock, &vocabulary) {
+            (Some(p), Some(v)) if Some(p.vocabulary_id) == second.vocabulary => Some(MapWide {
+                relocalizer: &relocalizer,
+                index: &p.index,
+                vocabulary: v,
+                vocabulary_id: p.vocabulary_id,
+                covisibility: &covis,
+                candidates: &second,
+                min_inlier_fraction,
+            }),
+            _ => None,
+        };
         let mut batch = batch;
         let mut report = GateReport::default();
         let verifier = PipelineVerifier {
@@ -221,9 +249,23 @@ pub async fn gate_batch(
                 keypoints: &kf.keypoints,
                 descriptors: &kf.descriptors,
             };
-            let decision = gate.decide(&plain, &verifier, &probe)?;
+            let mut decision = gate.decide(&plain, &verifier, &probe)?;
+            if decision.adds_experience()
+                && let Some(m) = &map_wide
+                && let Some((experience, verification)) =
+                    m.verify(i, &kf, map_from_session, session)
+            {
+                report.map_wide += 1;
+                decision = NoveltyDecision::Revisit { experience, verification };
+            }
             let placeholder = KeyframeId(-(i as i64) - 1);
             let slot = match decision {
+                NoveltyDecision::NewExperience { .. }
+                    if max_experiences > 0 && list.len() >= max_experiences =>
+                {
+                    report.saturated.push(kf.client_id.clone());
+                    continue;
+                }
                 NoveltyDecision::NewPlace | NoveltyDecision::NewExperience { .. } => {
                     let n = batch.new_experiences.len();
                     batch.new_experiences.push(place);
@@ -282,4 +324,149 @@ pub async fn gate_batch(
     })
     .await
     .map_err(|e| StoreError::Backend(format!("novelty gate task failed: {e}")))?
+}
+
+fn poisoned() -> StoreError {
+    StoreError::Backend("an engine lock was poisoned".into())
+}
+
+/// The map-wide second chance, prepared before the decisions: per batch keyframe, the keyframes
+/// the relocalization pipeline would read for it (retrieval over the whole map), decoded.
+struct SecondChance {
+    vocabulary: Option<VocabularyId>,
+    per_keyframe: Vec<Vec<Arc<CachedKeyframe>>>,
+}
+
+async fn second_chance_candidates(
+    store: &dyn MapStore,
+    engine: &Arc<MapEngine>,
+    relocalizer: &Arc<Relocalizer>,
+    map: MapId,
+    batch: &NewBatch,
+) -> Result<SecondChance, StoreError> {
+    let mut out = SecondChance { vocabulary: None, per_keyframe: Vec::new() };
+    let Some(vocabulary) = batch.vocabulary else { return Ok(out) };
+    let (engine2, relocalizer2) = (engine.clone(), relocalizer.clone());
+    let bows: Vec<Option<BowVector>> = batch
+        .keyframes
+        .iter()
+        .map(|k| k.bow.as_deref().map(crate::engine::bow_from_pairs))
+        .collect();
+    let wanted =
+        tokio::task::spawn_blocking(move || -> Result<Vec<Vec<KeyframeId>>, StoreError> {
+            let places = engine2.places.read().map_err(|_| poisoned())?;
+            let covis = engine2.covisibility.read().map_err(|_| poisoned())?;
+            let Some(p) = places.as_ref().filter(|p| p.vocabulary_id == vocabulary) else {
+                return Ok(Vec::new());
+            };
+            Ok(bows
+                .iter()
+                .map(|bow| match bow {
+                    Some(bow) => candidate_keyframes(&p.index, &covis, bow, &relocalizer2.config)
+                        .into_iter()
+                        .map(|k| KeyframeId(k as i64))
+                        .collect(),
+                    None => Vec::new(),
+                })
+                .collect())
+        })
+        .await
+        .map_err(|e| StoreError::Backend(format!("novelty retrieval failed: {e}")))??;
+    if wanted.is_empty() {
+        return Ok(out);
+    }
+    let mut union: Vec<KeyframeId> = wanted.iter().flatten().copied().collect();
+    union.sort_unstable();
+    union.dedup();
+    let (mut loaded, misses) = engine.keyframes.get_many(&union);
+    if !misses.is_empty() {
+        loaded.extend(engine.keyframes.insert_many(store.get_keyframes(map, &misses).await?));
+    }
+    let by_id: HashMap<KeyframeId, Arc<CachedKeyframe>> =
+        loaded.into_iter().map(|k| (k.keyframe.id, k)).collect();
+    out.vocabulary = Some(vocabulary);
+    out.per_keyframe = wanted
+        .iter()
+        .map(|ids| ids.iter().filter_map(|id| by_id.get(id).cloned()).collect())
+        .collect();
+    Ok(out)
+}
+
+/// Relocalization of a batch keyframe against the whole map, for the second chance.
+struct MapWide<'a> {
+    relocalizer: &'a Relocalizer,
+    index: &'a InvertedIndex,
+    vocabulary: &'a Vocabulary,
+    vocabulary_id: VocabularyId,
+    covisibility: &'a CovisibilityGraph,
+    candidates: &'a SecondChance,
+    min_inlier_fraction: f64,
+}
+
+/// How far the map-wide answer may be from the keyframe's own map pose and still confirm it.
+const AGREE_TRANSLATION_M: f64 = 1.0;
+const AGREE_ROTATION_DEG: f64 = 10.0;
+
+impl MapWide<'_> {
+    /// The experience (of another session) whose keyframe localizes batch keyframe `i` where it
+    /// says it is, with at least the minimum inlier fraction.
+    fn verify(
+        &self,
+        i: usize,
+        kf: &crate::model::NewKeyframe,
+        map_from_session: Pose,
+        session: SessionId,
+    ) -> Option<(ExperienceId, Verification)> {
+        let candidates = self.candidates.per_keyframe.get(i)?;
+        if candidates.is_empty() {
+            return None;
+        }
+        let levels_up = self.relocalizer.config.levels_up;
+        let with_fv = candidates
+            .iter()
+            .map(|k| {
+                let fv = k.feature_vector(self.vocabulary_id).unwrap_or_else(|| {
+                    let fv = Arc::new(
+                        self.vocabulary
+                            .transform_with_features(&k.keyframe.descriptors, levels_up)
+                            .1,
+                    );
+                    k.set_feature_vector(self.vocabulary_id, fv.clone());
+                    fv
+                });
+                (k.clone(), Some(fv))
+            })
+            .collect();
+        let view = StoreMapView::new(with_fv, self.covisibility);
+        let query = Query {
+            camera: kf.camera,
+            keypoints: &kf.keypoints,
+            descriptors: &kf.descriptors,
+            prior: None,
+        };
+        let outcome =
+            self.relocalizer.relocalize(&view, self.index, self.vocabulary, &query).ok()?;
+        let fraction = outcome.inliers as f64 / kf.keypoints.len().max(1) as f64;
+        if outcome.status != RelocStatus::Localized || fraction < self.min_inlier_fraction {
+            return None;
+        }
+        let (rotation, translation) =
+            crate::geometry::se3::pose_error(&(map_from_session * kf.pose), &outcome.pose?);
+        if translation > AGREE_TRANSLATION_M || rotation.to_degrees() > AGREE_ROTATION_DEG {
+            return None;
+        }
+        let answering =
+            candidates.iter().find(|k| Some(k.keyframe.id.0 as u64) == outcome.keyframe)?;
+        if answering.keyframe.session == session {
+            return None;
+        }
+        Some((
+            answering.keyframe.experience?,
+            Verification {
+                verified: true,
+                inliers: outcome.inliers as u32,
+                false_accept_probability: outcome.false_accept_probability,
+            },
+        ))
+    }
 }

@@ -10,7 +10,6 @@
 
 mod bow;
 mod majority;
-pub(crate) mod rng;
 pub(crate) mod synthetic;
 mod text;
 mod train;

@@ -1,7 +1,7 @@
 //! Synthetic descriptor sets for tests and benchmarks (deterministic for a seed).
 
-use super::rng::SplitMix64;
 use crate::features::Descriptor;
+use crate::rng::SplitMix64;
 
 /// Random descriptor.
 pub(crate) fn random_descriptor(rng: &mut SplitMix64) -> Descriptor {
@@ -42,7 +42,7 @@ pub(crate) fn clustered_documents(
         .map(|_| {
             (0..per_doc)
                 .map(|_| {
-                    let c = &centers[rng.below(n_centers as u64) as usize];
+                    let c = &centers[rng.below_u64(n_centers as u64) as usize];
                     flip_bits(c, &mut rng, 4)
                 })
                 .collect()

@@ -27,9 +27,9 @@ use std::ops::Range;
 use thiserror::Error;
 
 use super::majority::MajorityAccumulator;
-use super::rng::SplitMix64;
 use super::tree::{DbowScoring, DbowWeighting, RawNode, TreeError, Vocabulary, hamming};
 use crate::features::Descriptor;
+use crate::rng::SplitMix64;
 
 /// Training parameters. Defaults: k = 10, L = 6 (ORB-SLAM's vocabulary shape), seed 0,
 /// at most 100 k-medians iterations per node, all available threads.
@@ -326,7 +326,7 @@ fn cluster(data: &mut [[u64; 4]], shape: &Shape, seed: u64, threads: usize) -> V
 
 /// DBoW2's seeding: first seed uniform, next seeds with probability ∝ D(x).
 fn seed_centroids(data: &[[u64; 4]], k: usize, rng: &mut SplitMix64) -> Vec<[u64; 4]> {
-    let first = data[rng.below(data.len() as u64) as usize];
+    let first = data[rng.below_u64(data.len() as u64) as usize];
     let mut centroids = vec![first];
     let mut min_dist: Vec<u32> = data.iter().map(|d| hamming(d, &first)).collect();
     while centroids.len() < k {
@@ -334,7 +334,7 @@ fn seed_centroids(data: &[[u64; 4]], k: usize, rng: &mut SplitMix64) -> Vec<[u64
         if total == 0 {
             break; // fewer distinct descriptors than k
         }
-        let cut = 1 + rng.below(total);
+        let cut = 1 + rng.below_u64(total);
         let mut cumulative = 0u64;
         let mut chosen = data.len() - 1;
         for (i, &d) in min_dist.iter().enumerate() {

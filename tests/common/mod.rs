@@ -85,22 +85,8 @@ impl TestServer {
     }
 }
 
-/// A tiny deterministic generator (splitmix64) so tests need no RNG crate.
-pub struct Rng(pub u64);
-
-impl Rng {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+/// The crate's deterministic generator, so tests need no RNG crate.
+pub use lifemap::rng::SplitMix64 as Rng;
 
 pub fn camera() -> CameraDto {
     CameraDto {
@@ -150,7 +136,7 @@ pub fn keyframe(rng: &mut Rng, client_id: &str, n: usize, landmark_base: u64) ->
 /// A batch of keyframes sharing landmarks `base..base + n/2` with `base = 10⁶ · seed` (so
 /// observer counts are > 1 and batches of different seeds observe different landmarks).
 pub fn batch(seed: u64, keyframes: usize, features: usize) -> KeyframeBatch {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::new(seed);
     let base = 1_000_000 * seed;
     let kfs: Vec<KeyframeUpload> = (0..keyframes)
         .map(|i| keyframe(&mut rng, &format!("kf-{seed}-{i:04}"), features, base))

@@ -1,9 +1,21 @@
-//! A small deterministic PRNG for the robust loop.
+//! The crate's one small deterministic PRNG: SplitMix64 (Steele, Lea & Flood 2014).
 //!
 //! Relocalization must be reproducible (the same query gives the same answer, tests are exact),
-//! and the sampler sits in the innermost loop, so we use SplitMix64 (Steele et al., 2014): one
-//! add and three xor-shift-multiplies per draw, full 2⁶⁴ period, passes BigCrush — more than
-//! enough to pick minimal samples. No external crate needed.
+//! vocabulary training must give the same tree for a seed on every platform, and the RANSAC
+//! sampler sits in an inner loop: one add and three xor-shift-multiplies per draw, full 2⁶⁴
+//! period, passes BigCrush. Owning it (rather than `rand`) means a seed's stream never changes
+//! under a dependency upgrade. The simulator's xoshiro256** (`sim::rng`) is seeded with
+//! [`splitmix64`].
+
+/// One step of splitmix64: advances `state` and returns a mixed value.
+#[inline]
+pub fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
 
 /// SplitMix64 generator; `seed` fully determines the stream.
 #[derive(Debug, Clone)]
@@ -18,11 +30,21 @@ impl SplitMix64 {
 
     #[inline]
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        splitmix64(&mut self.state)
+    }
+
+    /// Uniform integer in `0..bound` (`bound > 0`), Lemire's multiply-shift.
+    #[inline]
+    pub fn below_u64(&mut self, bound: u64) -> u64 {
+        debug_assert!(bound > 0);
+        ((u128::from(self.next_u64()) * u128::from(bound)) >> 64) as u64
+    }
+
+    /// Seed of the child stream `index` of a stream seeded with `seed`: children (e.g. the
+    /// nodes of a vocabulary tree) get their own streams, so they can be processed in any order
+    /// or in parallel and still give the same result.
+    pub fn derive(seed: u64, index: u64) -> u64 {
+        SplitMix64::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
     }
 
     /// Uniform integer in `0..n` (Lemire's multiply-shift; the bias is < n / 2⁶⁴). `n > 0`.
@@ -67,6 +89,12 @@ impl SplitMix64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn known_first_output() {
+        // Reference value of SplitMix64 seeded with 0 (Vigna's reference C implementation).
+        assert_eq!(SplitMix64::new(0).next_u64(), 0xE220_A839_7B1D_CDAF);
+    }
 
     #[test]
     fn same_seed_same_stream_and_distinct_samples() {
