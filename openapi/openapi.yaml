@@ -1866,7 +1866,13 @@ components:
             covariance:
               $ref: '#/components/schemas/Covariance'
         session:
-          description: The asking robot's session id (recorded with the attempt).
+          description: >-
+            The asking robot's session id, recorded with the attempt. A session that is not yet
+            in the map frame and has no keyframes is anchored by its first `localized` answer:
+            the session frame is taken to be the camera at that query (the robot relocalizes on
+            boot, before it uploads), so `T_map←session` = the returned pose and its uploads are
+            in the map frame from then on. The `reason` then ends with "session anchored in the
+            map frame by this fix".
           type: [string, 'null']
     RelocalizeResponse:
       type: object

@@ -248,6 +248,10 @@ pub struct RelocAttempt {
     pub latency_us: u64,
     /// Keyframes in the map's index when the attempt ran (for the query cost per keyframe).
     pub map_keyframes: u64,
+    /// `T_map←camera` of a `localized` answer. With `session`, it anchors that session when the
+    /// session is not yet in the map frame and has no keyframes: a robot relocalizes on boot,
+    /// before it uploads, so its session frame is the camera at that moment.
+    pub fix: Option<Pose>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

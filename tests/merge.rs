@@ -33,6 +33,7 @@ async fn a_drifting_session_is_merged_into_the_map_frame() {
     let before: Value =
         client.get_json(&format!("/v1/maps/{map}/sessions/{}", ids[1])).await.unwrap();
     assert_eq!(before["in_map_frame"], false);
+    let stats_before = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
 
     // Bad requests first: nothing is queued.
     for bad in [json!({"sessions": []}), json!({"sessions": [ids[1], ids[1]]}), json!({"nope": 1})]
@@ -85,6 +86,17 @@ async fn a_drifting_session_is_merged_into_the_map_frame() {
         (ate["unmerged_m"].as_f64().unwrap(), ate["merged_m"].as_f64().unwrap());
     assert!(merged * 5.0 <= unmerged, "ATE {unmerged} → {merged}");
     assert!(report["points_moved"].as_u64().unwrap() > 0);
+    // The merged session's keyframes bypassed the novelty gate (no map frame at upload); the
+    // merge gives them places and one experience per place they visit.
+    let stats_after = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    let n = |s: &Value, k: &str| s[k].as_u64().unwrap();
+    assert!(
+        n(&stats_after, "experiences") > n(&stats_before, "experiences"),
+        "experiences {} → {}",
+        stats_before["experiences"],
+        stats_after["experiences"]
+    );
+    assert!(n(&stats_after, "places") >= n(&stats_before, "places"));
 
     let after: Value =
         client.get_json(&format!("/v1/maps/{map}/sessions/{}", ids[1])).await.unwrap();

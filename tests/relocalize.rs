@@ -30,6 +30,7 @@ async fn kidnapped_queries_are_answered_precision_first() {
     let truth_of: std::collections::HashMap<&str, &lifemap::sim::SimKeyframe> =
         session.keyframes.iter().map(|k| (k.client_id.as_str(), k)).collect();
     let (mut localized, mut in_map_day, mut attempts) = (0, 0, 0);
+    let mut a_localized_query: Option<Value> = None;
     for q in world.queries.iter().filter(|q| q.appearance == Appearance::Day) {
         let body = json!({
             "camera": q.camera,
@@ -56,7 +57,9 @@ async fn kidnapped_queries_are_answered_precision_first() {
             continue;
         }
         assert!(q.in_map, "an out-of-map query was localized: {r}");
+        assert!(!r["reason"].as_str().unwrap().contains("anchored"), "a framed session: {r}");
         localized += 1;
+        a_localized_query.get_or_insert_with(|| body.clone());
         assert!(r["false_accept_probability"].as_f64().unwrap() < 1e-3);
         assert_eq!(r["covariance"].as_array().unwrap().len(), 36);
         // The session drifts, so judge the answer locally: T_kf←cam estimated vs true.
@@ -80,6 +83,34 @@ async fn kidnapped_queries_are_answered_precision_first() {
     assert!(localized * 2 >= in_map_day, "recall {localized}/{in_map_day} below one half");
     let logged = t.row_counts().await.into_iter().find(|(n, _)| n == "reloc_attempts").unwrap().1;
     assert_eq!(logged, attempts);
+
+    // A robot that boots relocalizes before it uploads: its new session (not in the map frame,
+    // no keyframes) is anchored by the fix, once.
+    let boot = client.create_session(&map.id, "boot-robot", None).await.unwrap();
+    assert!(!boot.in_map_frame);
+    let mut body = a_localized_query.expect("no localized query");
+    body["session"] = json!(boot.id);
+    let reloc = |body: Value| {
+        let client = &client;
+        let url = client.url(&format!("/v1/maps/{}/relocalize", map.id));
+        async move {
+            client.http().post(url).json(&body).send().await.unwrap().json::<Value>().await.unwrap()
+        }
+    };
+    let r = reloc(body.clone()).await;
+    assert_eq!(r["status"], "localized", "{r}");
+    assert!(r["reason"].as_str().unwrap().contains("session anchored"), "{r}");
+    let anchored = client.get_session(&map.id, &boot.id).await.unwrap();
+    assert!(anchored.in_map_frame);
+    let frame = anchored.map_from_session.unwrap();
+    let pose: lifemap::api::dto::PoseDto = serde_json::from_value(r["pose"].clone()).unwrap();
+    let (dr, dt) = se3::pose_error(
+        &se3::from_position_quaternion(frame.position, frame.orientation),
+        &se3::from_position_quaternion(pose.position, pose.orientation),
+    );
+    assert!(dt < 1e-9 && dr < 1e-9, "anchor {frame:?} is not the fix {pose:?}");
+    let again = reloc(body).await;
+    assert!(!again["reason"].as_str().unwrap().contains("anchored"), "anchored twice: {again}");
 
     // Bad input: a covariance of the wrong size.
     let q = &world.queries[0];

@@ -138,9 +138,13 @@ pub async fn relocalize(
         correspondences: outcome.correspondences as u64,
         latency_us,
         map_keyframes,
+        fix: outcome.pose.filter(|_| outcome.status == RelocStatus::Localized),
     };
-    if let Err(e) = state.store.log_reloc_attempt(map, &attempt).await {
-        tracing::warn!(error = %e, "could not log the relocalization attempt");
+    let mut reason = outcome.reason.clone();
+    match state.store.log_reloc_attempt(map, &attempt).await {
+        Ok(true) => reason.push_str("; session anchored in the map frame by this fix"),
+        Ok(false) => {}
+        Err(e) => tracing::warn!(error = %e, "could not log the relocalization attempt"),
     }
     let mut timings =
         serde_json::to_value(outcome.timings_us).map_err(|e| ApiError::internal(e.to_string()))?;
@@ -148,7 +152,7 @@ pub async fn relocalize(
     let localized = outcome.status == RelocStatus::Localized;
     Ok(Json(serde_json::json!({
         "status": outcome.status.as_str(),
-        "reason": outcome.reason,
+        "reason": reason,
         "pose": outcome.pose.as_ref().filter(|_| localized).map(pose_dto),
         "covariance": outcome.covariance.filter(|_| localized).map(|c| c.to_vec()),
         "keyframe": outcome.keyframe.map(|k| k.to_string()),

@@ -207,6 +207,20 @@ async fn run_policy(
             correct += 1;
         } else if dt > 0.5 || dr.to_degrees() > 5.0 {
             wrong += 1;
+            let t = q.truth.translation.vector;
+            println!(
+                "  {policy:9} WRONG answer: truth ({:.2}, {:.2}) answer ({:.2}, {:.2}) off {dt:.2} m \
+                 {:.1}°, keyframe {}, {} of {} inliers, false-accept {:e}",
+                t.x,
+                t.y,
+                t3[0],
+                t3[1],
+                dr.to_degrees(),
+                r["keyframe"],
+                r["inliers"],
+                r["correspondences"],
+                r["false_accept_probability"].as_f64().unwrap_or(f64::NAN)
+            );
         }
     }
     latencies.sort_by(f64::total_cmp);

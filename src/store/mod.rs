@@ -29,6 +29,10 @@ pub struct MergeWrite {
     pub merged: Vec<SessionId>,
     pub keyframes: Vec<(KeyframeId, Pose)>,
     pub points: Vec<(PointId, [f64; 3])>,
+    /// Keyframes of newly merged sessions that had no place (they bypassed the novelty gate,
+    /// being in no map frame when uploaded): their place from the merged map pose. Each
+    /// (place, session) pair becomes one experience of that place.
+    pub places: Vec<(KeyframeId, SessionId, crate::lifelong::PlaceKey)>,
 }
 
 /// One experience of a place as stored.
@@ -227,7 +231,9 @@ pub trait MapStore: Send + Sync + 'static {
     async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()>;
 
     /// Append to the relocalization attempt log.
-    async fn log_reloc_attempt(&self, map: MapId, attempt: &RelocAttempt) -> StoreResult<()>;
+    /// Log an attempt and, in the same transaction, anchor its session from the fix (see
+    /// [`RelocAttempt::fix`]). Returns whether the session was anchored by this attempt.
+    async fn log_reloc_attempt(&self, map: MapId, attempt: &RelocAttempt) -> StoreResult<bool>;
 
     // --- jobs
     async fn create_job(&self, map: MapId, kind: &str) -> StoreResult<JobId>;

@@ -1340,12 +1340,48 @@ impl MapStore for SqliteStore {
             .execute(&mut *tx)
             .await?;
         }
+        let at = now();
+        let mut place_ids: HashMap<crate::lifelong::PlaceKey, i64> = HashMap::new();
+        let mut experiences: HashMap<(i64, SessionId), i64> = HashMap::new();
+        for (keyframe, session, key) in &write.places {
+            let place_id = match place_ids.get(key) {
+                Some(p) => *p,
+                None => {
+                    let p = lifelong::resolve_place(&mut tx, map, key).await?;
+                    place_ids.insert(*key, p);
+                    p
+                }
+            };
+            let experience = match experiences.get(&(place_id, *session)) {
+                Some(e) => *e,
+                None => {
+                    let e = lifelong::create_experience(
+                        &mut tx, map, place_id, keyframe.0, *session, at,
+                    )
+                    .await?
+                    .0 as i64;
+                    experiences.insert((place_id, *session), e);
+                    e
+                }
+            };
+            sqlx::query(
+                "UPDATE keyframes SET place_id = ?, experience_id = ? WHERE map_id = ? \
+                 AND keyframe_id = ?",
+            )
+            .bind(place_id)
+            .bind(experience)
+            .bind(map.0)
+            .bind(keyframe.0)
+            .execute(&mut *tx)
+            .await?;
+        }
         tx.commit().await?;
         Ok(())
     }
 
-    async fn log_reloc_attempt(&self, map: MapId, a: &RelocAttempt) -> StoreResult<()> {
+    async fn log_reloc_attempt(&self, map: MapId, a: &RelocAttempt) -> StoreResult<bool> {
         let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
         sqlx::query(
             "INSERT INTO reloc_attempts (map_id, attempt_id, at, session_id, status, keyframe_id, \
              region_x, region_y, inliers, correspondences, latency_us, map_keyframes) \
@@ -1363,8 +1399,26 @@ impl MapStore for SqliteStore {
         .bind(a.correspondences as i64)
         .bind(a.latency_us as i64)
         .bind(a.map_keyframes as i64)
-        .execute(&self.pool)
+        .execute(&mut *tx)
         .await?;
-        Ok(())
+        let mut anchored = false;
+        if let (Some(session), Some(fix)) = (a.session, a.fix.as_ref()) {
+            // Only a session with no frame and no keyframes yet: its keyframes' poses would
+            // otherwise be in a frame this fix says nothing about.
+            anchored = sqlx::query(
+                "UPDATE sessions SET map_from_session = ?1 WHERE map_id = ?2 AND session_id = ?3 \
+                 AND map_from_session IS NULL AND state = 'open' AND NOT EXISTS \
+                 (SELECT 1 FROM keyframes k WHERE k.map_id = ?2 AND k.session_id = ?3)",
+            )
+            .bind(codec::pose_to_blob(fix))
+            .bind(map.0)
+            .bind(session.0)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected()
+                == 1;
+        }
+        tx.commit().await?;
+        Ok(anchored)
     }
 }

@@ -65,6 +65,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
         let keyframes = ctx.store.get_keyframes(map, &ids).await.map_err(err)?;
         loaded.push((*session, *frame, keyframes));
     }
+    let grid = ctx.store.map_settings(map).await.map_err(err)?.places;
     ctx.progress(0.05).await;
 
     let progress = Arc::new(Mutex::new(0.05));
@@ -155,6 +156,17 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
             .filter(|s| matches!(s.status, SessionStatus::Merged))
             .map(|s| SessionId(s.session))
             .collect();
+        // Newly merged keyframes get their place (and one experience per place and session).
+        for u in &outcome.keyframes {
+            let Some(stored) = to_store.get(&u.id) else { continue };
+            let Some(&(si, ki)) = by_store.get(stored) else { continue };
+            if !write.merged.contains(&u.session) || loaded[si].2[ki].experience.is_some() {
+                continue;
+            }
+            if let Ok(key) = grid.place_of(&u.t_map_camera) {
+                write.places.push((*stored, u.session, key));
+            }
+        }
         let report = serde_json::to_value(&outcome.report).map_err(|e| e.to_string())?;
         Ok((write, report))
     });
