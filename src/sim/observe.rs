@@ -143,8 +143,11 @@ impl<'a> Observer<'a> {
                     .round()
                     .clamp(0.0, (LEVELS - 1) as f64);
                 let sigma = c.pixel_sigma * SCALE_FACTOR.powf(octave);
-                let (u, v) = (px.x + rng.gaussian(sigma), px.y + rng.gaussian(sigma));
-                if !cam.contains(u, v) {
+                // Keypoints travel as f32: test the rounded value (639.49999 rounds to 639.5,
+                // which is outside a 640-wide image).
+                let (u, v) =
+                    ((px.x + rng.gaussian(sigma)) as f32, (px.y + rng.gaussian(sigma)) as f32);
+                if !cam.contains(u as f64, v as f64) {
                     continue;
                 }
                 let mut descriptor = l.descriptor;
@@ -160,8 +163,8 @@ impl<'a> Observer<'a> {
                 let depth = (pc.z <= c.depth_max_range)
                     .then(|| (pc.z + rng.gaussian(c.depth_sigma_k * pc.z * pc.z)) as f32);
                 frame.keypoints.push(Keypoint {
-                    x: u as f32,
-                    y: v as f32,
+                    x: u,
+                    y: v,
                     octave: octave as u8,
                     angle: angle as f32,
                 });
@@ -240,9 +243,14 @@ impl<'a> Observer<'a> {
             while octave + 1 < LEVELS && rng.chance(1.0 / SCALE_FACTOR / SCALE_FACTOR) {
                 octave += 1;
             }
+            // As f32 the upper end may round onto the image edge, which is outside it.
+            let inside = |x: f64, end: f64| {
+                let x = x as f32;
+                if x as f64 >= end { x.next_down() } else { x }
+            };
             frame.keypoints.push(Keypoint {
-                x: u as f32,
-                y: v as f32,
+                x: inside(u, cam.width as f64 - 0.5),
+                y: inside(v, cam.height as f64 - 0.5),
                 octave,
                 angle: rng.range(0.0, 360.0) as f32,
             });
