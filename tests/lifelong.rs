@@ -272,13 +272,15 @@ async fn novelty_gate_learns_one_experience_per_appearance() {
     eprintln!("novel experiences per session {novel:?}, revisits {revisits:?}, places {places}");
     eprintln!("experiences per place {}", stats["experiences_per_place"]);
     assert!(novel[0] > 10, "the first session creates the places");
-    // Same appearance: (almost) no new experiences. Measured: 2 of 20 places, where the
-    // keyframe sees too few features for the inlier gate, get a second day experience.
-    assert!(novel[1] * 10 <= novel[0], "second day session: {novel:?}");
-    assert!(novel[3] * 10 <= novel[0], "third day session: {novel:?}");
+    // Same appearance: no new experiences. (Measured [20, 0, 20, 0]; without the gate's
+    // hysteresis two places, where two keyframes in a row miss verification at a turn, got a
+    // second day experience: [20, 2, 20, 2].)
+    assert_eq!(novel[1], 0, "second day session: {novel:?}");
+    assert_eq!(novel[3], 0, "third day session: {novel:?}");
     // Night: about one experience per place visited.
     assert!(novel[2] * 10 >= novel[0] * 9, "night session adds its appearance: {novel:?}");
     assert!(novel[2] <= places, "at most one night experience per place");
     assert!(revisits[1] > 0 && revisits[3] > 0, "known appearances are not stored again");
-    assert!(stats["experiences_per_place"]["max"].as_u64().unwrap() <= 4);
+    // Two appearances: two experiences at every place.
+    assert_eq!(stats["experiences_per_place"]["max"], 2, "{}", stats["experiences_per_place"]);
 }

@@ -241,6 +241,15 @@ pub async fn upload_keyframes(
         }
         None => (batch, Default::default()),
     };
+    tracing::debug!(
+        tried = gate.tried,
+        verified = gate.verified,
+        map_wide = gate.map_wide,
+        bridged = gate.bridged,
+        revisits = gate.revisits.len(),
+        saturated = gate.saturated.len(),
+        "novelty gate"
+    );
     let bows: Vec<Option<Vec<(u32, f32)>>> =
         batch.keyframes.iter().map(|k| k.bow.clone()).collect();
     let client_ids: Vec<String> = batch.keyframes.iter().map(|k| k.client_id.clone()).collect();

@@ -24,6 +24,13 @@
 //! already holds `keyframes_per_experience` keyframes, the keyframe is dropped from the batch
 //! (the experience and its place record a visit; its pose still counts in the session's
 //! distance driven). Across sessions that is what bounds the map by places × appearances.
+//!
+//! **One miss is not a new appearance.** Verification has a recall below one (a keyframe at a
+//! cell's edge, a turn, few features): up to two keyframes in a row that no experience verifies,
+//! right after one that another session's experience did, are kept as keyframes of that
+//! session's experience at their own place (they add coverage; the cull bounds them) instead of
+//! starting an experience; a third starts one. A real appearance change loses nothing: its
+//! keyframes are all stored, the first ones filed under the old appearance.
 
 use std::collections::HashMap;
 
@@ -62,7 +69,16 @@ pub struct GateReport {
     /// Keyframes no experience of their own place verified but the map as a whole did
     /// (a neighbouring place's experience of the same appearance): dropped as revisits.
     pub map_wide: usize,
+    /// Unverified keyframes whose predecessor in the batch was verified by an experience of
+    /// session S, kept as keyframes of S's experience at their own place instead of starting
+    /// a new one (one missed verification is not an appearance change).
+    pub bridged: usize,
 }
+
+/// Unverified keyframes in a row, after a verified one, still taken as the same appearance
+/// (a verification gap at a turn or a cell edge, measured as two in the simulator); one more
+/// starts a new experience.
+const MAX_BRIDGED_MISSES: usize = 2;
 
 /// Placeholder ids for experiences this batch creates (never collide with stored ids).
 fn pending_id(n: usize) -> ExperienceId {
@@ -234,8 +250,13 @@ pub async fn gate_batch(
         let mut verifier = verifier;
         let mut kept = Vec::with_capacity(batch.keyframes.len());
         let incoming = std::mem::take(&mut batch.keyframes);
+        // The session that created the experience the last verified keyframe was verified
+        // against (its appearance lineage), when it was another session's, and how many
+        // unverified keyframes have followed it.
+        let mut lineage: Option<(SessionId, usize)> = None;
         for (i, (mut kf, place)) in incoming.into_iter().zip(places).enumerate() {
             let Some(place) = place else {
+                lineage = None;
                 kept.push(kf);
                 continue;
             };
@@ -259,6 +280,32 @@ pub async fn gate_batch(
                 decision = NoveltyDecision::Revisit { experience, verification };
             }
             let placeholder = KeyframeId(-(i as i64) - 1);
+            // Hysteresis: an appearance change shows in a run of unverified keyframes. Up to
+            // `MAX_BRIDGED_MISSES` of them right after a verified one join the same lineage's
+            // experience at their own place.
+            let previous = lineage.take();
+            lineage = match &decision {
+                NoveltyDecision::Revisit { experience, .. }
+                | NoveltyDecision::Extend { experience, .. } => verifier
+                    .sessions
+                    .get(experience)
+                    .copied()
+                    .filter(|s| *s != session)
+                    .map(|owner| (owner, 0)),
+                _ => None,
+            };
+            if let (NoveltyDecision::NewExperience { .. }, Some((owner, misses))) =
+                (&decision, previous)
+                && misses < MAX_BRIDGED_MISSES
+                && let Some(e) = list.iter_mut().find(|e| e.session == owner)
+            {
+                lineage = Some((owner, misses + 1));
+                report.bridged += 1;
+                e.experience.keyframes.push(placeholder);
+                kf.place = Some(PlaceAssignment { place, experience: e.slot });
+                kept.push(kf);
+                continue;
+            }
             let slot = match decision {
                 NoveltyDecision::NewExperience { .. }
                     if max_experiences > 0 && list.len() >= max_experiences =>
