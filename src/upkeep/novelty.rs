@@ -219,7 +219,29 @@ pub async fn gate_batch(
     }
     let keyframes: HashMap<KeyframeId, StoredKeyframe> =
         store.get_keyframes(map, &wanted).await?.into_iter().map(|k| (k.id, k)).collect();
-    let second = second_chance_candidates(store, &engine, &relocalizer, map, &batch).await?;
+    // The map-wide second chance can only find another session's experience: worth its
+    // retrieval and keyframe loads only where the batch's places hold such experiences, and
+    // only for keyframes whose place has none of this session's own (those verify for free).
+    let others_here = experiences.values().flatten().any(|e| e.session != session);
+    let needs_second_chance: Vec<bool> = places
+        .iter()
+        .map(|p| {
+            others_here
+                && p.as_ref().is_some_and(|p| {
+                    experiences.get(p).is_none_or(|l| l.iter().all(|e| e.session != session))
+                })
+        })
+        .collect();
+    let second = second_chance_candidates(
+        store,
+        &engine,
+        &relocalizer,
+        map,
+        session,
+        &batch,
+        &needs_second_chance,
+    )
+    .await?;
 
     // Phase 2 (CPU): the decisions, in upload order, each seeing the ones before it.
     tokio::task::spawn_blocking(move || {
@@ -389,15 +411,21 @@ async fn second_chance_candidates(
     engine: &Arc<MapEngine>,
     relocalizer: &Arc<Relocalizer>,
     map: MapId,
+    session: SessionId,
     batch: &NewBatch,
+    needed: &[bool],
 ) -> Result<SecondChance, StoreError> {
     let mut out = SecondChance { vocabulary: None, per_keyframe: Vec::new() };
     let Some(vocabulary) = batch.vocabulary else { return Ok(out) };
+    if !needed.iter().any(|n| *n) {
+        return Ok(out);
+    }
     let (engine2, relocalizer2) = (engine.clone(), relocalizer.clone());
     let bows: Vec<Option<BowVector>> = batch
         .keyframes
         .iter()
-        .map(|k| k.bow.as_deref().map(crate::engine::bow_from_pairs))
+        .zip(needed)
+        .map(|(k, n)| k.bow.as_deref().filter(|_| *n).map(crate::engine::bow_from_pairs))
         .collect();
     let wanted =
         tokio::task::spawn_blocking(move || -> Result<Vec<Vec<KeyframeId>>, StoreError> {
@@ -434,7 +462,12 @@ async fn second_chance_candidates(
     out.vocabulary = Some(vocabulary);
     out.per_keyframe = wanted
         .iter()
-        .map(|ids| ids.iter().filter_map(|id| by_id.get(id).cloned()).collect())
+        .map(|ids| {
+            // Only another session's keyframe can answer (see `MapWide::verify`).
+            ids.iter()
+                .filter_map(|id| by_id.get(id).filter(|k| k.keyframe.session != session).cloned())
+                .collect()
+        })
         .collect();
     Ok(out)
 }
