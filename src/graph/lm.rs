@@ -5,7 +5,16 @@
 //! [`BlockSparseSystem`], damps them Marquardt-style (`H + λ·diag(H)`, scale invariant, so a
 //! 10⁶ gauge prior and a 1 m² odometry edge are damped alike) and solves with the reused
 //! symbolic Cholesky. λ follows Nielsen's rule (gain ratio ρ: accept and shrink λ by
-//! `max(⅓, 1 − (2ρ − 1)³)`, or reject and grow it by ν, ν doubling).
+//! `max(1/10, 1 − (2ρ − 1)³)`, or reject and grow it by ν, ν doubling). The floor is GTSAM's
+//! factor 10 rather than Nielsen's ⅓: with ρ ≈ 1 the pose graphs of `data/posegraph/` spend
+//! several iterations just walking λ down from its start (manhattan 12 → 7 iterations, same cost).
+//!
+//! Extrapolation: when the true decrease beats the Gauss–Newton model (ρ > 1.1), the true
+//! curvature along δ is about `(2 − ρ)` times the model's, so the minimum along δ sits near
+//! `α = 1 / (2 − ρ)` (capped at 4); that point is tried with one extra cost evaluation and kept if
+//! it is lower. This matters for SE-Sync's chordal objective (`--weights isotropic`), whose
+//! Gauss–Newton matrix overestimates the curvature of soft modes by up to ~2× on the noisy sets
+//! (ρ settles at 1.4–1.85, so plain LM converges linearly: sphere2500 35 iterations → 15).
 
 use faer::Mat;
 use nalgebra::DMatrix;
@@ -17,6 +26,13 @@ use super::factor_graph::PoseGraph;
 use super::isotropic::{ChordalPose, IsotropicWeights};
 use super::robust::RobustKernel;
 use super::sparse::{BlockSparseSystem, OffDiagonalSlot};
+
+/// Smallest factor by which an accepted step shrinks λ (see the module doc).
+const MIN_LAMBDA_SHRINK: f64 = 0.1;
+/// Gain ratio above which the step is extrapolated along δ.
+const EXTRAPOLATION_RHO: f64 = 1.1;
+/// Largest extrapolation factor.
+const MAX_EXTRAPOLATION: f64 = 4.0;
 
 /// Which objective the between factors contribute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -285,8 +301,20 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
             let actual = cost - new_cost;
             let rho = if predicted > 0.0 { actual / predicted } else { -1.0 };
             if new_cost.is_finite() && actual >= 0.0 && rho > 0.0 {
+                let (mut candidate, mut new_cost, mut actual) = (candidate, new_cost, actual);
+                if rho > EXTRAPOLATION_RHO {
+                    let alpha = (1.0 / (2.0 - rho).max(0.25)).min(MAX_EXTRAPOLATION);
+                    let scaled: Vec<f64> = delta.iter().map(|d| d * alpha).collect();
+                    let further = retract_all(&values, &scaled);
+                    let further_cost = problem.cost(&further);
+                    if further_cost.is_finite() && further_cost < new_cost {
+                        candidate = further;
+                        new_cost = further_cost;
+                        actual = cost - further_cost;
+                    }
+                }
                 values = candidate;
-                lambda *= (1.0_f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                lambda *= MIN_LAMBDA_SHRINK.max(1.0 - (2.0 * rho.min(1.0) - 1.0).powi(3));
                 nu = 2.0;
                 let old = cost;
                 cost = new_cost;
