@@ -329,7 +329,7 @@ fn chordal_initialisation_is_exact_on_noiseless_3d_graph() {
 
 // ---------------------------------------------------------------- real data
 
-fn check_dataset(name: &str, gtsam_cost: f64, gtsam_f: f64, certified: bool) {
+fn check_dataset(name: &str, gtsam_cost: f64, gtsam_f: f64, certified: bool) -> f64 {
     let path = data_dir().join(format!("{name}.g2o"));
     let mut sink = Vec::new();
     let mut opts = OptimizeOptions::new(&path);
@@ -349,6 +349,44 @@ fn check_dataset(name: &str, gtsam_cost: f64, gtsam_f: f64, certified: bool) {
         assert!(rel.abs() < 2e-4, "{name}: F {} vs {gtsam_f}", iso.sesync_objective);
     } else {
         assert!(rel < 2e-4, "{name}: F {} vs {gtsam_f}", iso.sesync_objective);
+    }
+    iso.sesync_objective
+}
+
+/// F against SE-Sync's published certified optimum (Rosen et al. 2019, Tables 1–2): within
+/// 2e-4 relative, or equal to it at the digits the table prints (parking-garage's 1.263 has
+/// four: its F = 1.262524 — GTSAM's too — is 3.8e-4 below the printed figure and rounds to it).
+fn assert_matches_published(name: &str, f: f64, published: f64) {
+    let rel = (f - published) / published;
+    let decimals = format!("{published}").split_once('.').map_or(0, |(_, d)| d.len()) as i32;
+    let scale = 10f64.powi(decimals);
+    let rounds_to = (f * scale).round() / scale == published;
+    assert!(
+        rel.abs() < 2e-4 || rounds_to,
+        "{name}: F {f} vs the certified optimum {published} ({rel:.1e} relative)"
+    );
+}
+
+/// Every other set of `../shared/data/posegraph/` that ANCHORS.md lists: the file-weight cost
+/// no higher than GTSAM's, and F at SE-Sync's certified optimum where SE-Sync certifies one.
+#[test]
+fn real_larger_sets_meet_gtsam_and_the_certified_optimum() {
+    let small = ["tinyGrid3D", "smallGrid3D", "CSAIL", "intel", "MIT"];
+    for a in cli::GTSAM_ANCHORS {
+        let f = if small.contains(&a.name) {
+            if a.certified_f.is_none() {
+                continue;
+            }
+            // Tested above against GTSAM; here against the published optimum.
+            let mut opts = OptimizeOptions::new(&data_dir().join(format!("{}.g2o", a.name)));
+            opts.weights = WeightMode::Isotropic;
+            optimize_command(&opts, &mut Vec::new()).unwrap().sesync_objective
+        } else {
+            check_dataset(a.name, a.file_cost, a.isotropic_f, a.certified_f.is_some())
+        };
+        if let Some(published) = a.certified_f {
+            assert_matches_published(a.name, f, published);
+        }
     }
 }
 
