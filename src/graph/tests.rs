@@ -378,7 +378,7 @@ fn real_larger_sets_meet_gtsam_and_the_certified_optimum() {
                 continue;
             }
             // Tested above against GTSAM; here against the published optimum.
-            let mut opts = OptimizeOptions::new(&data_dir().join(format!("{}.g2o", a.name)));
+            let mut opts = OptimizeOptions::new(data_dir().join(format!("{}.g2o", a.name)));
             opts.weights = WeightMode::Isotropic;
             optimize_command(&opts, &mut Vec::new()).unwrap().sesync_objective
         } else {
