@@ -11,7 +11,7 @@
 //! `T_wc,true = Exp(δ)·T_wc`. From `(Exp(ε)T)⁻¹ = T_wc·Exp(−ε) = Exp(−Ad(T_wc) ε)·T_wc` we get
 //! `δ = −Ad(T_wc) ε` and `Σ_δ = Ad Σ_ε Adᵀ`, `Ad = [[R, [t]×R], [0, R]]` for `(ρ, φ)` order.
 
-use nalgebra::{Matrix2x6, Matrix6, Vector6};
+use nalgebra::{Matrix6, Vector6};
 
 use super::absolute_pose::AbsolutePoseEstimator;
 use super::loss::RobustLoss;
@@ -52,29 +52,6 @@ pub struct RefineReport {
     pub iterations: usize,
 }
 
-/// Per-residual Jacobian w.r.t. the left perturbation `ε = (ρ, φ)` of `T_camera←world`.
-#[inline]
-fn jacobian(fx: f64, fy: f64, pc: &nalgebra::Vector3<f64>) -> Matrix2x6<f64> {
-    let iz = 1.0 / pc.z;
-    let (x, y) = (pc.x * iz, pc.y * iz);
-    // d(proj)/dXc = [[fx/z, 0, −fx x/z], [0, fy/z, −fy y/z]]; dXc/dε = [I | −[Xc]×].
-    let (a, b) = (fx * iz, fy * iz);
-    Matrix2x6::new(
-        a,
-        0.0,
-        -a * x,
-        -fx * x * y,
-        fx * (1.0 + x * x),
-        -fx * y,
-        0.0,
-        b,
-        -b * y,
-        -fy * (1.0 + y * y),
-        fy * x * y,
-        fy * x,
-    )
-}
-
 /// Robust cost of `pose` over `indices` (points behind the camera cost the loss of a huge residual).
 fn cost(est: &AbsolutePoseEstimator, indices: &[usize], pose: &Pose, loss: &RobustLoss) -> f64 {
     let rot = pose.rotation.to_rotation_matrix().into_inner();
@@ -88,6 +65,58 @@ fn cost(est: &AbsolutePoseEstimator, indices: &[usize], pose: &Pose, loss: &Robu
         .sum()
 }
 
+/// Accumulates `JᵀWJ` (upper triangle only) and `JᵀWr` for 2×6 Jacobians given as their two rows.
+/// This is the LM inner loop: the explicit symmetric rank-2 update costs 42 multiply-adds per
+/// residual, against a full generic `6×2 · 2×6` product (72 plus an out-of-line call) before.
+#[derive(Default)]
+struct NormalAccumulator {
+    /// Row-major upper triangle of `H`: `(0,0), (0,1), …, (0,5), (1,1), …, (5,5)`.
+    h: [f64; 21],
+    g: [f64; 6],
+}
+
+impl NormalAccumulator {
+    #[inline(always)]
+    fn add(&mut self, j0: &[f64; 6], j1: &[f64; 6], w: f64, r0: f64, r1: f64) {
+        let mut k = 0;
+        for a in 0..6 {
+            let (wa0, wa1) = (w * j0[a], w * j1[a]);
+            for b in a..6 {
+                self.h[k] += wa0 * j0[b] + wa1 * j1[b];
+                k += 1;
+            }
+            self.g[a] += wa0 * r0 + wa1 * r1;
+        }
+    }
+
+    fn finish(&self) -> (Matrix6<f64>, Vector6<f64>) {
+        let mut h = Matrix6::zeros();
+        let mut k = 0;
+        for a in 0..6 {
+            for b in a..6 {
+                h[(a, b)] = self.h[k];
+                h[(b, a)] = self.h[k];
+                k += 1;
+            }
+        }
+        (h, Vector6::from_column_slice(&self.g))
+    }
+}
+
+/// Per-residual Jacobian w.r.t. the left perturbation `ε = (ρ, φ)` of `T_camera←world`, as its two
+/// rows (plain arrays for [`NormalAccumulator`]).
+#[inline(always)]
+fn jacobian_rows(fx: f64, fy: f64, pc: &nalgebra::Vector3<f64>) -> ([f64; 6], [f64; 6]) {
+    let iz = 1.0 / pc.z;
+    let (x, y) = (pc.x * iz, pc.y * iz);
+    // d(proj)/dXc = [[fx/z, 0, −fx x/z], [0, fy/z, −fy y/z]]; dXc/dε = [I | −[Xc]×].
+    let (a, b) = (fx * iz, fy * iz);
+    (
+        [a, 0.0, -a * x, -fx * x * y, fx * (1.0 + x * x), -fx * y],
+        [0.0, b, -b * y, -fy * (1.0 + y * y), fy * x * y, fy * x],
+    )
+}
+
 /// Normal equations `(JᵀWJ, JᵀWr)` at `pose`.
 fn normal_equations(
     est: &AbsolutePoseEstimator,
@@ -97,8 +126,7 @@ fn normal_equations(
 ) -> (Matrix6<f64>, Vector6<f64>) {
     let rot = pose.rotation.to_rotation_matrix().into_inner();
     let t = pose.translation.vector;
-    let mut h = Matrix6::zeros();
-    let mut g = Vector6::zeros();
+    let mut acc = NormalAccumulator::default();
     for &i in indices {
         let Some((dx, dy, pc)) = est.residual(&rot, &t, i) else {
             continue;
@@ -107,12 +135,10 @@ fn normal_equations(
         if w == 0.0 {
             continue;
         }
-        let j = jacobian(est.fx, est.fy, &pc);
-        let r = nalgebra::Vector2::new(dx, dy);
-        h += w * j.transpose() * j;
-        g += w * j.transpose() * r;
+        let (j0, j1) = jacobian_rows(est.fx, est.fy, &pc);
+        acc.add(&j0, &j1, w, dx, dy);
     }
-    (h, g)
+    acc.finish()
 }
 
 /// Levenberg–Marquardt on `Σ ρ(|rᵢ|²)` over `indices`, starting from `initial` (`T_camera←world`).
@@ -175,20 +201,21 @@ pub fn pose_covariance(
 ) -> Option<(Matrix6<f64>, f64)> {
     let rot = t_camera_world.rotation.to_rotation_matrix().into_inner();
     let t = t_camera_world.translation.vector;
-    let mut h = Matrix6::zeros();
+    let mut acc = NormalAccumulator::default();
     let (mut ss, mut m) = (0.0, 0usize);
     for &i in inliers {
         let Some((dx, dy, pc)) = est.residual(&rot, &t, i) else {
             continue;
         };
-        let j = jacobian(est.fx, est.fy, &pc);
-        h += j.transpose() * j;
+        let (j0, j1) = jacobian_rows(est.fx, est.fy, &pc);
+        acc.add(&j0, &j1, 1.0, dx, dy);
         ss += dx * dx + dy * dy;
         m += 1;
     }
     if m < 4 {
         return None;
     }
+    let (h, _) = acc.finish();
     let sigma2 = ss / (2 * m - 6) as f64;
     let cov_eps = h.try_inverse()? * sigma2;
     // Adjoint of T_wc = T⁻¹.
@@ -202,4 +229,45 @@ pub fn pose_covariance(
     let cov = ad * cov_eps * ad.transpose();
     let cov = 0.5 * (cov + cov.transpose());
     cov.iter().all(|v| v.is_finite()).then_some((cov, sigma2.sqrt()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix2x6, Vector2, Vector3};
+
+    #[test]
+    fn jacobian_rows_match_finite_differences() {
+        let (fx, fy) = (500.0, 510.0);
+        let pc = Vector3::new(0.7, -0.4, 3.0);
+        let proj = |p: &Vector3<f64>| Vector2::new(fx * p.x / p.z, fy * p.y / p.z);
+        let (j0, j1) = jacobian_rows(fx, fy, &pc);
+        let h = 1e-6;
+        for k in 0..6 {
+            let mut e = Vector6::zeros();
+            e[k] = h;
+            let p = se3::exp(&e) * nalgebra::Point3::from(pc);
+            let m = se3::exp(&-e) * nalgebra::Point3::from(pc);
+            let d = (proj(&p.coords) - proj(&m.coords)) / (2.0 * h);
+            assert!((d.x - j0[k]).abs() < 1e-4 * (1.0 + j0[k].abs()), "row 0, column {k}");
+            assert!((d.y - j1[k]).abs() < 1e-4 * (1.0 + j1[k].abs()), "row 1, column {k}");
+        }
+    }
+
+    #[test]
+    fn accumulator_matches_dense_products() {
+        let mut acc = NormalAccumulator::default();
+        let (mut h, mut g) = (Matrix6::zeros(), Vector6::zeros());
+        for (k, w) in [(1.0, 0.3), (2.0, 1.0), (-0.5, 0.7)] {
+            let j0 = [k, 0.5, -1.0, 2.0 * k, 0.1, -0.3];
+            let j1 = [0.2, -k, 0.4, 1.5, k * k, 0.6];
+            let (r0, r1) = (0.7 * k, -1.3);
+            acc.add(&j0, &j1, w, r0, r1);
+            let j = Matrix2x6::from_row_slice(&[j0, j1].concat());
+            h += w * j.transpose() * j;
+            g += w * j.transpose() * Vector2::new(r0, r1);
+        }
+        let (ha, ga) = acc.finish();
+        assert!((ha - h).norm() < 1e-12 && (ga - g).norm() < 1e-12, "{ha} vs {h}");
+    }
 }
