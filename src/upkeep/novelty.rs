@@ -27,10 +27,11 @@
 //!
 //! **One miss is not a new appearance.** Verification has a recall below one (a keyframe at a
 //! cell's edge, a turn, few features): up to two keyframes in a row that no experience verifies,
-//! right after one that another session's experience did, are kept as keyframes of that
-//! session's experience at their own place (they add coverage; the cull bounds them) instead of
-//! starting an experience; a third starts one. A real appearance change loses nothing: its
-//! keyframes are all stored, the first ones filed under the old appearance.
+//! right after one that another session's experience did, are treated as revisits of that
+//! session's experience at their own place (stored while it is short of
+//! `keyframes_per_experience` keyframes, dropped as visits after) instead of starting an
+//! experience; a third starts one. A real appearance change then loses its first two keyframes
+//! (the third and later ones are stored as the new experience).
 
 use std::collections::HashMap;
 
@@ -70,7 +71,7 @@ pub struct GateReport {
     /// (a neighbouring place's experience of the same appearance): dropped as revisits.
     pub map_wide: usize,
     /// Unverified keyframes whose predecessor in the batch was verified by an experience of
-    /// session S, kept as keyframes of S's experience at their own place instead of starting
+    /// session S, taken as revisits of S's experience at their own place instead of starting
     /// a new one (one missed verification is not an appearance change).
     pub bridged: usize,
 }
@@ -192,6 +193,7 @@ pub async fn gate_batch(
     let grid = settings.places;
     let min_inlier_fraction = settings.novelty_min_inlier_fraction;
     let max_experiences = settings.max_experiences_per_place;
+    let keyframes_per_experience = settings.novelty.keyframes_per_experience;
     // Phase 1 (async): the places of the batch and their stored experiences with keyframes.
     let places: Vec<Option<PlaceKey>> =
         batch.keyframes.iter().map(|k| grid.place_of(&(map_from_session * k.pose)).ok()).collect();
@@ -323,9 +325,18 @@ pub async fn gate_batch(
             {
                 lineage = Some((owner, misses + 1));
                 report.bridged += 1;
-                e.experience.keyframes.push(placeholder);
-                kf.place = Some(PlaceAssignment { place, experience: e.slot });
-                kept.push(kf);
+                // As a verified revisit: stored while the experience is short of keyframes,
+                // dropped (a visit) once it has them — else every lap would add its misses.
+                if e.experience.keyframes.len() < keyframes_per_experience {
+                    e.experience.keyframes.push(placeholder);
+                    kf.place = Some(PlaceAssignment { place, experience: e.slot });
+                    kept.push(kf);
+                } else {
+                    if e.experience.id.0 < u64::MAX / 2 {
+                        batch.visits.push(e.experience.id);
+                    }
+                    report.revisits.push(kf.client_id.clone());
+                }
                 continue;
             }
             let slot = match decision {
