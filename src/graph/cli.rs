@@ -149,8 +149,16 @@ pub fn optimize_command(
     let io =
         |e: std::io::Error| CommandError::Io { path: "<stdout>".into(), message: e.to_string() };
     for h in &result.history {
-        writeln!(out, "iteration {:>3}  cost {:.6e}  lambda {:.3e}", h.iteration, h.cost, h.lambda)
-            .map_err(io)?;
+        writeln!(
+            out,
+            "iteration {:>3}  {:<17}  cost {:.6e}  lambda {:.3e}  t {:.4} s",
+            h.iteration,
+            format!("{:?}", h.cost_model),
+            h.cost,
+            h.lambda,
+            h.seconds
+        )
+        .map_err(io)?;
     }
     if let (Some(path), Some(text)) = (&opts.output, &result.g2o_text) {
         std::fs::write(path, text).map_err(|e| CommandError::Io {

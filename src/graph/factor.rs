@@ -100,9 +100,19 @@ impl<G: PoseVariable<D>, const D: usize> BetweenFactor<G, D> {
         (r.transpose() * self.information.matrix() * r)[(0, 0)]
     }
 
+    /// `rᵀWr` with another weight matrix `W` (the isotropic warm start of `lm.rs`).
+    pub fn chi2_weighted(&self, ti: &G, tj: &G, w: &SMatrix<f64, D, D>) -> f64 {
+        let r = self.residual(ti, tj);
+        (r.transpose() * w * r)[(0, 0)]
+    }
+
     pub fn linearize(&self, ti: &G, tj: &G) -> BlockTerms<D> {
+        self.linearize_weighted(ti, tj, self.information.matrix())
+    }
+
+    /// [`Self::linearize`] with another weight matrix `W` in place of the file's information.
+    pub fn linearize_weighted(&self, ti: &G, tj: &G, w: &SMatrix<f64, D, D>) -> BlockTerms<D> {
         let (r, ji, jj) = between_residual(ti, tj, &self.measured);
-        let w = self.information.matrix();
         let wji = w * ji;
         let wjj = w * jj;
         let wr = w * r;

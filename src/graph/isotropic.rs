@@ -30,6 +30,11 @@ pub struct IsotropicWeights {
 pub trait ChordalPose<const D: usize>: PoseVariable<D> {
     /// SE-Sync's weights from a (translation-first) information matrix.
     fn isotropic_weights(info: &SMatrix<f64, D, D>) -> IsotropicWeights;
+    /// The diagonal information that makes the geodesic `½ rᵀΩr` the small-residual
+    /// approximation of the edge's term of `F`: `‖R_j − R_i R̃_ij‖²_F ≈ 2‖θ‖²` for a residual
+    /// rotation of angle vector `θ`, so rotation `4κ`, translation `2τ` (GTSAM's isotropic
+    /// noise model in `tests/sidebyside/graph_sidebyside.py`).
+    fn geodesic_information(w: &IsotropicWeights) -> SMatrix<f64, D, D>;
     /// One edge's term of `F`.
     fn chordal_cost(ti: &Self, tj: &Self, measured: &Self, w: &IsotropicWeights) -> f64;
     /// Normal-equation blocks of the edge's term of `F` (χ² = 2·F_ij, so ½χ² = F_ij).
@@ -72,6 +77,10 @@ fn rot2(theta: f64) -> Matrix2<f64> {
 }
 
 impl ChordalPose<3> for Pose2 {
+    fn geodesic_information(w: &IsotropicWeights) -> SMatrix<f64, 3, 3> {
+        SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(2.0 * w.tau, 2.0 * w.tau, 4.0 * w.kappa))
+    }
+
     fn isotropic_weights(info: &SMatrix<f64, 3, 3>) -> IsotropicWeights {
         let tt: Matrix2<f64> = info.fixed_view::<2, 2>(0, 0).into_owned();
         IsotropicWeights { kappa: info[(2, 2)], tau: 2.0 / trace_of_inverse(&tt) }
@@ -108,6 +117,11 @@ impl ChordalPose<3> for Pose2 {
 }
 
 impl ChordalPose<6> for Pose3 {
+    fn geodesic_information(w: &IsotropicWeights) -> SMatrix<f64, 6, 6> {
+        let (t, r) = (2.0 * w.tau, 4.0 * w.kappa);
+        SMatrix::<f64, 6, 6>::from_diagonal(&SVector::<f64, 6>::from([t, t, t, r, r, r]))
+    }
+
     fn isotropic_weights(info: &SMatrix<f64, 6, 6>) -> IsotropicWeights {
         let tt: Matrix3<f64> = info.fixed_view::<3, 3>(0, 0).into_owned();
         let rr: Matrix3<f64> = info.fixed_view::<3, 3>(3, 3).into_owned();
@@ -154,6 +168,10 @@ impl ChordalPose<6> for Pose3 {
 }
 
 impl ChordalPose<1> for Line1 {
+    fn geodesic_information(w: &IsotropicWeights) -> SMatrix<f64, 1, 1> {
+        SMatrix::<f64, 1, 1>::new(2.0 * w.tau)
+    }
+
     fn isotropic_weights(info: &SMatrix<f64, 1, 1>) -> IsotropicWeights {
         IsotropicWeights { kappa: 0.0, tau: info[(0, 0)] }
     }

@@ -15,9 +15,22 @@
 //! it is lower. This matters for SE-Sync's chordal objective (`--weights isotropic`), whose
 //! Gauss–Newton matrix overestimates the curvature of soft modes by up to ~2× on the noisy sets
 //! (ρ settles at 1.4–1.85, so plain LM converges linearly: sphere2500 35 iterations → 15).
+//!
+//! Geodesic warm start: even extrapolated, LM on `F` from the chordal initialisation stays
+//! linear (parking-garage 22 iterations). So [`CostModel::Chordal`] first minimises
+//! [`CostModel::IsotropicGeodesic`] — the geodesic residual with `F`'s weights (rotation `4κ`,
+//! translation `2τ`), which equals `F` to second order in the residuals and whose Gauss–Newton
+//! model is accurate (ρ ≈ 1, quadratic convergence: parking-garage 7 iterations, sphere2500 3)
+//! — to relative tolerance 1e-6, then finishes on `F` itself from there, keeping λ. The two
+//! optima differ by ~1e-4 of `F` at most (smallGrid3D), so the finish is short (1–6
+//! iterations) and the result is still `F`'s minimum, not the surrogate's. A looser warm-start
+//! tolerance (1e-4) hands over too early: parking-garage's finish then crawls again (23
+//! iterations in all). `LmOptions::chordal_warm_start = None` minimises `F` from the start.
 
 use faer::Mat;
-use nalgebra::DMatrix;
+use std::time::Instant;
+
+use nalgebra::{DMatrix, SMatrix};
 use serde::Serialize;
 
 use super::error::GraphError;
@@ -33,6 +46,8 @@ const MIN_LAMBDA_SHRINK: f64 = 0.1;
 const EXTRAPOLATION_RHO: f64 = 1.1;
 /// Largest extrapolation factor.
 const MAX_EXTRAPOLATION: f64 = 4.0;
+/// Relative tolerance of the geodesic warm start of the chordal objective (see the module doc).
+const CHORDAL_WARM_START_TOLERANCE: f64 = 1e-6;
 
 /// Which objective the between factors contribute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -41,6 +56,11 @@ pub enum CostModel {
     Geodesic,
     /// SE-Sync's chordal objective `F` with its isotropic weights (see `isotropic.rs`).
     Chordal,
+    /// The geodesic residual with SE-Sync's isotropic weights turned into information
+    /// (rotation `4κ`, translation `2τ`): `F`'s small-residual approximation, whose
+    /// Gauss–Newton model is accurate, so LM on it converges quadratically. It is the warm
+    /// start of [`CostModel::Chordal`] (see the module doc).
+    IsotropicGeodesic,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -54,6 +74,9 @@ pub struct LmOptions {
     pub odometry_kernel: RobustKernel,
     pub loop_kernel: RobustKernel,
     pub cost_model: CostModel,
+    /// With [`CostModel::Chordal`]: first minimise [`CostModel::IsotropicGeodesic`] to this
+    /// relative tolerance, then finish on `F` (`None`: `F` from the start). See the module doc.
+    pub chordal_warm_start: Option<f64>,
 }
 
 impl Default for LmOptions {
@@ -66,6 +89,7 @@ impl Default for LmOptions {
             odometry_kernel: RobustKernel::None,
             loop_kernel: RobustKernel::None,
             cost_model: CostModel::Geodesic,
+            chordal_warm_start: Some(CHORDAL_WARM_START_TOLERANCE),
         }
     }
 }
@@ -73,11 +97,17 @@ impl Default for LmOptions {
 /// The state after one LM iteration (iteration 0 is the initial estimate).
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct IterationRecord {
+    /// Accepted steps so far; a warm start's last record and the next objective's first one
+    /// share it (same estimate, two costs).
     pub iteration: usize,
+    /// The objective `cost` is measured in (the warm start's records precede `F`'s).
+    pub cost_model: CostModel,
     pub cost: f64,
     pub lambda: f64,
     /// Steps tried and rejected before this one was accepted.
     pub rejected_steps: usize,
+    /// Seconds since [`optimize`] started.
+    pub seconds: f64,
 }
 
 /// One between factor after the solve — the per-factor χ² bar chart, where a false loop
@@ -114,9 +144,9 @@ pub struct Solution<G> {
 }
 
 impl<G> Solution<G> {
-    /// Number of accepted LM iterations.
+    /// Number of accepted LM iterations (over all objectives, see [`IterationRecord`]).
     pub fn iterations(&self) -> usize {
-        self.history.len().saturating_sub(1)
+        self.history.last().map_or(0, |h| h.iteration)
     }
 
     pub fn down_weighted_loops(&self) -> impl Iterator<Item = &FactorReport> {
@@ -130,6 +160,8 @@ struct Problem<'g, G, const D: usize> {
     options: LmOptions,
     slots: Vec<Option<OffDiagonalSlot>>,
     weights: Vec<IsotropicWeights>,
+    /// Per factor, [`ChordalPose::geodesic_information`] of `weights`.
+    isotropic_information: Vec<SMatrix<f64, D, D>>,
     system: BlockSparseSystem<D>,
     gradient: Vec<f64>,
 }
@@ -140,10 +172,11 @@ impl<'g, G: ChordalPose<D>, const D: usize> Problem<'g, G, D> {
         let system =
             BlockSparseSystem::<D>::new(graph.len(), factors.iter().map(|f| (f.i, f.j)), 1)?;
         let slots = factors.iter().map(|f| system.slot(f.i, f.j)).collect();
-        let weights =
+        let weights: Vec<IsotropicWeights> =
             factors.iter().map(|f| G::isotropic_weights(f.information.matrix())).collect();
+        let isotropic_information = weights.iter().map(G::geodesic_information).collect();
         let gradient = vec![0.0; system.dim()];
-        Ok(Self { graph, options, slots, weights, system, gradient })
+        Ok(Self { graph, options, slots, weights, isotropic_information, system, gradient })
     }
 
     fn kernel(&self, kind: EdgeKind) -> RobustKernel {
@@ -160,6 +193,9 @@ impl<'g, G: ChordalPose<D>, const D: usize> Problem<'g, G, D> {
             CostModel::Geodesic => f.chi2(&values[f.i], &values[f.j]),
             CostModel::Chordal => {
                 2.0 * G::chordal_cost(&values[f.i], &values[f.j], &f.measured, &self.weights[k])
+            }
+            CostModel::IsotropicGeodesic => {
+                f.chi2_weighted(&values[f.i], &values[f.j], &self.isotropic_information[k])
             }
         }
     }
@@ -183,6 +219,9 @@ impl<'g, G: ChordalPose<D>, const D: usize> Problem<'g, G, D> {
             let terms: BlockTerms<D> = match self.options.cost_model {
                 CostModel::Geodesic => f.linearize(ti, tj),
                 CostModel::Chordal => G::chordal_terms(ti, tj, &f.measured, &self.weights[k]),
+                CostModel::IsotropicGeodesic => {
+                    f.linearize_weighted(ti, tj, &self.isotropic_information[k])
+                }
             };
             let w = self.kernel(f.kind).weight(terms.chi2);
             self.system.add_diagonal(f.i, &(terms.h_ii * w));
@@ -256,31 +295,43 @@ fn retract_all<G: ChordalPose<D>, const D: usize>(values: &[G], delta: &[f64]) -
         .collect()
 }
 
-/// Minimises the graph's cost from `initial` (one value per variable, in variable order).
-///
-/// Fails with a typed error, before any numerics, if the graph is empty, has no prior, or is
-/// disconnected; and if the normal equations are not positive definite even when damped.
-pub fn optimize<G: ChordalPose<D>, const D: usize>(
-    graph: &PoseGraph<G, D>,
-    initial: &[G],
-    options: &LmOptions,
-) -> Result<Solution<G>, GraphError> {
-    if initial.len() != graph.len() {
-        return Err(GraphError::InitialEstimateSize { expected: graph.len(), got: initial.len() });
-    }
-    graph.check_well_posed()?;
-    let mut problem = Problem::new(graph, *options)?;
-    let mut values = initial.to_vec();
-    let mut cost = problem.cost(&values);
+/// LM state carried from one objective to the next.
+struct Run<G> {
+    values: Vec<G>,
+    lambda: f64,
+    history: Vec<IterationRecord>,
+    converged: bool,
+}
+
+/// LM on `problem`'s current cost model from `run.values`, appending to `run.history`;
+/// returns the final cost. `max_iterations` bounds each call (each objective) separately.
+fn minimize<G: ChordalPose<D>, const D: usize>(
+    problem: &mut Problem<'_, G, D>,
+    run: &mut Run<G>,
+    clock: &Instant,
+) -> Result<f64, GraphError> {
+    let options = problem.options;
+    let mut cost = problem.cost(&run.values);
     if !cost.is_finite() {
         return Err(GraphError::NonFinite);
     }
-    let mut lambda = options.initial_lambda;
+    let mut lambda = run.lambda;
     let mut nu = 2.0;
-    let mut history = vec![IterationRecord { iteration: 0, cost, lambda, rejected_steps: 0 }];
-    let mut converged = false;
+    let first = run.history.len();
+    // A later objective's first record is the same point (same iteration number) re-costed.
+    let mut iteration = run.history.last().map_or(0, |h| h.iteration);
+    let record = |iteration, cost, lambda, rejected_steps| IterationRecord {
+        iteration,
+        cost_model: options.cost_model,
+        cost,
+        lambda,
+        rejected_steps,
+        seconds: clock.elapsed().as_secs_f64(),
+    };
+    run.history.push(record(iteration, cost, lambda, 0));
     let mut factorization_failures = 0usize;
-    'outer: while history.len() <= options.max_iterations {
+    let mut values = std::mem::take(&mut run.values);
+    'outer: while run.history.len() - first <= options.max_iterations {
         problem.linearize(&values);
         let mut rejected = 0;
         loop {
@@ -318,16 +369,12 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
                 nu = 2.0;
                 let old = cost;
                 cost = new_cost;
-                history.push(IterationRecord {
-                    iteration: history.len(),
-                    cost,
-                    lambda,
-                    rejected_steps: rejected,
-                });
+                iteration += 1;
+                run.history.push(record(iteration, cost, lambda, rejected));
                 if actual <= options.relative_tolerance * old
                     || actual <= options.absolute_tolerance
                 {
-                    converged = true;
+                    run.converged = true;
                     break 'outer;
                 }
                 break;
@@ -337,11 +384,48 @@ pub fn optimize<G: ChordalPose<D>, const D: usize>(
             nu *= 2.0;
             if lambda > 1e20 || predicted.abs() <= options.absolute_tolerance {
                 // No descent possible any more: at a minimum to working precision.
-                converged = true;
+                run.converged = true;
                 break 'outer;
             }
         }
     }
+    run.values = values;
+    run.lambda = lambda;
+    Ok(cost)
+}
+
+/// Minimises the graph's cost from `initial` (one value per variable, in variable order).
+///
+/// Fails with a typed error, before any numerics, if the graph is empty, has no prior, or is
+/// disconnected; and if the normal equations are not positive definite even when damped.
+pub fn optimize<G: ChordalPose<D>, const D: usize>(
+    graph: &PoseGraph<G, D>,
+    initial: &[G],
+    options: &LmOptions,
+) -> Result<Solution<G>, GraphError> {
+    if initial.len() != graph.len() {
+        return Err(GraphError::InitialEstimateSize { expected: graph.len(), got: initial.len() });
+    }
+    graph.check_well_posed()?;
+    let clock = Instant::now();
+    let mut problem = Problem::new(graph, *options)?;
+    let mut run = Run {
+        values: initial.to_vec(),
+        lambda: options.initial_lambda,
+        history: Vec::new(),
+        converged: false,
+    };
+    if let (CostModel::Chordal, Some(tolerance)) = (options.cost_model, options.chordal_warm_start)
+    {
+        problem.options.cost_model = CostModel::IsotropicGeodesic;
+        problem.options.relative_tolerance = tolerance;
+        minimize(&mut problem, &mut run, &clock)?;
+        problem.options = *options;
+        // The warm start's λ suits F too: the two models agree to second order near the optimum.
+        run.converged = false;
+    }
+    let cost = minimize(&mut problem, &mut run, &clock)?;
+    let Run { values, history, converged, .. } = run;
     let factors = problem.report(&values);
     Ok(Solution { values, history, cost, converged, factors })
 }

@@ -414,3 +414,27 @@ fn real_intel() {
 fn real_mit() {
     check_dataset("MIT", 385.121, 1300.34, false);
 }
+
+/// The geodesic warm start of `--weights isotropic` must still end at F's own minimum: on
+/// smallGrid3D, whose isotropic-geodesic optimum is ~1e-4 above F's, it matches LM on F alone.
+#[test]
+fn chordal_warm_start_reaches_the_same_f() {
+    let G2oGraph::Spatial(file) = read_g2o(&data_dir().join("smallGrid3D.g2o")).unwrap() else {
+        panic!("smallGrid3D is 3-D");
+    };
+    let (graph, _) = file.to_problem(1e-3).unwrap();
+    let initial = chordal_initialization::<_, 6, 3>(&graph).unwrap();
+    let solve = |warm: Option<f64>| {
+        let options = LmOptions {
+            cost_model: CostModel::Chordal,
+            chordal_warm_start: warm,
+            ..LmOptions::default()
+        };
+        optimize(&graph, &initial, &options).unwrap()
+    };
+    let (cold, warm) = (solve(None), solve(LmOptions::default().chordal_warm_start));
+    assert!(warm.converged && cold.converged);
+    assert!((warm.cost - cold.cost).abs() < 1e-7 * cold.cost, "{} vs {}", warm.cost, cold.cost);
+    let warm_start = warm.history.iter().filter(|h| h.cost_model != CostModel::Chordal).count();
+    assert!(warm_start > 1 && warm.history.last().unwrap().cost_model == CostModel::Chordal);
+}
