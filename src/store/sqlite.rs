@@ -632,23 +632,8 @@ impl MapStore for SqliteStore {
             .execute(&mut *tx)
             .await?;
         }
-        // Positions of existing points: the `IN (…)` list drives the primary-key lookups (an
-        // `UPDATE … FROM json_each` lets the planner scan every map point instead).
-        for chunk in existing_updates.chunks(ROWS_PER_STATEMENT) {
-            let mut json = JsonRows::new();
-            for (id, pos) in chunk {
-                json.row(format_args!("{},\"{}\"", id, hex(&codec::position_to_blob(pos))));
-            }
-            sqlx::query(
-                "UPDATE map_points SET position = (SELECT unhex(j.value ->> 1) \
-                 FROM json_each(?1) AS j WHERE j.value ->> 0 = map_points.point_id) \
-                 WHERE map_id = ?2 AND point_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
-            )
-            .bind(json.finish())
-            .bind(map.0)
-            .execute(&mut *tx)
-            .await?;
-        }
+        // Positions of existing points.
+        update_point_positions(&mut tx, map, &existing_updates, ROWS_PER_STATEMENT).await?;
         // Observer increments, one statement per distinct increment (at most the batch size).
         let mut by_increment: HashMap<i64, Vec<PointId>> = HashMap::new();
         for (id, n) in observer_delta {
@@ -1325,21 +1310,7 @@ impl MapStore for SqliteStore {
             .execute(&mut *tx)
             .await?;
         }
-        for chunk in write.points.chunks(JSON_ROWS_PER_STATEMENT) {
-            let mut json = JsonRows::new();
-            for (id, pos) in chunk {
-                json.row(format_args!("{},\"{}\"", id, hex(&codec::position_to_blob(pos))));
-            }
-            sqlx::query(
-                "UPDATE map_points SET position = (SELECT unhex(j.value ->> 1) \
-                 FROM json_each(?1) AS j WHERE j.value ->> 0 = map_points.point_id) \
-                 WHERE map_id = ?2 AND point_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
-            )
-            .bind(json.finish())
-            .bind(map.0)
-            .execute(&mut *tx)
-            .await?;
-        }
+        update_point_positions(&mut tx, map, &write.points, JSON_ROWS_PER_STATEMENT).await?;
         let at = now();
         let mut place_ids: HashMap<crate::lifelong::PlaceKey, i64> = HashMap::new();
         let mut experiences: HashMap<(i64, SessionId), i64> = HashMap::new();
@@ -1421,4 +1392,30 @@ impl MapStore for SqliteStore {
         tx.commit().await?;
         Ok(anchored)
     }
+}
+
+/// New positions of existing map points, `rows` per statement: the `IN (…)` list drives the
+/// primary-key lookups (an `UPDATE … FROM json_each` lets the planner scan every map point).
+async fn update_point_positions<Id: std::fmt::Display>(
+    tx: &mut Transaction<'static, Sqlite>,
+    map: MapId,
+    updates: &[(Id, [f64; 3])],
+    rows: usize,
+) -> StoreResult<()> {
+    for chunk in updates.chunks(rows) {
+        let mut json = JsonRows::new();
+        for (id, pos) in chunk {
+            json.row(format_args!("{},\"{}\"", id, hex(&codec::position_to_blob(pos))));
+        }
+        sqlx::query(
+            "UPDATE map_points SET position = (SELECT unhex(j.value ->> 1) \
+             FROM json_each(?1) AS j WHERE j.value ->> 0 = map_points.point_id) \
+             WHERE map_id = ?2 AND point_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
+        )
+        .bind(json.finish())
+        .bind(map.0)
+        .execute(&mut **tx)
+        .await?;
+    }
+    Ok(())
 }
