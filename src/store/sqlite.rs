@@ -660,7 +660,7 @@ impl MapStore for SqliteStore {
         // Places and experiences the novelty gate assigned: a batch's new experiences are
         // created by their first stored keyframe (a duplicate retry creates none).
         let at = now();
-        let mut place_ids: HashMap<crate::lifelong::PlaceKey, i64> = HashMap::new();
+        let mut place_ids = lifelong::PlaceIds::default();
         let mut created: HashMap<usize, crate::lifelong::ExperienceId> = HashMap::new();
         let mut assigned: Vec<(Option<i64>, Option<i64>)> = Vec::with_capacity(fresh.len());
         for (kf, (id, _)) in fresh.iter().zip(&keyframe_rows) {
@@ -668,14 +668,7 @@ impl MapStore for SqliteStore {
                 assigned.push((None, None));
                 continue;
             };
-            let place_id = match place_ids.get(&a.place) {
-                Some(p) => *p,
-                None => {
-                    let p = lifelong::resolve_place(&mut tx, map, &a.place).await?;
-                    place_ids.insert(a.place, p);
-                    p
-                }
-            };
+            let place_id = place_ids.get(&mut tx, map, &a.place).await?;
             let experience = match a.experience {
                 crate::model::ExperienceSlot::Existing(e) => e,
                 crate::model::ExperienceSlot::New(n) => match created.get(&n) {
@@ -1312,17 +1305,10 @@ impl MapStore for SqliteStore {
         }
         update_point_positions(&mut tx, map, &write.points, JSON_ROWS_PER_STATEMENT).await?;
         let at = now();
-        let mut place_ids: HashMap<crate::lifelong::PlaceKey, i64> = HashMap::new();
+        let mut place_ids = lifelong::PlaceIds::default();
         let mut experiences: HashMap<(i64, SessionId), i64> = HashMap::new();
         for (keyframe, session, key) in &write.places {
-            let place_id = match place_ids.get(key) {
-                Some(p) => *p,
-                None => {
-                    let p = lifelong::resolve_place(&mut tx, map, key).await?;
-                    place_ids.insert(*key, p);
-                    p
-                }
-            };
+            let place_id = place_ids.get(&mut tx, map, key).await?;
             let experience = match experiences.get(&(place_id, *session)) {
                 Some(e) => *e,
                 None => {

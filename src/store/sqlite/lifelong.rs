@@ -51,6 +51,26 @@ pub(super) async fn resolve_place(tx: &mut Tx, map: MapId, key: &PlaceKey) -> St
     Ok(id)
 }
 
+/// Place ids resolved within one write transaction (each key is looked up or created once).
+#[derive(Default)]
+pub(super) struct PlaceIds(HashMap<PlaceKey, i64>);
+
+impl PlaceIds {
+    pub(super) async fn get(
+        &mut self,
+        tx: &mut Tx,
+        map: MapId,
+        key: &PlaceKey,
+    ) -> StoreResult<i64> {
+        if let Some(id) = self.0.get(key) {
+            return Ok(*id);
+        }
+        let id = resolve_place(tx, map, key).await?;
+        self.0.insert(*key, id);
+        Ok(id)
+    }
+}
+
 /// Create one experience of `place_id`, first witnessed by `keyframe`.
 pub(super) async fn create_experience(
     tx: &mut Tx,
