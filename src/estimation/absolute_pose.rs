@@ -27,6 +27,23 @@ pub struct AbsolutePoseEstimator {
     bearings: Vec<Vector3<f64>>,
     pub(crate) fx: f64,
     pub(crate) fy: f64,
+    /// Local optimisation's LM ([`Estimator::local_optimization`]); its loss is always MSAC's
+    /// truncated loss at the loop's threshold, whatever `local.loss` says.
+    pub local: RefineOptions,
+    /// `0..n`, the index set of local optimisation.
+    all: Vec<usize>,
+}
+
+/// LO's LM. LO only has to move a minimal-sample model close enough that the inlier set is the
+/// right one — the final refinement converges it — so it stops at a 1e-6 relative cost
+/// decrease instead of polishing to the final refinement's tolerance.
+pub fn default_local_refinement() -> RefineOptions {
+    RefineOptions {
+        loss: RobustLoss::Truncated(1.0),
+        max_iterations: 10,
+        cost_tolerance: 1e-6,
+        ..RefineOptions::default()
+    }
 }
 
 impl AbsolutePoseEstimator {
@@ -61,6 +78,8 @@ impl AbsolutePoseEstimator {
             bearings,
             fx: camera.fx,
             fy: camera.fy,
+            local: default_local_refinement(),
+            all: (0..points_world.len()).collect(),
         })
     }
 
@@ -130,16 +149,23 @@ impl Estimator for AbsolutePoseEstimator {
         }));
     }
 
-    fn refine(&self, model: &Pose, inliers: &[usize], threshold_sq: f64) -> Option<Pose> {
-        if inliers.len() < 4 {
+    /// LM on MSAC's own cost `Σ min(r², τ²)` over **all** correspondences (the truncated loss):
+    /// its cost *is* the MSAC score, so one LM run replaces the classic "least squares on the
+    /// inliers, re-collect, repeat" rounds — a point drifting inside τ during the iterations
+    /// joins at once, one leaving it stops pulling — and its final cost is the refined score
+    /// without another pass. Outliers cost a residual each, no Jacobian.
+    fn local_optimization(
+        &self,
+        model: &Pose,
+        score: f64,
+        threshold_sq: f64,
+    ) -> Option<(Pose, f64)> {
+        if self.points.len() < 4 {
             return None;
         }
-        let opts = RefineOptions {
-            loss: RobustLoss::Truncated(threshold_sq.sqrt()),
-            max_iterations: 10,
-            ..RefineOptions::default()
-        };
-        Some(refine_pose(self, inliers, model, &opts).pose)
+        let opts = RefineOptions { loss: RobustLoss::Truncated(threshold_sq.sqrt()), ..self.local };
+        let report = refine_pose(self, &self.all, model, &opts);
+        (report.final_cost < score).then_some((report.pose, report.final_cost))
     }
 }
 

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::absolute_pose::{AbsolutePoseOptions, estimate_absolute_pose};
 use super::error::EstimationError;
+use crate::bench::thread_cpu_ns;
 use crate::geometry::{Camera, Pose, se3};
 use crate::rng::SplitMix64;
 
@@ -175,6 +176,9 @@ pub struct PnpBenchCell {
     pub problems: usize,
     pub median_ms: f64,
     pub mean_ms: f64,
+    /// Median thread-CPU time (ms): unlike wall time it does not count time the thread spent
+    /// preempted, so it is the fairer reading on a shared machine. `None` off 64-bit Linux.
+    pub median_cpu_ms: Option<f64>,
     /// Rotation error < 1° and centre error < 10 cm.
     pub success_pct: f64,
     pub median_rot_err_deg: f64,
@@ -191,7 +195,7 @@ fn median(v: &mut [f64]) -> f64 {
     if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
 }
 
-/// Default benchmark options: the library defaults (τ = 4 px, P = 0.99, 100–10 000 iterations,
+/// Default benchmark options: the library defaults (τ = 4 px, P = 0.99, adaptive budget ≤ 10 000,
 /// LO on, Cauchy(τ/2) final refinement, covariance on).
 pub fn default_bench_options() -> AbsolutePoseOptions {
     options_for(4.0)
@@ -207,13 +211,18 @@ pub fn pnp_bench_cell(
 ) -> PnpBenchCell {
     let camera = anchors_camera();
     let set = generate_pnp_problems(&camera, n, outlier_ratio, 1.0, problems, seed);
-    let (mut ms, mut rot, mut centre, mut iters) = (vec![], vec![], vec![], vec![]);
+    let (mut ms, mut cpu_ms, mut rot, mut centre, mut iters) =
+        (vec![], vec![], vec![], vec![], vec![]);
     let mut ok = 0usize;
     for p in &set.problems {
         let (points, pixels) = to_points(p);
+        let cpu_start = thread_cpu_ns();
         let start = Instant::now();
         let result = estimate_absolute_pose(&camera, &points, &pixels, options);
         ms.push(start.elapsed().as_secs_f64() * 1e3);
+        if let (Some(a), Some(b)) = (cpu_start, thread_cpu_ns()) {
+            cpu_ms.push(b.saturating_sub(a) as f64 * 1e-6);
+        }
         let Some(truth) = p.truth.map(|t| t.to_pose()) else {
             continue;
         };
@@ -241,6 +250,7 @@ pub fn pnp_bench_cell(
         problems,
         median_ms: median(&mut ms),
         mean_ms,
+        median_cpu_ms: (!cpu_ms.is_empty()).then(|| median(&mut cpu_ms)),
         success_pct: 100.0 * ok as f64 / problems.max(1) as f64,
         median_rot_err_deg: median(&mut rot),
         median_centre_err_m: median(&mut centre),
@@ -286,14 +296,15 @@ pub fn format_pnp_table(cells: &[PnpBenchCell]) -> String {
         }
     };
     let mut s = String::from(
-        "| n | outliers | lifemap median ms | mean ms | success % | median rot ° | median centre m | median iters | PoseLib ms |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| n | outliers | lifemap median ms | CPU median ms | mean ms | success % | median rot ° | median centre m | median iters | PoseLib ms |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for c in cells {
         s += &format!(
-            "| {} | {:.0} % | {:.3} | {:.3} | {:.1} | {:.4} | {:.4} | {:.0} | {} |\n",
+            "| {} | {:.0} % | {:.3} | {} | {:.3} | {:.1} | {:.4} | {:.4} | {:.0} | {} |\n",
             c.n,
             c.outlier_ratio * 100.0,
             c.median_ms,
+            c.median_cpu_ms.map_or("-".to_string(), |v| format!("{v:.3}")),
             c.mean_ms,
             c.success_pct,
             c.median_rot_err_deg,

@@ -43,14 +43,16 @@ pub trait Estimator {
         out.extend((0..self.num_data()).filter(|&i| self.residual_sq(model, i) < threshold_sq));
     }
 
-    /// Local optimisation (LO-RANSAC): a least-squares fit of `model` to its `inliers`.
-    /// `None` when the problem has no refinement or the fit failed; the loop then keeps `model`.
-    fn refine(
+    /// Local optimisation (LO-RANSAC, Chum et al. 2003): starting from the new best `model`
+    /// (MSAC score `score`), a nearby model with a lower MSAC score, and that score. The
+    /// estimator decides how (and whether to use the model's inliers); `None` when it has no
+    /// local optimisation or found nothing better, and the loop keeps `model`.
+    fn local_optimization(
         &self,
         _model: &Self::Model,
-        _inliers: &[usize],
+        _score: f64,
         _threshold_sq: f64,
-    ) -> Option<Self::Model> {
+    ) -> Option<(Self::Model, f64)> {
         None
     }
 }

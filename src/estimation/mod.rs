@@ -34,7 +34,7 @@ pub use gates::{
     AmbiguityDecision, AmbiguityTest, GateDecision, InlierGate, PlaceHypothesis, PriorGate,
     PriorGateDecision,
 };
-pub use loss::RobustLoss;
+pub use loss::{LossAccumulator, RobustLoss};
 pub use p3p::p3p;
 pub use ransac::{Ransac, RansacOptions, RansacOutcome, ransac_budget};
 pub use refine::{RefineOptions, RefineReport, pose_covariance, refine_pose};

@@ -4,12 +4,12 @@
 //! * **Scoring (MSAC, Torr & Zisserman 2000)**: `Σ min(r², τ²)`. Unlike inlier counting it prefers,
 //!   among hypotheses with the same support, the one that fits its inliers better.
 //! * **Local optimisation (LO-RANSAC, Chum et al. 2003)**: whenever a hypothesis becomes the best
-//!   so far, it is refined by least squares on its inliers ([`Estimator::refine`]) and the refined
-//!   model replaces it if it scores better. Minimal models are noisy; LO recovers most of the gap to
-//!   the all-inlier fit, which both raises the inlier count (so the budget shrinks sooner) and
-//!   makes the answer accurate.
+//!   so far, the estimator refines it ([`Estimator::local_optimization`]; PnP minimises the MSAC
+//!   score itself by LM) and the refined model replaces it if it scores better. Minimal models
+//!   are noisy; LO recovers most of the gap to the all-inlier fit, which both raises the inlier
+//!   count (so the budget shrinks sooner) and makes the answer accurate.
 //! * **Budget**: `k = ⌈log(1−P) / log(1−wˢ)⌉` recomputed from the best inlier ratio `w` so far,
-//!   clamped to `[min_iterations, max_iterations]`.
+//!   clamped to `[min_iterations, max_iterations]` (at least one iteration runs).
 
 use super::estimator::Estimator;
 use crate::rng::SplitMix64;
@@ -21,7 +21,12 @@ pub struct RansacOptions {
     pub threshold: f64,
     /// Probability `P` of drawing at least one all-inlier sample.
     pub confidence: f64,
-    /// Lower bound of iterations (guards against a lucky early "everything is an inlier").
+    /// Lower bound on iterations. 0 by default: the budget is computed from the inlier ratio of
+    /// an actual (locally optimised) model, which can only under-estimate the true ratio (an
+    /// outlier lands within τ of a wrong pose with probability ~πτ²/area), so the budget already
+    /// achieves confidence P without a floor. A fixed floor of 100 cost 2× at 0 % outliers
+    /// (it was 60 % of the time at n = 1000). Callers that want more samples for other reasons
+    /// (the relocalizer, which compares places) set their own.
     pub min_iterations: usize,
     /// Hard cap on iterations.
     pub max_iterations: usize,
@@ -36,7 +41,7 @@ impl Default for RansacOptions {
         RansacOptions {
             threshold: 4.0,
             confidence: 0.99,
-            min_iterations: 100,
+            min_iterations: 0,
             max_iterations: 10_000,
             local_optimization: true,
             seed: 0x5EED_1234_ABCD_0001,
@@ -119,22 +124,15 @@ impl Ransac {
                     continue;
                 }
                 let (mut model, mut score) = (m, score);
-                est.collect_inliers(&model, tau2, &mut inlier_idx);
-                if o.local_optimization {
-                    // Iterate LO while it keeps improving (usually 1–2 rounds).
-                    for _ in 0..3 {
-                        let Some(refined) = est.refine(&model, &inlier_idx, tau2) else {
-                            break;
-                        };
-                        let refined_score = est.msac_score(&refined, tau2, score);
-                        if refined_score >= score {
-                            break;
-                        }
-                        model = refined;
-                        score = refined_score;
-                        est.collect_inliers(&model, tau2, &mut inlier_idx);
-                    }
+                if o.local_optimization
+                    && let Some((refined, refined_score)) =
+                        est.local_optimization(&model, score, tau2)
+                    && refined_score < score
+                {
+                    model = refined;
+                    score = refined_score;
                 }
+                est.collect_inliers(&model, tau2, &mut inlier_idx);
                 best_inliers = inlier_idx.len();
                 best = Some((model, score));
                 let k = ransac_budget(best_inliers as f64 / n as f64, s, o.confidence);

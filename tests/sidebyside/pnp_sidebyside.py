@@ -20,7 +20,9 @@ Python libraries are timed with perf_counter_ns around the library call only; th
 camera objects and option objects are built before the clock starts. One warm-up call per library
 precedes the measurements. OpenCV is forced to one thread (cv2.setNumThreads(1)); PoseLib is
 single-threaded; pycolmap's RANSAC runs with num_threads = 1 (its default) and OMP / Ceres are
-limited through the environment variables set below.
+limited through the environment variables set below. With --rounds R (default 3) the libraries run
+R times in alternation and every problem keeps its fastest time, so a burst of load from other
+processes inflates one round of one library rather than the comparison.
 
 Usage (see README.md):  python pnp_sidebyside.py --lifemap ../../target/release/lifemap [--per-cell 100]
 """
@@ -262,9 +264,10 @@ def main():
     ap.add_argument("--lifemap", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../target/release/lifemap"), help="lifemap binary")
     ap.add_argument("--per-cell", type=int, default=100, help="problems per cell (>= 50)")
     ap.add_argument("--seed", type=int, default=4)
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds; each problem keeps its fastest time")
     ap.add_argument("--problem-file", default=None, help="where to write the problem file")
     ap.add_argument("--json-out", default=None, help="write the per-cell summary here")
-    ap.add_argument("--libs", default="lifemap,poselib,poselib100,poselib100p99,pycolmap,opencv,opencv_lm,opencv_magsac")
+    ap.add_argument("--libs", default="lifemap,poselib,poselib100,poselib100p99,poselib0p99,pycolmap,opencv,opencv_lm,opencv_magsac")
     args = ap.parse_args()
 
     import cv2
@@ -287,27 +290,38 @@ def main():
         "poselib": lambda: run_poselib(probs, {}),  # defaults: min 1000 it, P = 0.9999
         "poselib100": lambda: run_poselib(probs, {"min_iterations": 100}),
         "poselib100p99": lambda: run_poselib(probs, {"min_iterations": 100, "success_prob": 0.99}),
+        # lifemap's own setting: no iteration floor, P = 0.99 (the fairest PoseLib comparison).
+        "poselib0p99": lambda: run_poselib(probs, {"min_iterations": 0, "success_prob": 0.99}),
         "pycolmap": lambda: run_pycolmap(probs),
         "opencv": lambda: run_opencv(probs, "p3p"),
         "opencv_lm": lambda: run_opencv(probs, "p3p+lm"),
         "opencv_magsac": lambda: run_opencv(probs, "magsac"),
     }
     labels = {
-        "lifemap": "lifemap (P=0.99, min 100)",
+        "lifemap": "lifemap (P=0.99, no floor)",
         "poselib": "PoseLib defaults (min 1000, P=0.9999)",
         "poselib100": "PoseLib min_iterations 100 (P=0.9999)",
         "poselib100p99": "PoseLib min 100, P=0.99",
+        "poselib0p99": "PoseLib min 0, P=0.99",
         "pycolmap": "pycolmap LO + refine",
         "opencv": "OpenCV P3P (+EPnP refit)",
         "opencv_lm": "OpenCV P3P + refineLM",
         "opencv_magsac": "OpenCV USAC MAGSAC",
     }
     libs = [l for l in args.libs.split(",") if l]
-    summary = {}
-    for lib in libs:
-        t = time.time()
-        summary[lib] = summarise(probs, runners[lib]())
-        print(f"  {lib}: {time.time() - t:.1f} s", flush=True)
+    # Rounds: every library runs once per round, libraries alternating, and each problem keeps
+    # its fastest time over the rounds. On a shared machine a burst of load then inflates one
+    # round of one library, not the comparison (the answers are deterministic; round 1's are kept).
+    best = {}
+    for rnd in range(args.rounds):
+        for lib in libs:
+            t = time.time()
+            res = runners[lib]()
+            if lib in best:
+                res = [(min(a[0], b[0]),) + a[1:] for a, b in zip(best[lib], res)]
+            best[lib] = res
+            print(f"  round {rnd + 1}: {lib}: {time.time() - t:.1f} s", flush=True)
+    summary = {lib: summarise(probs, best[lib]) for lib in libs}
 
     print()
     for n in NS:
