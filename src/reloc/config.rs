@@ -17,6 +17,12 @@ pub struct RelocConfig {
     pub top_k: usize,
     /// Retrieval grouping. ORB-SLAM keeps candidates with ≥ 0.8 of the most common words and
     /// groups ≥ 0.75 of the best group score; we keep 0.6 / all groups and let `top_k` cut.
+    /// 0.6, not retrieval's default 0 (which ranks the right place first more often, see
+    /// [`GroupingParams::min_common_words_ratio`]): the relocalizer is precision-first, and
+    /// without the filter `bench reloc` at 10 000 keyframes gave 17 wrong answers of 2000 (11
+    /// night queries, 6 out-of-map) against 0 with it — keyframes sharing few of the query's
+    /// words are more often the rack template's copies, and the filter keeps them out of the
+    /// places the gates must judge.
     pub grouping: GroupingParams,
     /// Covisible neighbours of a candidate whose map points join its correspondence search (10):
     /// one keyframe sees only part of what the query sees when the query is a metre away.

@@ -93,7 +93,13 @@ fn to_candidate(h: &Hit) -> Candidate {
 /// ORB-SLAM relocalisation grouping parameters (`KeyFrameDatabase::DetectRelocalizationCandidates`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GroupingParams {
-    /// Candidates must share ≥ this fraction of the maximum number of common words (0.8).
+    /// Candidates must share ≥ this fraction of the maximum number of common words. ORB-SLAM
+    /// uses 0.8 to avoid scoring every keyframe that shares a word; the flat posting scan
+    /// scores them all anyway, so here the filter could only save the grouping step — and it
+    /// removes the true place's covisible neighbours, whose scores are what make the group
+    /// win. Measured on the aliased simulator warehouse (`bench bow`, 160 answerable queries):
+    /// grouped recall@1 63.1 % at 0.8, 75.6 % at 0.6, 95.0 % at 0.3 and at 0 (plain ranking
+    /// 78.1 %). Default 0: no filter.
     pub min_common_words_ratio: f32,
     /// Covisible neighbours considered per candidate (10).
     pub neighbours: usize,
@@ -106,7 +112,7 @@ pub struct GroupingParams {
 impl Default for GroupingParams {
     fn default() -> Self {
         Self {
-            min_common_words_ratio: 0.8,
+            min_common_words_ratio: 0.0,
             neighbours: 10,
             min_group_score_ratio: 0.75,
             min_score: MinScore::default(),
@@ -177,8 +183,8 @@ impl InvertedIndex {
         self.query(bow, params, &mut QueryScratch::default())
     }
 
-    /// ORB-SLAM-style place candidates: keyframes sharing ≥ 0.8 × the maximum number of common
-    /// words are scored; each one's group score is its score plus the scores of its best
+    /// ORB-SLAM-style place candidates: keyframes sharing ≥ `min_common_words_ratio` × the
+    /// maximum number of common words are scored; each one's group score is its score plus the scores of its best
     /// covisible neighbours that were also scored; groups reaching 0.75 × the best group score
     /// are kept, each represented by its best-scoring member. A single aliased keyframe without
     /// covisible support thus loses to a consistent group of slightly lower individual scores.

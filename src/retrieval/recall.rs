@@ -378,7 +378,9 @@ mod tests {
     }
 
     /// Small preset, 96 queries (77 in map, all answerable). Measured (seed 1): plain 92.2 % @1,
-    /// 100 % @10; grouped 85.7 % @1, 96.1 % @10; chance@1 13.0 %. Floors sit a few queries below.
+    /// 100 % @10; grouped 96.1 % @1, 100 % @10 (with ORB-SLAM's 0.8 common-words filter it was
+    /// 85.7 % / 96.1 %); chance@1 13.0 %. Floors sit a few queries below; grouping must not
+    /// lose to the plain ranking at rank 1.
     #[test]
     fn small_warehouse_recall() {
         let report = retrieval_recall(&RecallConfig::small()).expect("recall runs");
@@ -386,8 +388,9 @@ mod tests {
         assert!(report.answerable_queries >= 70, "{report}");
         assert!(report.plain.top1 >= 0.85, "{report}");
         assert!(report.plain.top_k >= 0.97, "{report}");
-        assert!(report.grouped.top1 >= 0.78, "{report}");
-        assert!(report.grouped.top_k >= 0.90, "{report}");
+        assert!(report.grouped.top1 >= 0.93, "{report}");
+        assert!(report.grouped.top_k >= 0.97, "{report}");
+        assert!(report.grouped.top1 >= report.plain.top1, "{report}");
         assert!(report.plain.top1 > 3.0 * report.chance_top1, "{report}");
         let json = serde_json::to_value(&report).expect("serializable");
         assert!(json["grouped"]["top1"].is_number());
