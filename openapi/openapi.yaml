@@ -2010,9 +2010,10 @@ components:
           description: |
             Candidates grouped with their covisible neighbours, best group first, at most
             `top`, each keyframe in one group only (ORB-SLAM's relocalization grouping:
-            candidates sharing at least 80 % of the largest number of common words and passing
-            the minimum-score rule, each scored together with up to 10 covisible neighbours;
-            groups scoring at least 75 % of the best group are kept).
+            candidates passing the minimum-score rule, each scored together with up to 10
+            covisible neighbours; groups scoring at least 75 % of the best group are kept.
+            Unlike ORB-SLAM, candidates are not pre-filtered to those sharing 80 % of the
+            largest number of common words: that filter removes the right place's neighbours).
           type: array
           items:
             $ref: '#/components/schemas/Place'
