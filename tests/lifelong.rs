@@ -229,12 +229,11 @@ fn in_map_frame(file: &mut SessionFile, map_from_session: &Pose) {
     }
 }
 
-#[tokio::test]
-async fn novelty_gate_learns_one_experience_per_appearance() {
-    let t = TestServer::start().await;
-    let client = t.client();
+/// A drift-free simulator run in which every session drives the same route (so later sessions
+/// revisit the first one's places), with a night that changes 90 % of the landmarks.
+fn patrol_config(sessions: Vec<Appearance>) -> SimConfig {
     let mut config = SimConfig::small();
-    config.sessions = vec![Appearance::Day, Appearance::Day, Appearance::Night, Appearance::Day];
+    config.sessions = sessions;
     config.drift.heading_bias_deg_per_m = 0.0;
     config.drift.scale_error = 0.0;
     config.drift.heading_noise_deg_per_sqrt_m = 0.0;
@@ -246,31 +245,77 @@ async fn novelty_gate_learns_one_experience_per_appearance() {
     // simulator's default 40 % the day experience still verifies most night keyframes, and
     // then the gate rightly adds nothing: the map already localizes them.)
     config.appearance.night_changed_fraction = 0.9;
-    let world = sim::simulate(&config).unwrap();
-    let map = client.create_map("experiences").await.unwrap().id;
+    config
+}
+
+/// What the novelty gate did to each session of a simulator run uploaded in map-frame batches
+/// of `batch` keyframes.
+struct GateRun {
+    novel: Vec<u64>,
+    revisits: Vec<usize>,
+    saturated: Vec<usize>,
+    stats: Value,
+}
+
+/// `split_first`: the first session's keyframes are uploaded as that many parts each
+/// ([`split_keyframes`]; 1 uploads them whole).
+async fn run_gate(
+    t: &TestServer,
+    name: &str,
+    config: &SimConfig,
+    batch: usize,
+    split_first: usize,
+) -> GateRun {
+    let client = t.client();
+    let world = sim::simulate(config).unwrap();
+    let map = client.create_map(name).await.unwrap().id;
+    if split_first > 1 {
+        // Culling would thin the parts out; this is about verification alone.
+        put_settings(t, &map, json!({"cull_on_upload": false})).await;
+    }
     let map_from_world = world.sessions[0].world_from_session.inverse();
-    let mut novel = Vec::new();
-    let mut revisits = Vec::new();
+    let mut run = GateRun { novel: vec![], revisits: vec![], saturated: vec![], stats: json!({}) };
     for (i, s) in world.sessions.iter().enumerate() {
         let mut file = lifemap::demo::upload_file(s, config.seed).unwrap();
         in_map_frame(&mut file, &(map_from_world * s.world_from_session));
+        if i == 0 {
+            split_keyframes(&mut file, split_first);
+        }
         let session = client.create_session_in(&map, "amr", Some(&s.name), true).await.unwrap().id;
-        let (mut n, mut r) = (0, 0);
-        for batch in file.batches(40) {
+        let (mut n, mut r, mut z) = (0, 0, 0);
+        for batch in file.batches(batch) {
             let res = client.upload(&map, &session, &batch, WireFormat::Bincode).await.unwrap();
             n += res.novel_experiences;
             r += res.revisits.len();
+            z += res.saturated.len();
         }
-        novel.push(n);
-        revisits.push(r);
+        run.novel.push(n);
+        run.revisits.push(r);
+        run.saturated.push(z);
         if i == 0 {
             client.train_vocabulary(&map, 10, 4).await.unwrap();
         }
     }
-    let stats: Value = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    run.stats = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    eprintln!(
+        "{name}: novel experiences per session {:?}, revisits {:?}, saturated {:?}, places {}, \
+         experiences per place {}",
+        run.novel,
+        run.revisits,
+        run.saturated,
+        run.stats["places"],
+        run.stats["experiences_per_place"]
+    );
+    run
+}
+
+#[tokio::test]
+async fn novelty_gate_learns_one_experience_per_appearance() {
+    let t = TestServer::start().await;
+    let config =
+        patrol_config(vec![Appearance::Day, Appearance::Day, Appearance::Night, Appearance::Day]);
+    let GateRun { novel, revisits, stats, .. } = run_gate(&t, "experiences", &config, 40, 1).await;
     let places = stats["places"].as_u64().unwrap();
-    eprintln!("novel experiences per session {novel:?}, revisits {revisits:?}, places {places}");
-    eprintln!("experiences per place {}", stats["experiences_per_place"]);
     assert!(novel[0] > 10, "the first session creates the places");
     // Same appearance: no new experiences. (Measured [20, 0, 20, 0]; without the gate's
     // hysteresis two places, where two keyframes in a row miss verification at a turn, got a
@@ -283,4 +328,60 @@ async fn novelty_gate_learns_one_experience_per_appearance() {
     assert!(revisits[1] > 0 && revisits[3] > 0, "known appearances are not stored again");
     // Two appearances: two experiences at every place.
     assert_eq!(stats["experiences_per_place"]["max"], 2, "{}", stats["experiences_per_place"]);
+}
+
+/// The gate's hysteresis runs over a session's keyframe sequence, not over one upload batch: the
+/// same sessions uploaded one keyframe per batch give the same answer as in batches of 40 (each
+/// batch used to start without the lineage of the one before, so a missed verification at the
+/// start of a batch started an experience).
+#[tokio::test]
+async fn novelty_gate_does_not_depend_on_the_batch_size() {
+    let t = TestServer::start().await;
+    let config =
+        patrol_config(vec![Appearance::Day, Appearance::Day, Appearance::Night, Appearance::Day]);
+    let GateRun { novel, stats, .. } = run_gate(&t, "single", &config, 1, 1).await;
+    assert_eq!(novel[1..], [0, novel[2], 0], "{novel:?}");
+    assert_eq!(stats["experiences_per_place"]["max"], 2, "{}", stats["experiences_per_place"]);
+}
+
+/// Keyframe `k` as `parts` keyframes at its pose, part `j` holding the features `i ≡ j (mod parts)`:
+/// each part shows a different subset of the same view, as keyframes of a view with more
+/// features than the frame's feature cap keeps do.
+fn split_keyframes(file: &mut SessionFile, parts: usize) {
+    let mut out = Vec::with_capacity(file.keyframes.len() * parts);
+    for k in &file.keyframes {
+        let desc = BASE64.decode(&k.descriptors).unwrap();
+        for j in 0..parts {
+            let keep: Vec<usize> = (j..k.keypoints.len()).step_by(parts).collect();
+            let mut part = k.clone();
+            part.client_id = format!("{}-part{j}", k.client_id);
+            part.timestamp = k.timestamp + j as f64 * 1e-3;
+            part.keypoints = keep.iter().map(|&i| k.keypoints[i]).collect();
+            part.descriptors = BASE64.encode(
+                keep.iter()
+                    .flat_map(|&i| desc[32 * i..32 * (i + 1)].iter().copied())
+                    .collect::<Vec<u8>>(),
+            );
+            part.landmarks = k.landmarks.as_ref().map(|l| keep.iter().map(|&i| l[i]).collect());
+            part.depth = k.depth.as_ref().map(|d| keep.iter().map(|&i| d[i]).collect());
+            out.push(part);
+        }
+    }
+    file.keyframes = out;
+}
+
+/// A view with more features than a keyframe keeps (the corners of the 200 m patrol, looking
+/// across rack ends) is stored as keyframes that each hold a different subset of it, and no
+/// single one of them explains enough of a revisit under the same appearance (measured at the
+/// patrol's corners: 8–9 % of the features, under the 10 % minimum, so every such pass started
+/// an experience). The experience's keyframes together do: the second day session adds nothing.
+#[tokio::test]
+async fn an_experience_verifies_as_a_whole() {
+    let t = TestServer::start().await;
+    let config = patrol_config(vec![Appearance::Day, Appearance::Day]);
+    let GateRun { novel, revisits, stats, .. } = run_gate(&t, "parts", &config, 40, 4).await;
+    assert!(novel[0] > 10, "the first session creates the places");
+    assert_eq!(novel[1], 0, "the second day session: {novel:?}");
+    assert!(revisits[1] > 0, "known appearances are not stored again");
+    assert_eq!(stats["experiences_per_place"]["max"], 1, "{}", stats["experiences_per_place"]);
 }

@@ -111,7 +111,7 @@ pub async fn relocalize(
                 (k, Some(fv))
             })
             .collect();
-        let view = StoreMapView::new(with_fv, &covis);
+        let view = StoreMapView::new(with_fv, &*covis);
         let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
         relocalizer
             .relocalize(&view, &place.index, &vocabulary, &query)

@@ -61,7 +61,9 @@ struct ViewKeyframe {
 pub struct StoreMapView<'a> {
     keyframes: HashMap<KeyframeId, ViewKeyframe>,
     points: HashMap<MapPointId, Point3<f64>>,
-    covisibility: &'a CovisibilityGraph,
+    /// Which keyframes form one place: the map's covisibility graph for queries, or a grouping
+    /// chosen by the caller (the novelty gate verifies against one experience as one place).
+    covisibility: &'a dyn Covisibility,
 }
 
 impl<'a> StoreMapView<'a> {
@@ -69,7 +71,7 @@ impl<'a> StoreMapView<'a> {
     /// the relocalizer's vocabulary and `levels_up` (`None`: the pipeline recomputes it).
     pub fn new(
         loaded: Vec<(Arc<CachedKeyframe>, Option<Arc<FeatureVector>>)>,
-        covisibility: &'a CovisibilityGraph,
+        covisibility: &'a dyn Covisibility,
     ) -> Self {
         let mut keyframes = HashMap::with_capacity(loaded.len());
         let mut points = HashMap::new();
@@ -102,7 +104,7 @@ impl<'a> StoreMapView<'a> {
     }
 
     /// A view over keyframes read straight from the store (no cache, no feature vectors).
-    pub fn from_stored(loaded: Vec<StoredKeyframe>, covisibility: &'a CovisibilityGraph) -> Self {
+    pub fn from_stored(loaded: Vec<StoredKeyframe>, covisibility: &'a dyn Covisibility) -> Self {
         let wrapped = KeyframeCache::new(0).insert_many(loaded);
         StoreMapView::new(wrapped.into_iter().map(|k| (k, None)).collect(), covisibility)
     }

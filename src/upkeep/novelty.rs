@@ -7,10 +7,11 @@
 //!
 //! **Verification.** A keyframe is checked against each stored experience of its place by the
 //! relocalization pipeline itself, run over just that experience's keyframes (their own small
-//! inverted index): the experience *verifies* the keyframe when the pipeline answers `localized`
-//! (its binomial inlier gate passes at the map's false-accept budget) with at least
-//! `novelty_min_inlier_fraction` of the keyframe's features as inliers — the appearance is not
-//! just recognisable but well represented.
+//! inverted index, all of them one place: one pose against the union of their points): the
+//! experience *verifies* the keyframe when the pipeline answers `localized` (its binomial inlier
+//! gate passes at the map's false-accept budget) with at least `novelty_min_inlier_fraction` of
+//! the keyframe's features as inliers — the appearance is not just recognisable but well
+//! represented *by the experience* (see [`ExperienceGroup`] for why not by its best keyframe).
 //!
 //! **A session does not verify against itself.** Experiences created by the uploading session
 //! (earlier in this batch or in an earlier batch) count as verified, and the session's keyframe
@@ -31,15 +32,17 @@
 //! session's experience at their own place (stored while it is short of
 //! `keyframes_per_experience` keyframes, dropped as visits after) instead of starting an
 //! experience; a third starts one. A real appearance change then loses its first two keyframes
-//! (the third and later ones are stored as the new experience).
+//! (the third and later ones are stored as the new experience). The count runs over the
+//! session's keyframe sequence, across its upload batches (the state after a committed batch is
+//! kept in the engine, [`GateLineage`]), so the decisions do not depend on the batch size.
 
 use std::collections::HashMap;
 
 use std::sync::Arc;
 
-use crate::engine::MapEngine;
 use crate::engine::cache::CachedKeyframe;
 use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
+use crate::engine::{GateLineage, MapEngine};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
 use crate::lifelong::{
@@ -51,7 +54,9 @@ use crate::model::{
     VocabularyId,
 };
 use crate::reloc::{Query, RelocStatus, Relocalizer};
-use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
+use crate::retrieval::{
+    Covisibility, CovisibilityGraph, InvertedIndex, KeyframeId as RetrievalKeyframeId, Scoring,
+};
 use crate::store::{MapStore, StoreError};
 use crate::vocab::{BowVector, Vocabulary};
 
@@ -74,6 +79,9 @@ pub struct GateReport {
     /// session S, taken as revisits of S's experience at their own place instead of starting
     /// a new one (one missed verification is not an appearance change).
     pub bridged: usize,
+    /// The hysteresis state after the batch's last keyframe, for the session's next batch
+    /// (stored in the engine by the caller once the batch is committed).
+    pub lineage: Option<GateLineage>,
 }
 
 /// Unverified keyframes in a row, after a verified one, still taken as the same appearance
@@ -98,6 +106,35 @@ pub struct GateKeyframe<'a> {
     camera: Camera,
     keypoints: &'a [Keypoint],
     descriptors: &'a [Descriptor],
+}
+
+/// The keyframes of one experience as one place for the relocalization pipeline: each is
+/// "covisible" with all the others, so retrieval forms a single place whose points are the
+/// union of the experience's keyframes' points, and one pose is estimated against all of them.
+///
+/// An experience is one appearance of one place by definition (its keyframes lie in one cell
+/// and heading bin, in the map frame), so there is no second place to be ambiguous with, and
+/// the inlier fraction measures how much of the keyframe the *experience* explains rather than
+/// its single best keyframe. That matters where a view holds more features than a keyframe
+/// keeps (a corner looking across rack ends: the frame's feature cap keeps a different subset
+/// on every pass, and two captures from the same pose share about a fifth of their features
+/// instead of over half) — against one keyframe a same-appearance revisit explains 8–9 % of
+/// its features, under the minimum inlier fraction, and every such pass started a new
+/// experience; against the experience's keyframes together it explains what the appearance
+/// covers. A different appearance gains little: its features are not in any of them.
+struct ExperienceGroup(Vec<RetrievalKeyframeId>);
+
+impl Covisibility for ExperienceGroup {
+    fn best_covisible(
+        &self,
+        keyframe: RetrievalKeyframeId,
+        n: usize,
+        out: &mut Vec<RetrievalKeyframeId>,
+    ) {
+        if self.0.contains(&keyframe) {
+            out.extend(self.0.iter().copied().filter(|&k| k != keyframe).take(n));
+        }
+    }
 }
 
 /// Verifies a keyframe against stored experiences with the relocalization pipeline.
@@ -132,17 +169,11 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
             return Ok(fail);
         }
         self.tried.set(self.tried.get() + 1);
-        let mut covis = CovisibilityGraph::new(crate::engine::MIN_SHARED_POINTS);
-        let mut bows = Vec::with_capacity(loaded.len());
-        for k in &loaded {
-            covis
-                .add_keyframe(k.id.0 as u64, k.observations.iter().flatten().map(|&p| p as u64))
-                .map_err(|e| StoreError::Backend(e.to_string()))?;
-            bows.push((k.id.0 as u64, vocabulary.transform(&k.descriptors)));
-        }
-        let index = InvertedIndex::rebuild(Scoring::L1, bows)
+        let group = ExperienceGroup(loaded.iter().map(|k| k.id.0 as u64).collect());
+        let bows = loaded.iter().map(|k| (k.id.0 as u64, vocabulary.transform(&k.descriptors)));
+        let index = InvertedIndex::rebuild(Scoring::L1, bows.collect::<Vec<_>>())
             .map_err(|e| StoreError::Backend(e.to_string()))?;
-        let view = StoreMapView::from_stored(loaded, &covis);
+        let view = StoreMapView::from_stored(loaded, &group);
         let query = Query {
             camera: kf.camera,
             keypoints: kf.keypoints,
@@ -156,9 +187,14 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
         };
         let fraction = outcome.inliers as f64 / kf.keypoints.len().max(1) as f64;
         tracing::debug!(
+            experience = experience.id.0,
+            experience_keyframes = ?experience.keyframes,
+            answering = ?outcome.keyframe,
             inliers = outcome.inliers,
+            correspondences = outcome.correspondences,
             fraction,
             status = outcome.status.as_str(),
+            reason = %outcome.reason,
             "novelty verification"
         );
         Ok(Verification {
@@ -245,6 +281,7 @@ pub async fn gate_batch(
     )
     .await?;
 
+    let carried = engine.gate_lineage.lock().map_err(|_| poisoned())?.get(&session).copied();
     // Phase 2 (CPU): the decisions, in upload order, each seeing the ones before it.
     tokio::task::spawn_blocking(move || {
         let places_lock = engine.places.read().map_err(|_| poisoned())?;
@@ -276,8 +313,9 @@ pub async fn gate_batch(
         let incoming = std::mem::take(&mut batch.keyframes);
         // The session that created the experience the last verified keyframe was verified
         // against (its appearance lineage), when it was another session's, and how many
-        // unverified keyframes have followed it.
-        let mut lineage: Option<(SessionId, usize)> = None;
+        // unverified keyframes have followed it — carried over from the session's previous
+        // batch, so the hysteresis does not depend on where the client splits its upload.
+        let mut lineage: Option<GateLineage> = carried;
         for (i, (mut kf, place)) in incoming.into_iter().zip(places).enumerate() {
             let Some(place) = place else {
                 lineage = None;
@@ -304,6 +342,17 @@ pub async fn gate_batch(
                 decision = NoveltyDecision::Revisit { experience, verification };
             }
             let placeholder = KeyframeId(-(i as i64) - 1);
+            tracing::debug!(
+                session = session.0,
+                client_id = %kf.client_id,
+                cell_x = place.cell_x,
+                cell_y = place.cell_y,
+                heading_bin = place.heading_bin,
+                experiences = ?list.iter().map(|e| (e.experience.id.0, e.session.0, e.experience.keyframes.len())).collect::<Vec<_>>(),
+                lineage = ?lineage,
+                decision = ?decision,
+                "novelty decision"
+            );
             // Hysteresis: an appearance change shows in a run of unverified keyframes. Up to
             // `MAX_BRIDGED_MISSES` of them right after a verified one join the same lineage's
             // experience at their own place.
@@ -315,15 +364,15 @@ pub async fn gate_batch(
                     .get(experience)
                     .copied()
                     .filter(|s| *s != session)
-                    .map(|owner| (owner, 0)),
+                    .map(|owner| GateLineage { owner, misses: 0 }),
                 _ => None,
             };
-            if let (NoveltyDecision::NewExperience { .. }, Some((owner, misses))) =
+            if let (NoveltyDecision::NewExperience { .. }, Some(GateLineage { owner, misses })) =
                 (&decision, previous)
                 && misses < MAX_BRIDGED_MISSES
                 && let Some(e) = list.iter_mut().find(|e| e.session == owner)
             {
-                lineage = Some((owner, misses + 1));
+                lineage = Some(GateLineage { owner, misses: misses + 1 });
                 report.bridged += 1;
                 // As a verified revisit: stored while the experience is short of keyframes,
                 // dropped (a visit) once it has them — else every lap would add its misses.
@@ -400,6 +449,7 @@ pub async fn gate_batch(
         }
         batch.keyframes = kept;
         report.tried = verifier.tried.get();
+        report.lineage = lineage;
         Ok((batch, report))
     })
     .await
@@ -538,6 +588,16 @@ impl MapWide<'_> {
         let outcome =
             self.relocalizer.relocalize(&view, self.index, self.vocabulary, &query).ok()?;
         let fraction = outcome.inliers as f64 / kf.keypoints.len().max(1) as f64;
+        tracing::debug!(
+            client_id = %kf.client_id,
+            candidates = candidates.len(),
+            answering = ?outcome.keyframe,
+            inliers = outcome.inliers,
+            fraction,
+            status = outcome.status.as_str(),
+            reason = %outcome.reason,
+            "novelty map-wide verification"
+        );
         if outcome.status != RelocStatus::Localized || fraction < self.min_inlier_fraction {
             return None;
         }
