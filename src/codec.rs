@@ -177,6 +177,26 @@ pub fn observations_from_blob(b: &[u8]) -> Result<Vec<Option<u32>>, CodecError> 
         .collect())
 }
 
+/// The distinct map points an observations blob names, sorted (what the covisibility graph
+/// needs at start-up), decoded without the per-keypoint `Option`s.
+pub fn observed_points(b: &[u8]) -> Result<Vec<u32>, CodecError> {
+    if !b.len().is_multiple_of(4) {
+        return Err(CodecError::Blob { what: "observations", len: b.len() });
+    }
+    let mut ids: Vec<u32> = b
+        .chunks_exact(4)
+        .filter_map(|c| {
+            let id = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            (id != 0).then_some(id)
+        })
+        .collect();
+    if !ids.is_sorted_by(|a, b| a < b) {
+        ids.sort_unstable();
+        ids.dedup();
+    }
+    Ok(ids)
+}
+
 pub fn depth_to_blob(depth: &[Option<f32>]) -> Vec<u8> {
     depth.iter().flat_map(|d| d.unwrap_or(f32::NAN).to_le_bytes()).collect()
 }
@@ -233,6 +253,14 @@ mod tests {
         #[test]
         fn observations_round_trip(v in proptest::collection::vec(proptest::option::of(1u32..u32::MAX), 0..50)) {
             prop_assert_eq!(observations_from_blob(&observations_to_blob(&v)).unwrap(), v);
+        }
+
+        #[test]
+        fn observed_points_are_the_distinct_observations(v in proptest::collection::vec(proptest::option::of(1u32..40), 0..50)) {
+            let mut expected: Vec<u32> = v.iter().flatten().copied().collect();
+            expected.sort_unstable();
+            expected.dedup();
+            prop_assert_eq!(observed_points(&observations_to_blob(&v)).unwrap(), expected);
         }
 
         #[test]

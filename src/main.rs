@@ -179,6 +179,10 @@ enum BenchCommand {
         keyframes: usize,
         #[arg(long, default_value_t = 1000)]
         words: usize,
+        /// Keyframes per fill transaction (the fill is not what is measured; larger
+        /// transactions rewrite the postings B-tree fewer times).
+        #[arg(long, default_value_t = 100)]
+        per_transaction: usize,
     },
     /// Lifelong growth: a ~200 m patrol lap after lap, day/night alternating, uploaded over
     /// HTTP to an unbounded map and to one with the novelty gate and culling.
@@ -401,8 +405,8 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                     .map_err(anyhow::Error::msg)?;
             println!("{report}");
         }
-        BenchCommand::Rebuild { keyframes, words } => {
-            let r = lifemap::bench::rebuild::run(keyframes, words).await?;
+        BenchCommand::Rebuild { keyframes, words, per_transaction } => {
+            let r = lifemap::bench::rebuild::run(keyframes, words, per_transaction).await?;
             println!(
                 "rebuild: {} keyframes × {} words: filled in {:.1} s, rebuilt in {:.2} s \
                  ({:.1} s per 100 k keyframes), database {} MB",
@@ -412,6 +416,12 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 r.rebuild_seconds,
                 r.rebuild_seconds_per_100k,
                 r.database_bytes / 1_000_000
+            );
+            let p = &r.phases;
+            println!(
+                "rebuild phases: observations {:.2} s, BoW vectors {:.2} s, covisibility {:.2} s, \
+                 vocabulary {:.2} s, inverted index {:.2} s",
+                p.read_observations, p.read_bows, p.covisibility, p.vocabulary, p.index
             );
             println!("{}", serde_json::to_string(&r)?);
         }

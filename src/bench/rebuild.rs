@@ -18,13 +18,21 @@ use crate::store::{MapStore, SqliteStore};
 pub struct RebuildReport {
     pub keyframes: usize,
     pub words_per_keyframe: usize,
+    pub keyframes_per_transaction: usize,
     pub fill_seconds: f64,
     pub rebuild_seconds: f64,
     pub rebuild_seconds_per_100k: f64,
     pub database_bytes: u64,
+    /// Where the rebuild's time went.
+    pub phases: crate::engine::LoadPhases,
 }
 
-pub async fn run(keyframes: usize, words: usize) -> anyhow::Result<RebuildReport> {
+pub async fn run(
+    keyframes: usize,
+    words: usize,
+    per_transaction: usize,
+) -> anyhow::Result<RebuildReport> {
+    let per_transaction = per_transaction.max(1);
     let dir = tempfile::tempdir()?;
     let store = Arc::new(SqliteStore::open(&dir.path().join("rebuild.db")).await?);
     let map = store.create_map("rebuild").await?.id;
@@ -50,9 +58,9 @@ pub async fn run(keyframes: usize, words: usize) -> anyhow::Result<RebuildReport
     let mut rng = SimRng::new(3);
     let started = Instant::now();
     let mut next_landmark = 0u64;
-    for b in 0..keyframes.div_ceil(100) {
+    for b in 0..keyframes.div_ceil(per_transaction) {
         let mut batch = NewBatch { vocabulary: Some(v.id), ..NewBatch::default() };
-        for i in 0..100.min(keyframes - b * 100) {
+        for i in 0..per_transaction.min(keyframes - b * per_transaction) {
             let mut bow: Vec<(u32, f32)> = (0..words)
                 .map(|_| ((rng.next_u64() % 1_000_000) as u32, 1.0 / words as f32))
                 .collect();
@@ -92,9 +100,11 @@ pub async fn run(keyframes: usize, words: usize) -> anyhow::Result<RebuildReport
     Ok(RebuildReport {
         keyframes,
         words_per_keyframe: words,
+        keyframes_per_transaction: per_transaction,
         fill_seconds,
         rebuild_seconds,
         rebuild_seconds_per_100k: rebuild_seconds * 100_000.0 / keyframes as f64,
         database_bytes,
+        phases: report.phases,
     })
 }

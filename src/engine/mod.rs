@@ -120,6 +120,41 @@ pub struct LoadReport {
     pub keyframes: usize,
     pub indexed_keyframes: usize,
     pub seconds: f64,
+    /// Where the time went, summed over maps.
+    pub phases: LoadPhases,
+}
+
+/// Seconds per phase of [`Engine::load_map`].
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct LoadPhases {
+    /// Reading and decoding the keyframes' observations.
+    pub read_observations: f64,
+    /// Reading and decoding the BoW vectors under the active vocabulary.
+    pub read_bows: f64,
+    /// Building the covisibility graph.
+    pub covisibility: f64,
+    /// Parsing the stored vocabulary.
+    pub vocabulary: f64,
+    /// Building the inverted index.
+    pub index: f64,
+}
+
+impl LoadPhases {
+    fn add(&mut self, o: &LoadPhases) {
+        self.read_observations += o.read_observations;
+        self.read_bows += o.read_bows;
+        self.covisibility += o.covisibility;
+        self.vocabulary += o.vocabulary;
+        self.index += o.index;
+    }
+}
+
+/// What loading one map found and took.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MapLoad {
+    pub keyframes: usize,
+    pub indexed: usize,
+    pub phases: LoadPhases,
 }
 
 impl Engine {
@@ -143,53 +178,77 @@ impl Engine {
     }
 
     /// Load one map's vocabulary, inverted index and covisibility graph from the store.
-    pub async fn load_map(
-        &self,
-        store: &dyn MapStore,
-        map: MapId,
-    ) -> Result<(usize, usize), StoreError> {
-        let engine = Arc::new(MapEngine::default());
+    ///
+    /// The covisibility graph is built in bulk ([`CovisibilityGraph::rebuild`]) on a blocking
+    /// thread while SQLite reads the BoW vectors, then the inverted index is built in bulk
+    /// ([`InvertedIndex::rebuild`]); both equal what adding the keyframes one by one in id
+    /// order gives.
+    pub async fn load_map(&self, store: &dyn MapStore, map: MapId) -> Result<MapLoad, StoreError> {
+        let mut phases = LoadPhases::default();
+        let t = Instant::now();
         let observations = store.load_observations(map).await?;
+        phases.read_observations = t.elapsed().as_secs_f64();
         let keyframes = observations.len();
-        let mut indexed = 0;
-        let active = store.active_vocabulary(map).await?;
-        let bows = match &active {
-            Some((info, _)) => store.load_bows(map, info.id).await?,
-            None => Vec::new(),
-        };
-        let engine2 = engine.clone();
-        let built = tokio::task::spawn_blocking(move || -> Result<usize, StoreError> {
-            {
-                let mut covis = engine2.covisibility.write().map_err(poisoned)?;
-                for (id, points) in &observations {
-                    covis
-                        .add_keyframe(id.0 as u64, points.iter().map(|&p| p as u64))
-                        .map_err(|e| StoreError::Backend(e.to_string()))?;
-                }
-            }
-            let Some((info, text)) = active else { return Ok(0) };
-            let vocabulary = Vocabulary::from_dbow2_text(&text)
-                .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?;
-            let index = InvertedIndex::rebuild(
-                Scoring::L1,
-                bows.iter().map(|(id, pairs)| (id.0 as u64, bow_from_pairs(pairs))),
+        let covisibility = tokio::task::spawn_blocking(move || {
+            let t = Instant::now();
+            let graph = CovisibilityGraph::rebuild(
+                MIN_SHARED_POINTS,
+                observations
+                    .into_iter()
+                    .map(|(id, points)| (id.0 as u64, points.into_iter().map(u64::from))),
             )
-            .map_err(|e| StoreError::Backend(e.to_string()))?;
-            let n = bows.len();
-            engine2.install(PlaceIndex {
-                vocabulary_id: info.id,
-                vocabulary: Arc::new(vocabulary),
-                index,
-            })?;
-            Ok(n)
-        })
+            .map_err(|e| StoreError::Backend(e.to_string()));
+            (graph, t.elapsed().as_secs_f64())
+        });
+        let active = store.active_vocabulary(map).await;
+        let t = Instant::now();
+        let bows = match &active {
+            Ok(Some((info, _))) => store.load_bows(map, info.id).await,
+            _ => Ok(Vec::new()),
+        };
+        phases.read_bows = t.elapsed().as_secs_f64();
+        // Joined before any error returns, so no build outlives the load.
+        let (graph, seconds) = covisibility
+            .await
+            .map_err(|e| StoreError::Backend(format!("covisibility rebuild failed: {e}")))?;
+        phases.covisibility = seconds;
+        let (active, bows, graph) = (active?, bows?, graph?);
+        let (places, phases) = tokio::task::spawn_blocking(
+            move || -> Result<(Option<PlaceIndex>, LoadPhases), StoreError> {
+                let Some((info, text)) = active else { return Ok((None, phases)) };
+                let t = Instant::now();
+                let vocabulary = Vocabulary::from_dbow2_text(&text)
+                    .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?;
+                phases.vocabulary = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let index = InvertedIndex::rebuild(
+                    Scoring::L1,
+                    bows.into_iter().map(|(id, pairs)| (id.0 as u64, bow_from_pairs(&pairs))),
+                )
+                .map_err(|e| StoreError::Backend(e.to_string()))?;
+                phases.index = t.elapsed().as_secs_f64();
+                Ok((
+                    Some(PlaceIndex {
+                        vocabulary_id: info.id,
+                        vocabulary: Arc::new(vocabulary),
+                        index,
+                    }),
+                    phases,
+                ))
+            },
+        )
         .await
         .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
-        indexed += built;
+        let indexed = places.as_ref().map_or(0, |p| p.index.len());
+        let engine = Arc::new(MapEngine {
+            places: RwLock::new(places),
+            covisibility: RwLock::new(graph),
+            keyframes: cache::KeyframeCache::default(),
+        });
         if let Ok(mut maps) = self.maps.write() {
             maps.insert(map, engine);
         }
-        Ok((keyframes, indexed))
+        Ok(MapLoad { keyframes, indexed, phases })
     }
 
     /// Rebuild every map's in-memory state from the store (at start).
@@ -198,10 +257,11 @@ impl Engine {
         let engine = Engine::default();
         let mut report = LoadReport::default();
         for m in store.list_maps().await? {
-            let (k, i) = engine.load_map(store, m.id).await?;
+            let loaded = engine.load_map(store, m.id).await?;
             report.maps += 1;
-            report.keyframes += k;
-            report.indexed_keyframes += i;
+            report.keyframes += loaded.keyframes;
+            report.indexed_keyframes += loaded.indexed;
+            report.phases.add(&loaded.phases);
         }
         report.seconds = started.elapsed().as_secs_f64();
         Ok((engine, report))
@@ -234,5 +294,113 @@ impl MapEngine {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::{Descriptor, Keypoint};
+    use crate::geometry::{Camera, Pose};
+    use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularySource};
+    use crate::sim::rng::SimRng;
+    use crate::store::SqliteStore;
+
+    /// What start-up rebuilds from SQLite is exactly what uploads built incrementally: the same
+    /// inverted index (slots, lists, weights) and the same covisibility graph — and both stay
+    /// equal through removals.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn rebuild_from_sqlite_equals_the_incremental_engine() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = SqliteStore::open(&dir.path().join("e.db")).await.expect("open");
+        let map = store.create_map("m").await.expect("map").id;
+        let session = store.create_session(map, "r", None, false).await.expect("session").id;
+        let docs: Vec<Vec<Descriptor>> = (0..4)
+            .map(|i| (0..64).map(|j| Descriptor([(i * 64 + j) as u8; 32])).collect())
+            .collect();
+        let params = crate::vocab::TrainParams { depth: 2, ..Default::default() };
+        let vocab = crate::vocab::train(&docs, &params).expect("vocabulary");
+        let text = vocab.to_dbow2_text();
+        let v = store
+            .save_vocabulary(map, VocabularySource::Trained, 10, 2, vocab.num_words() as u64, &text)
+            .await
+            .expect("save");
+        store.activate_vocabulary(map, v.id).await.expect("activate");
+        let incremental = MapEngine::default();
+        incremental
+            .install(PlaceIndex {
+                vocabulary_id: v.id,
+                vocabulary: Arc::new(vocab),
+                index: InvertedIndex::new(Scoring::L1),
+            })
+            .expect("install");
+        let camera = Camera::pinhole(500.0, 500.0, 319.5, 239.5, 640, 480);
+        let mut rng = SimRng::new(7);
+        let mut next_landmark = 0u64;
+        for b in 0..4 {
+            let mut batch = NewBatch { vocabulary: Some(v.id), ..NewBatch::default() };
+            let mut bows = Vec::new();
+            for i in 0..25 {
+                // Landmarks from a sliding window (unsorted, repeated, some keypoints unmatched).
+                let first = next_landmark.saturating_sub(30);
+                let points: Vec<PointSource> = (0..60)
+                    .map(|_| match rng.next_u64() % 10 {
+                        0 => PointSource::None,
+                        _ => PointSource::Landmark(first + rng.next_u64() % 50),
+                    })
+                    .collect();
+                for id in next_landmark.max(first)..first + 50 {
+                    batch.points.push((id, [0.0, 0.0, 1.0]));
+                }
+                next_landmark = first + 50;
+                let mut bow: Vec<(u32, f32)> = (0..40)
+                    .map(|_| {
+                        ((rng.next_u64() % 500) as u32, (rng.next_u64() % 100 + 1) as f32 / 7.0)
+                    })
+                    .collect();
+                bow.sort_unstable_by_key(|p| p.0);
+                bow.dedup_by_key(|p| p.0);
+                bows.push(bow.clone());
+                batch.keyframes.push(NewKeyframe {
+                    client_id: format!("kf-{b}-{i}"),
+                    timestamp: 0.0,
+                    pose: Pose::identity(),
+                    camera,
+                    keypoints: vec![Keypoint { x: 1.0, y: 1.0, octave: 0, angle: 0.0 }; 60],
+                    descriptors: vec![Descriptor::default(); 60],
+                    points,
+                    bow: Some(bow),
+                    place: None,
+                });
+            }
+            let outcome = store.insert_keyframes(map, session, batch).await.expect("insert");
+            assert!(outcome.indexed);
+            let added: Vec<_> = outcome
+                .accepted
+                .iter()
+                .zip(&outcome.observed)
+                .zip(&bows)
+                .map(|((id, points), bow)| (*id, points.clone(), Some(bow_from_pairs(bow))))
+                .collect();
+            incremental.add_keyframes(Some(v.id), &added).expect("add");
+        }
+        let (engine, report) = Engine::load(&store).await.expect("load");
+        assert_eq!((report.keyframes, report.indexed_keyframes), (100, 100));
+        let loaded = engine.map(map);
+        let same = |a: &MapEngine, b: &MapEngine| {
+            let (pa, pb) = (a.places.read().expect("lock"), b.places.read().expect("lock"));
+            let (pa, pb) = (pa.as_ref().expect("index"), pb.as_ref().expect("index"));
+            assert_eq!(pa.vocabulary_id, pb.vocabulary_id);
+            assert!(pa.index == pb.index, "inverted indexes differ");
+            let (ca, cb) =
+                (a.covisibility.read().expect("lock"), b.covisibility.read().expect("lock"));
+            assert!(*ca == *cb, "covisibility graphs differ");
+            assert!(ca.len() == 100 || ca.len() == 90);
+        };
+        same(&loaded, &incremental);
+        let culled: Vec<KeyframeId> = (1..=10).map(|k| KeyframeId(k * 7)).collect();
+        loaded.remove_keyframes(&culled).expect("remove");
+        incremental.remove_keyframes(&culled).expect("remove");
+        same(&loaded, &incremental);
     }
 }

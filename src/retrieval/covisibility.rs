@@ -2,10 +2,9 @@
 //! many they share (ORB-SLAM's covisibility graph). Place-recognition grouping asks it for a
 //! candidate's best neighbours; the [`Covisibility`] trait lets the stored map answer directly.
 
-use std::collections::HashMap;
-
 use thiserror::Error;
 
+use super::hash::IdHashMap;
 use super::index::KeyframeId;
 
 /// Identifier of a 3-D map point.
@@ -26,21 +25,205 @@ pub enum CovisibilityError {
     UnknownKeyframe(KeyframeId),
 }
 
-/// In-memory covisibility graph, maintained incrementally.
+/// In-memory covisibility graph, maintained incrementally (or built in bulk by
+/// [`CovisibilityGraph::rebuild`], to the same graph).
 ///
 /// Edges lighter than `min_shared_points` are kept (they can grow) but not reported as
 /// neighbours; ORB-SLAM uses 15.
+///
+/// A point's observers (needed only to update edges when keyframes come and go) live in two
+/// places: those loaded by [`CovisibilityGraph::rebuild`] in a frozen CSR array over point ids
+/// ([`FrozenObservers`]: 4 bytes per observation, no per-point allocation or hashing), and
+/// those added since in a hash map. A point's observers are the frozen ones still live, then
+/// the added ones, in the order they were added — exactly what incremental insertion records.
 #[derive(Debug, Clone, Default)]
 pub struct CovisibilityGraph {
     min_shared_points: u32,
-    points_of: HashMap<KeyframeId, Vec<MapPointId>>,
-    observers: HashMap<MapPointId, Vec<KeyframeId>>,
-    shared: HashMap<KeyframeId, HashMap<KeyframeId, u32>>,
+    /// Each keyframe's distinct points, sorted.
+    points_of: IdHashMap<KeyframeId, Vec<MapPointId>>,
+    /// Observers recorded by the bulk rebuild.
+    frozen: FrozenObservers,
+    /// Observers added incrementally after it, per point, in order.
+    observers: IdHashMap<MapPointId, Vec<KeyframeId>>,
+    /// Symmetric shared-point counts (no zero entries); every keyframe has an entry.
+    shared: IdHashMap<KeyframeId, IdHashMap<KeyframeId, u32>>,
 }
+
+/// Observers as loaded in bulk: point `p`'s are `keyframes[flat[start[p]..start[p + 1]]]`, in
+/// load order. A removed keyframe is only marked dead (its entries are skipped); the array never
+/// grows, so what it wastes is bounded by the map size at load.
+#[derive(Debug, Clone, Default)]
+struct FrozenObservers {
+    start: Vec<u32>,
+    flat: Vec<u32>,
+    keyframes: Vec<KeyframeId>,
+    dead: Vec<bool>,
+    /// Index of every frozen keyframe not removed since.
+    index_of: IdHashMap<KeyframeId, u32>,
+}
+
+impl FrozenObservers {
+    /// The live frozen observers of `point`, in load order.
+    fn of(&self, point: MapPointId) -> impl Iterator<Item = KeyframeId> + '_ {
+        let p = usize::try_from(point).unwrap_or(usize::MAX);
+        let range = match (self.start.get(p), p.checked_add(1).and_then(|q| self.start.get(q))) {
+            (Some(&lo), Some(&hi)) => lo as usize..hi as usize,
+            _ => 0..0,
+        };
+        self.flat[range]
+            .iter()
+            .filter(|&&j| !self.dead[j as usize])
+            .map(|&j| self.keyframes[j as usize])
+    }
+
+    /// Points with at least one frozen entry.
+    fn points(&self) -> impl Iterator<Item = MapPointId> + '_ {
+        self.start.windows(2).enumerate().filter(|(_, w)| w[1] > w[0]).map(|(p, _)| p as u64)
+    }
+}
+
+impl PartialEq for CovisibilityGraph {
+    /// The same graph: thresholds, points per keyframe, edges, and every point's observers in
+    /// order (however they are split between the frozen and the incremental part).
+    fn eq(&self, other: &Self) -> bool {
+        self.min_shared_points == other.min_shared_points
+            && self.points_of == other.points_of
+            && self.shared == other.shared
+            && self.observer_lists() == other.observer_lists()
+    }
+}
+
+/// Point ids at most this many times the observation count (plus a constant) are grouped in a
+/// dense array by [`CovisibilityGraph::rebuild`]; sparser ids take the incremental path.
+const DENSE_POINT_IDS_PER_OBSERVATION: usize = 8;
 
 impl CovisibilityGraph {
     pub fn new(min_shared_points: u32) -> Self {
         Self { min_shared_points, ..Self::default() }
+    }
+
+    /// Builds the graph from `(keyframe, observed points)`, equal to adding the keyframes one by
+    /// one in this order with [`CovisibilityGraph::add_keyframe`] (the start-up path).
+    ///
+    /// Incremental insertion costs a hash update per pair of observers of every point, in maps
+    /// far larger than the caches (≈ 40 s at 10⁵ keyframes × 1000 points). Here the observations
+    /// are grouped by point with a counting sort into the frozen CSR array (server point ids are
+    /// allocated densely), and each keyframe's shared counts are summed in a dense counter
+    /// indexed by keyframe, so the hash maps see one insert per keyframe and one per edge. The
+    /// edge pass is split over the available threads.
+    pub fn rebuild<P: IntoIterator<Item = MapPointId>>(
+        min_shared_points: u32,
+        keyframes: impl IntoIterator<Item = (KeyframeId, P)>,
+    ) -> Result<Self, CovisibilityError> {
+        let mut ids: Vec<KeyframeId> = Vec::new();
+        let mut lists: Vec<Vec<MapPointId>> = Vec::new();
+        let mut index_of: IdHashMap<KeyframeId, u32> = IdHashMap::default();
+        let mut observations = 0usize;
+        let mut max_point = 0u64;
+        for (keyframe, points) in keyframes {
+            let mut pts: Vec<MapPointId> = points.into_iter().collect();
+            if !pts.is_sorted_by(|a, b| a < b) {
+                pts.sort_unstable();
+                pts.dedup();
+            }
+            if index_of.insert(keyframe, ids.len() as u32).is_some() {
+                return Err(CovisibilityError::DuplicateKeyframe(keyframe));
+            }
+            observations += pts.len();
+            max_point = max_point.max(pts.last().copied().unwrap_or(0));
+            ids.push(keyframe);
+            lists.push(pts);
+        }
+        let n = ids.len();
+        let dense = usize::try_from(max_point)
+            .is_ok_and(|m| m < DENSE_POINT_IDS_PER_OBSERVATION * observations + 4096);
+        if !dense || u32::try_from(observations).is_err() || u32::try_from(n).is_err() {
+            let mut graph = Self::new(min_shared_points);
+            for (keyframe, pts) in ids.into_iter().zip(lists) {
+                graph.add_keyframe(keyframe, pts)?;
+            }
+            return Ok(graph);
+        }
+        // Counting sort of the observations by point: observers in keyframe order.
+        let mut start = vec![0u32; max_point as usize + 2];
+        for pts in &lists {
+            for &p in pts {
+                start[p as usize + 1] += 1;
+            }
+        }
+        for i in 1..start.len() {
+            start[i] += start[i - 1];
+        }
+        let mut cursor = start.clone();
+        let mut flat = vec![0u32; observations];
+        for (i, pts) in lists.iter().enumerate() {
+            for &p in pts {
+                let c = &mut cursor[p as usize];
+                flat[*c as usize] = i as u32;
+                *c += 1;
+            }
+        }
+        drop(cursor);
+        // Shared counts, keyframe ranges in parallel.
+        let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).clamp(1, 8);
+        let per = n.div_ceil(threads).max(1);
+        let (start_r, flat_r, ids_r, lists_r) = (&start, &flat, &ids, &lists);
+        let edges: Vec<IdHashMap<KeyframeId, u32>> = std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..n)
+                .step_by(per)
+                .map(|lo| {
+                    scope.spawn(move || {
+                        let hi = (lo + per).min(n);
+                        let mut count = vec![0u32; n];
+                        let mut touched: Vec<u32> = Vec::new();
+                        let mut out = Vec::with_capacity(hi - lo);
+                        for (i, pts) in lists_r.iter().enumerate().take(hi).skip(lo) {
+                            for &p in pts {
+                                let p = p as usize;
+                                let range = start_r[p] as usize..start_r[p + 1] as usize;
+                                for &j in &flat_r[range] {
+                                    if j as usize != i {
+                                        let c = &mut count[j as usize];
+                                        if *c == 0 {
+                                            touched.push(j);
+                                        }
+                                        *c += 1;
+                                    }
+                                }
+                            }
+                            let mut e = IdHashMap::default();
+                            e.reserve(touched.len());
+                            for &j in &touched {
+                                let c = std::mem::take(&mut count[j as usize]);
+                                e.insert(ids_r[j as usize], c);
+                            }
+                            touched.clear();
+                            out.push(e);
+                        }
+                        out
+                    })
+                })
+                .collect();
+            let mut edges = Vec::with_capacity(n);
+            for w in workers {
+                match w.join() {
+                    Ok(part) => edges.extend(part),
+                    Err(panic) => std::panic::resume_unwind(panic),
+                }
+            }
+            edges
+        });
+        let mut points_of: IdHashMap<KeyframeId, Vec<MapPointId>> = IdHashMap::default();
+        let mut shared: IdHashMap<KeyframeId, IdHashMap<KeyframeId, u32>> = IdHashMap::default();
+        points_of.reserve(n);
+        shared.reserve(n);
+        for ((&keyframe, pts), e) in ids.iter().zip(lists).zip(edges) {
+            points_of.insert(keyframe, pts);
+            shared.insert(keyframe, e);
+        }
+        let frozen =
+            FrozenObservers { start, flat, dead: vec![false; n], keyframes: ids, index_of };
+        Ok(Self { min_shared_points, points_of, frozen, observers: IdHashMap::default(), shared })
     }
 
     pub fn len(&self) -> usize {
@@ -86,10 +269,11 @@ impl CovisibilityGraph {
             Ok(_) => return Ok(()),
             Err(pos) => pts.insert(pos, point),
         }
-        let obs = self.observers.entry(point).or_default();
-        for &other in obs.iter() {
-            *self.shared.entry(keyframe).or_default().entry(other).or_insert(0) += 1;
-            *self.shared.entry(other).or_default().entry(keyframe).or_insert(0) += 1;
+        let Self { frozen, observers, shared, .. } = self;
+        let obs = observers.entry(point).or_default();
+        for other in frozen.of(point).chain(obs.iter().copied()) {
+            *shared.entry(keyframe).or_default().entry(other).or_insert(0) += 1;
+            *shared.entry(other).or_default().entry(keyframe).or_insert(0) += 1;
         }
         obs.push(keyframe);
         Ok(())
@@ -99,6 +283,9 @@ impl CovisibilityGraph {
     pub fn remove_keyframe(&mut self, keyframe: KeyframeId) -> Result<(), CovisibilityError> {
         let pts =
             self.points_of.remove(&keyframe).ok_or(CovisibilityError::UnknownKeyframe(keyframe))?;
+        if let Some(i) = self.frozen.index_of.remove(&keyframe) {
+            self.frozen.dead[i as usize] = true;
+        }
         for p in pts {
             if let Some(obs) = self.observers.get_mut(&p) {
                 obs.retain(|&k| k != keyframe);
@@ -115,6 +302,23 @@ impl CovisibilityGraph {
             }
         }
         Ok(())
+    }
+
+    /// Every point's observers in order (frozen then incremental), points without any left out.
+    fn observer_lists(&self) -> std::collections::BTreeMap<MapPointId, Vec<KeyframeId>> {
+        let mut out = std::collections::BTreeMap::new();
+        let points = self.frozen.points().chain(self.observers.keys().copied());
+        for p in points {
+            let obs: Vec<KeyframeId> = self
+                .frozen
+                .of(p)
+                .chain(self.observers.get(&p).into_iter().flatten().copied())
+                .collect();
+            if !obs.is_empty() {
+                out.insert(p, obs);
+            }
+        }
+        out
     }
 
     /// Map points both keyframes observe.
@@ -170,6 +374,74 @@ mod tests {
         let mut out = Vec::new();
         g.best_covisible(3, 10, &mut out);
         assert_eq!(out, vec![2]);
+    }
+
+    use proptest::prelude::*;
+
+    fn incremental(min: u32, kfs: &[(KeyframeId, Vec<MapPointId>)]) -> CovisibilityGraph {
+        let mut g = CovisibilityGraph::new(min);
+        for (k, pts) in kfs {
+            g.add_keyframe(*k, pts.iter().copied()).expect("fresh id");
+        }
+        g
+    }
+
+    /// Keyframes with unsorted, repeated, dense or (with `sparse`) huge point ids.
+    fn keyframes_strategy() -> impl Strategy<Value = (Vec<(KeyframeId, Vec<MapPointId>)>, bool)> {
+        (
+            proptest::collection::vec(proptest::collection::vec(0u64..60, 0..25), 0..30),
+            any::<bool>(),
+        )
+            .prop_map(|(lists, sparse)| {
+                let kfs = lists
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, pts)| {
+                        let pts = pts.into_iter().map(|p| if sparse { p << 40 } else { p + 1 });
+                        ((i as u64 * 7919) % 1000, pts.collect())
+                    })
+                    .collect::<Vec<(KeyframeId, Vec<MapPointId>)>>();
+                (kfs, sparse)
+            })
+    }
+
+    proptest! {
+        /// The bulk rebuild is the graph incremental insertion builds, and stays equal to it
+        /// through later removals, re-insertions and added observations.
+        #[test]
+        fn rebuild_equals_incremental(
+            (kfs, _sparse) in keyframes_strategy(),
+            later in proptest::collection::vec((0usize..40, 0u64..70, 0u8..3), 0..40),
+        ) {
+            let mut seen = std::collections::HashSet::new();
+            let kfs: Vec<_> = kfs.into_iter().filter(|(k, _)| seen.insert(*k)).collect();
+            let mut a = incremental(2, &kfs);
+            let mut b = CovisibilityGraph::rebuild(2, kfs.iter().map(|(k, p)| (*k, p.clone())))
+                .expect("distinct ids");
+            prop_assert!(a == b);
+            for &(i, p, op) in &later {
+                let Some(&(k, _)) = kfs.get(i % kfs.len().max(1)) else { break };
+                let (ra, rb) = match op {
+                    0 => (a.remove_keyframe(k), b.remove_keyframe(k)),
+                    1 => (a.add_keyframe(k, [p, p + 1]), b.add_keyframe(k, [p, p + 1])),
+                    _ => (a.add_observation(k, p), b.add_observation(k, p)),
+                };
+                prop_assert_eq!(ra, rb);
+                prop_assert!(a == b);
+            }
+            for (k, _) in &kfs {
+                prop_assert_eq!(a.neighbours(*k), b.neighbours(*k));
+                for (o, _) in &kfs {
+                    prop_assert_eq!(a.shared_points(*k, *o), b.shared_points(*k, *o));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rebuild_rejects_duplicate_keyframes() {
+        let r = CovisibilityGraph::rebuild(1, [(1, vec![1, 2]), (2, vec![2]), (1, vec![3])]);
+        assert_eq!(r.err(), Some(CovisibilityError::DuplicateKeyframe(1)));
     }
 
     #[test]

@@ -50,7 +50,7 @@ enum SlotState {
     Free,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 struct Slot {
     keyframe: KeyframeId,
     state: SlotState,
@@ -61,8 +61,8 @@ struct Slot {
 /// Fraction of dead postings that triggers an automatic compaction.
 const COMPACT_DEAD_FRACTION: f64 = 0.25;
 
-/// The keyframe database.
-#[derive(Debug, Clone)]
+/// The keyframe database. Equality is of contents (lists, slots, counters), not capacities.
+#[derive(Debug, Clone, PartialEq)]
 pub struct InvertedIndex {
     scoring: Scoring,
     postings: Vec<Vec<Posting>>,
@@ -338,26 +338,144 @@ impl InvertedIndex {
     }
 }
 
-/// Appends every staged posting to its word's list; threads own disjoint word ranges, and each
-/// reads the (sorted) word list of every slot from its range's start.
+/// Postings bucketed per chunk of slots by [`fill_postings`] (≈ 48 MB of staging).
+const FILL_CHUNK_POSTINGS: usize = 1 << 22;
+
+/// Word blocks per chunk in [`fill_postings`]: few enough sequential write streams for the
+/// caches, small enough blocks that a block's lists stay cached while it is appended.
+const FILL_BLOCKS: usize = 1024;
+
+/// A staged posting with its word, bucketed by word block.
+#[derive(Debug, Clone, Copy, Default)]
+struct Staged {
+    word: WordId,
+    slot: u32,
+    weight: f32,
+}
+
+/// Appends every staged posting to its word's list, in slot order.
+///
+/// Scattering 10⁸ postings straight into 10⁶ lists misses the cache on nearly every posting
+/// (the list headers alone are 24 MB). Instead slots are taken in chunks of
+/// [`FILL_CHUNK_POSTINGS`]; a chunk's postings are first bucketed by word block
+/// ([`FILL_BLOCKS`] sequential write streams), then each block's postings are appended to its
+/// lists, whose headers and tails fit in cache. Chunks run in slot order and buckets keep slot
+/// order, so every list ends up in slot order exactly as one pass over the slots would leave it.
+/// The blocks of a chunk are split over the threads by posting count (disjoint lists).
 fn fill_postings(postings: &mut [Vec<Posting>], slots: &[Slot], staged: &[Box<[f32]>]) {
+    fill_postings_in_chunks(postings, slots, staged, FILL_CHUNK_POSTINGS);
+}
+
+fn fill_postings_in_chunks(
+    postings: &mut [Vec<Posting>],
+    slots: &[Slot],
+    staged: &[Box<[f32]>],
+    chunk_postings: usize,
+) {
+    let n_words = postings.len();
+    if n_words == 0 {
+        return;
+    }
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 8);
-    let per = postings.len().div_ceil(threads).max(1);
-    std::thread::scope(|scope| {
-        for (part, lists) in postings.chunks_mut(per).enumerate() {
-            let lo = (part * per) as WordId;
-            let hi = lo + lists.len() as WordId;
-            scope.spawn(move || {
-                for (slot, (s, weights)) in slots.iter().zip(staged).enumerate() {
-                    let start = s.words.partition_point(|&w| w < lo);
-                    for (&w, &weight) in s.words[start..].iter().zip(&weights[start..]) {
-                        if w >= hi {
-                            break;
-                        }
-                        lists[(w - lo) as usize].push(Posting { slot: slot as u32, weight });
-                    }
-                }
-            });
+    let shift = n_words.div_ceil(FILL_BLOCKS).next_power_of_two().trailing_zeros();
+    let n_blocks = n_words.div_ceil(1 << shift);
+    let mut block_start = vec![0usize; n_blocks + 1];
+    let mut buffer: Vec<Staged> = Vec::new();
+    let mut lo = 0;
+    while lo < slots.len() {
+        let mut hi = lo;
+        let mut total = 0;
+        while hi < slots.len() && (hi == lo || total + slots[hi].words.len() <= chunk_postings) {
+            total += slots[hi].words.len();
+            hi += 1;
         }
-    });
+        block_start.fill(0);
+        for s in &slots[lo..hi] {
+            for &w in s.words.iter() {
+                block_start[(w >> shift) as usize + 1] += 1;
+            }
+        }
+        for b in 1..block_start.len() {
+            block_start[b] += block_start[b - 1];
+        }
+        buffer.clear();
+        buffer.resize(total, Staged::default());
+        let mut cursor = block_start.clone();
+        for (slot, (s, weights)) in slots.iter().zip(staged).enumerate().take(hi).skip(lo) {
+            for (&word, &weight) in s.words.iter().zip(weights.iter()) {
+                let c = &mut cursor[(word >> shift) as usize];
+                buffer[*c] = Staged { word, slot: slot as u32, weight };
+                *c += 1;
+            }
+        }
+        // Thread t appends blocks [cut[t], cut[t + 1]): cuts balance the postings.
+        let mut cuts: Vec<usize> = (0..=threads)
+            .map(|t| block_start.partition_point(|&x| x < total * t / threads).min(n_blocks))
+            .collect();
+        cuts[0] = 0;
+        cuts[threads] = n_blocks;
+        let (buffer, block_start) = (&buffer, &block_start);
+        std::thread::scope(|scope| {
+            let mut rest: &mut [Vec<Posting>] = &mut *postings;
+            let mut base = 0usize;
+            for t in 0..threads {
+                let (b0, b1) = (cuts[t], cuts[t + 1].max(cuts[t]));
+                let end = (b1 << shift).min(n_words).max(base);
+                let (lists, tail) = std::mem::take(&mut rest).split_at_mut(end - base);
+                rest = tail;
+                let first_word = base;
+                base = end;
+                if block_start[b1] == block_start[b0] {
+                    continue;
+                }
+                scope.spawn(move || {
+                    for e in &buffer[block_start[b0]..block_start[b1]] {
+                        lists[e.word as usize - first_word]
+                            .push(Posting { slot: e.slot, weight: e.weight });
+                    }
+                });
+            }
+        });
+        lo = hi;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Chunked, bucketed filling leaves every list exactly as one pass over the slots would,
+    /// whatever the chunk size (one slot per chunk up to everything in one chunk).
+    #[test]
+    fn bucketed_fill_matches_a_plain_pass() {
+        let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            rng
+        };
+        let n_words = 5000usize;
+        let mut slots = Vec::new();
+        let mut staged = Vec::new();
+        for i in 0..300u64 {
+            let mut words: Vec<WordId> =
+                (0..(next() % 60)).map(|_| (next() % n_words as u64) as WordId).collect();
+            words.sort_unstable();
+            words.dedup();
+            staged.push(words.iter().map(|&w| w as f32 + 0.5).collect::<Box<[f32]>>());
+            slots.push(Slot { keyframe: i, state: SlotState::Live, words: words.into() });
+        }
+        let mut plain: Vec<Vec<Posting>> = vec![Vec::new(); n_words];
+        for (slot, (s, weights)) in slots.iter().zip(&staged).enumerate() {
+            for (&w, &weight) in s.words.iter().zip(weights.iter()) {
+                plain[w as usize].push(Posting { slot: slot as u32, weight });
+            }
+        }
+        for chunk in [1, 7, 100, 5000, usize::MAX] {
+            let mut lists: Vec<Vec<Posting>> = vec![Vec::new(); n_words];
+            fill_postings_in_chunks(&mut lists, &slots, &staged, chunk);
+            assert_eq!(lists, plain, "chunk {chunk}");
+        }
+    }
 }

@@ -10,6 +10,7 @@
 
 pub mod bench;
 mod covisibility;
+pub mod hash;
 mod index;
 mod query;
 pub mod recall;

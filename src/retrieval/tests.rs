@@ -227,4 +227,22 @@ proptest! {
             }
         }
     }
+
+    /// The bulk rebuild is exactly the index inserting the same vectors one by one builds
+    /// (same slots, same lists in the same order, same weights, same counters).
+    #[test]
+    fn rebuild_equals_incremental_inserts(
+        vectors in proptest::collection::vec(bow_strategy(), 0..60),
+        scoring_pick in 0usize..3,
+    ) {
+        let scoring = [Scoring::L1, Scoring::L2, Scoring::Cosine][scoring_pick];
+        let mut incremental = InvertedIndex::new(scoring);
+        for (i, v) in vectors.iter().enumerate() {
+            incremental.insert(i as u64 * 3, v).expect("fresh id");
+        }
+        let rebuilt =
+            InvertedIndex::rebuild(scoring, vectors.iter().enumerate().map(|(i, v)| (i as u64 * 3, v)))
+                .expect("ids");
+        prop_assert_eq!(rebuilt, incremental);
+    }
 }

@@ -69,6 +69,13 @@ fn placeholders(rows: usize, cols: usize) -> String {
     vec![one; rows].join(",")
 }
 
+/// The next row of a streamed query (`None` at the end).
+async fn next_row<'a>(
+    rows: &mut futures_core::stream::BoxStream<'a, Result<sqlx::sqlite::SqliteRow, sqlx::Error>>,
+) -> StoreResult<Option<sqlx::sqlite::SqliteRow>> {
+    Ok(std::future::poll_fn(|cx| rows.as_mut().poll_next(cx)).await.transpose()?)
+}
+
 fn is_unique_violation(e: &sqlx::Error) -> bool {
     e.as_database_error().is_some_and(|d| d.is_unique_violation())
 }
@@ -136,6 +143,15 @@ impl SqliteStore {
         .await?
         .ok_or(StoreError::NotFound { what: "map" })?;
         Ok((row.get(0), row.get(1), row.get(2)))
+    }
+
+    /// Keyframes of `map` (to size the start-up loads).
+    async fn count_keyframes(&self, map: MapId) -> StoreResult<usize> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM keyframes WHERE map_id = ?")
+            .bind(map.0)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(usize::try_from(n).unwrap_or(0))
     }
 
     async fn map_exists(&self, map: MapId) -> StoreResult<bool> {
@@ -1038,37 +1054,35 @@ impl MapStore for SqliteStore {
         map: MapId,
         vocabulary: VocabularyId,
     ) -> StoreResult<Vec<(KeyframeId, Vec<(u32, f32)>)>> {
-        let rows = sqlx::query(
+        let n = self.count_keyframes(map).await?;
+        let mut out = Vec::with_capacity(n);
+        let mut rows = sqlx::query(
             "SELECT keyframe_id, words FROM bow_vectors WHERE map_id = ? AND vocabulary_id = ? \
              ORDER BY keyframe_id",
         )
         .bind(map.0)
         .bind(vocabulary.0)
-        .fetch_all(&self.pool)
-        .await?;
-        rows.iter()
-            .map(|r| Ok((KeyframeId(r.get(0)), codec::bow_from_blob(r.get::<&[u8], _>(1))?)))
-            .collect()
+        .fetch(&self.pool);
+        // Streamed: each row is decoded as it arrives (SQLite steps on its worker thread
+        // meanwhile) and never held twice.
+        while let Some(r) = next_row(&mut rows).await? {
+            out.push((KeyframeId(r.get(0)), codec::bow_from_blob(r.get::<&[u8], _>(1))?));
+        }
+        Ok(out)
     }
 
     async fn load_observations(&self, map: MapId) -> StoreResult<Vec<(KeyframeId, Vec<PointId>)>> {
-        let rows = sqlx::query(
+        let n = self.count_keyframes(map).await?;
+        let mut out = Vec::with_capacity(n);
+        let mut rows = sqlx::query(
             "SELECT keyframe_id, observations FROM keyframes WHERE map_id = ? ORDER BY keyframe_id",
         )
         .bind(map.0)
-        .fetch_all(&self.pool)
-        .await?;
-        rows.iter()
-            .map(|r| {
-                let mut ids: Vec<PointId> = codec::observations_from_blob(r.get::<&[u8], _>(1))?
-                    .into_iter()
-                    .flatten()
-                    .collect();
-                ids.sort_unstable();
-                ids.dedup();
-                Ok((KeyframeId(r.get(0)), ids))
-            })
-            .collect()
+        .fetch(&self.pool);
+        while let Some(r) = next_row(&mut rows).await? {
+            out.push((KeyframeId(r.get(0)), codec::observed_points(r.get::<&[u8], _>(1))?));
+        }
+        Ok(out)
     }
 
     async fn training_documents(

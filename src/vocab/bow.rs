@@ -19,16 +19,17 @@ impl BowVector {
     /// Builds a vector from arbitrary `(word, value)` pairs: sorts, sums duplicates and drops
     /// entries whose value is zero (DBoW2 drops "stopped" words with weight 0 the same way).
     pub fn from_pairs(mut pairs: Vec<(WordId, f64)>) -> Self {
+        // In place (stored vectors arrive sorted: the sort only checks, nothing is copied).
         pairs.sort_unstable_by_key(|&(w, _)| w);
-        let mut entries: Vec<(WordId, f64)> = Vec::with_capacity(pairs.len());
-        for (w, v) in pairs {
-            match entries.last_mut() {
-                Some(last) if last.0 == w => last.1 += v,
-                _ => entries.push((w, v)),
+        pairs.dedup_by(|next, kept| {
+            let same = next.0 == kept.0;
+            if same {
+                kept.1 += next.1;
             }
-        }
-        entries.retain(|&(_, v)| v != 0.0);
-        Self { entries }
+            same
+        });
+        pairs.retain(|&(_, v)| v != 0.0);
+        Self { entries: pairs }
     }
 
     /// Dense raw counts (`counts[i]` occurrences of word `i`), e.g. for the textbook TF-IDF
