@@ -2,8 +2,11 @@
 //! covisibility graph from SQLite, per keyframe.
 //!
 //! The store is filled directly (no HTTP) with keyframes that carry 1000-word BoW vectors and
-//! 1000 observations each, as a lifelong map's keyframes do; their descriptors are left out so a
-//! 100 k-keyframe file stays a few GB (the rebuild never reads descriptors).
+//! 1000 observations each (every point seen by 5 consecutive keyframes), as a lifelong map's
+//! keyframes do; descriptors and keypoints are constant (the rebuild never reads them), so a
+//! 100 k-keyframe file is ≈ 10 GB. `--per-transaction` keyframes go in each write transaction:
+//! the fill is not what is measured, and large transactions rewrite the postings B-tree (random
+//! words) fewer times. The rebuild reads the same rows whatever the transaction size.
 
 use std::sync::Arc;
 use std::time::Instant;
