@@ -102,12 +102,6 @@ impl LossAccumulator {
         }
     }
 
-    /// Adds `ρ(s)` without computing the weight.
-    #[inline(always)]
-    pub fn add_cost(&mut self, s: f64) {
-        self.add(s);
-    }
-
     /// `Σ ρ(sᵢ)` so far.
     pub fn total(&self) -> f64 {
         match self.loss {

@@ -185,7 +185,7 @@ fn linearize(
     let mut cost = LossAccumulator::new(*loss);
     for &i in indices {
         let Some((dx, dy, pc)) = est.residual(&rot, &t, i) else {
-            cost.add_cost(1e12);
+            cost.add(1e12);
             continue;
         };
         let w = cost.add(dx * dx + dy * dy);

@@ -448,13 +448,8 @@ mod tests {
     /// whatever the chunk size (one slot per chunk up to everything in one chunk).
     #[test]
     fn bucketed_fill_matches_a_plain_pass() {
-        let mut rng = 0x9E37_79B9_7F4A_7C15u64;
-        let mut next = move || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            rng
-        };
+        let mut rng = crate::rng::SplitMix64::new(0x9E37_79B9_7F4A_7C15);
+        let mut next = move || rng.next_u64();
         let n_words = 5000usize;
         let mut slots = Vec::new();
         let mut staged = Vec::new();

@@ -94,6 +94,11 @@ fn pending_id(n: usize) -> ExperienceId {
     ExperienceId(u64::MAX - n as u64)
 }
 
+/// Whether `id` is a [`pending_id`] (not yet stored: a visit to it has nothing to record).
+fn is_pending(id: ExperienceId) -> bool {
+    id.0 >= u64::MAX / 2
+}
+
 struct GateExperience {
     experience: Experience,
     session: SessionId,
@@ -381,7 +386,7 @@ pub async fn gate_batch(
                     kf.place = Some(PlaceAssignment { place, experience: e.slot });
                     kept.push(kf);
                 } else {
-                    if e.experience.id.0 < u64::MAX / 2 {
+                    if !is_pending(e.experience.id) {
                         batch.visits.push(e.experience.id);
                     }
                     report.revisits.push(kf.client_id.clone());
@@ -437,7 +442,7 @@ pub async fn gate_batch(
                     if verification.inliers > 0 {
                         report.verified += 1;
                     }
-                    if experience.0 < u64::MAX / 2 {
+                    if !is_pending(experience) {
                         batch.visits.push(experience);
                     }
                     report.revisits.push(kf.client_id.clone());
