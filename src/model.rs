@@ -97,6 +97,29 @@ pub struct SessionInfo {
     /// Stored (not culled) keyframes.
     pub keyframes: u64,
     pub created_at: f64,
+    /// The novelty gate's hysteresis state after the session's last committed batch.
+    pub gate_lineage: Option<GateLineage>,
+}
+
+/// Where a session's keyframe sequence stands for the novelty gate's hysteresis
+/// (`upkeep::novelty`): the session whose experience last verified one of its keyframes, and
+/// how many unverified keyframes have followed. Stored with the session (written in each
+/// batch's transaction), so a session's keyframes are judged the same however the client splits
+/// them into batches, and across a server restart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GateLineage {
+    pub owner: SessionId,
+    pub misses: usize,
+}
+
+/// What a batch does to its session's [`GateLineage`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum LineageUpdate {
+    /// The batch was not gated (gate off, session not in the map frame): leave it.
+    #[default]
+    Unchanged,
+    /// The gate's state after the batch's last keyframe (`None`: no lineage).
+    Set(Option<GateLineage>),
 }
 
 /// Where a keypoint's 3-D point comes from.
@@ -166,6 +189,9 @@ pub struct NewBatch {
     /// or not, in order: the distance the session drove (duplicates of stored keyframes are
     /// skipped by the store, so a retry adds no distance).
     pub travelled: Vec<(String, [f64; 3])>,
+    /// The novelty gate's hysteresis state after this batch, written with it (not by a pure
+    /// retry, which stores nothing and drives nowhere).
+    pub gate_lineage: LineageUpdate,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -260,13 +260,27 @@ struct GateRun {
 /// `split_first`: the first session's keyframes are uploaded as that many parts each
 /// ([`split_keyframes`]; 1 uploads them whole).
 async fn run_gate(
-    t: &TestServer,
+    t: &mut TestServer,
     name: &str,
     config: &SimConfig,
     batch: usize,
     split_first: usize,
 ) -> GateRun {
-    let client = t.client();
+    run_gate_edited(t, name, config, batch, split_first, false, &|_, _| {}).await
+}
+
+/// [`run_gate`] with `edit(session index, file)` applied to each session's upload first, and,
+/// with `restart`, the server restarted on its database after every batch.
+async fn run_gate_edited(
+    t: &mut TestServer,
+    name: &str,
+    config: &SimConfig,
+    batch: usize,
+    split_first: usize,
+    restart: bool,
+    edit: &dyn Fn(usize, &mut SessionFile),
+) -> GateRun {
+    let mut client = t.client();
     let world = sim::simulate(config).unwrap();
     let map = client.create_map(name).await.unwrap().id;
     if split_first > 1 {
@@ -281,6 +295,7 @@ async fn run_gate(
         if i == 0 {
             split_keyframes(&mut file, split_first);
         }
+        edit(i, &mut file);
         let session = client.create_session_in(&map, "amr", Some(&s.name), true).await.unwrap().id;
         let (mut n, mut r, mut z) = (0, 0, 0);
         for batch in file.batches(batch) {
@@ -288,6 +303,10 @@ async fn run_gate(
             n += res.novel_experiences;
             r += res.revisits.len();
             z += res.saturated.len();
+            if restart {
+                t.restart().await;
+                client = t.client();
+            }
         }
         run.novel.push(n);
         run.revisits.push(r);
@@ -311,10 +330,11 @@ async fn run_gate(
 
 #[tokio::test]
 async fn novelty_gate_learns_one_experience_per_appearance() {
-    let t = TestServer::start().await;
+    let mut t = TestServer::start().await;
     let config =
         patrol_config(vec![Appearance::Day, Appearance::Day, Appearance::Night, Appearance::Day]);
-    let GateRun { novel, revisits, stats, .. } = run_gate(&t, "experiences", &config, 40, 1).await;
+    let GateRun { novel, revisits, stats, .. } =
+        run_gate(&mut t, "experiences", &config, 40, 1).await;
     let places = stats["places"].as_u64().unwrap();
     assert!(novel[0] > 10, "the first session creates the places");
     // Same appearance: no new experiences. (Measured [20, 0, 20, 0]; without the gate's
@@ -336,12 +356,26 @@ async fn novelty_gate_learns_one_experience_per_appearance() {
 /// start of a batch started an experience).
 #[tokio::test]
 async fn novelty_gate_does_not_depend_on_the_batch_size() {
-    let t = TestServer::start().await;
+    let mut t = TestServer::start().await;
     let config =
         patrol_config(vec![Appearance::Day, Appearance::Day, Appearance::Night, Appearance::Day]);
-    let GateRun { novel, stats, .. } = run_gate(&t, "single", &config, 1, 1).await;
+    let GateRun { novel, stats, .. } = run_gate(&mut t, "single", &config, 1, 1).await;
     assert_eq!(novel[1..], [0, novel[2], 0], "{novel:?}");
     assert_eq!(stats["experiences_per_place"]["max"], 2, "{}", stats["experiences_per_place"]);
+}
+
+/// The hysteresis state is stored with the session: the server restarted after every
+/// one-keyframe batch gives the same answer (in memory only it was lost at each restart, and
+/// every missed verification at a turn started an experience).
+#[tokio::test]
+async fn novelty_gate_survives_a_restart_between_batches() {
+    let mut t = TestServer::start().await;
+    let config = patrol_config(vec![Appearance::Day, Appearance::Day]);
+    let GateRun { novel, stats, .. } =
+        run_gate_edited(&mut t, "restarts", &config, 1, 1, true, &|_, _| {}).await;
+    assert!(novel[0] > 10, "the first session creates the places");
+    assert_eq!(novel[1], 0, "{novel:?}");
+    assert_eq!(stats["experiences_per_place"]["max"], 1, "{}", stats["experiences_per_place"]);
 }
 
 /// Keyframe `k` as `parts` keyframes at its pose, part `j` holding the features `i ≡ j (mod parts)`:
@@ -377,11 +411,49 @@ fn split_keyframes(file: &mut SessionFile, parts: usize) {
 /// an experience). The experience's keyframes together do: the second day session adds nothing.
 #[tokio::test]
 async fn an_experience_verifies_as_a_whole() {
-    let t = TestServer::start().await;
+    let mut t = TestServer::start().await;
     let config = patrol_config(vec![Appearance::Day, Appearance::Day]);
-    let GateRun { novel, revisits, stats, .. } = run_gate(&t, "parts", &config, 40, 4).await;
+    let GateRun { novel, revisits, stats, .. } = run_gate(&mut t, "parts", &config, 40, 4).await;
     assert!(novel[0] > 10, "the first session creates the places");
     assert_eq!(novel[1], 0, "the second day session: {novel:?}");
     assert!(revisits[1] > 0, "known appearances are not stored again");
     assert_eq!(stats["experiences_per_place"]["max"], 1, "{}", stats["experiences_per_place"]);
+}
+
+/// Keeps the first `keep` features of keyframes `range` (a bare wall at a turn).
+fn thin_keyframes(file: &mut SessionFile, range: std::ops::Range<usize>, keep: usize) {
+    for k in &mut file.keyframes[range] {
+        let desc = BASE64.decode(&k.descriptors).unwrap();
+        k.keypoints.truncate(keep);
+        k.descriptors = BASE64.encode(&desc[..32 * k.keypoints.len()]);
+        if let Some(l) = &mut k.landmarks {
+            l.truncate(keep);
+        }
+        if let Some(d) = &mut k.depth {
+            d.truncate(keep);
+        }
+    }
+}
+
+/// Keyframes too sparse to verify under any appearance (30 keypoints: the pipeline's 15-inlier
+/// floor would need half of them) are no evidence of an appearance change. Four of them in a
+/// row in the middle of the second day session used to exhaust the hysteresis' two misses and
+/// start an experience; now they are bridged, and a night session still adds its appearance.
+#[tokio::test]
+async fn sparse_keyframes_do_not_start_an_experience() {
+    let mut t = TestServer::start().await;
+    let config = patrol_config(vec![Appearance::Day, Appearance::Day, Appearance::Night]);
+    let edit = |session: usize, file: &mut SessionFile| {
+        if session >= 1 {
+            let mid = file.keyframes.len() / 2;
+            thin_keyframes(file, mid..mid + 4, 30);
+        }
+    };
+    let GateRun { novel, revisits, stats, .. } =
+        run_gate_edited(&mut t, "sparse", &config, 40, 1, false, &edit).await;
+    assert!(novel[0] > 10, "the first session creates the places");
+    assert_eq!(novel[1], 0, "the second day session, with a sparse stretch: {novel:?}");
+    assert!(revisits[1] > 0, "known appearances are not stored again");
+    assert!(novel[2] * 10 >= novel[0] * 8, "night still adds its appearance: {novel:?}");
+    assert_eq!(stats["experiences_per_place"]["max"], 2, "{}", stats["experiences_per_place"]);
 }

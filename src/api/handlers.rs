@@ -234,6 +234,7 @@ pub async fn upload_keyframes(
                 map,
                 session,
                 frame,
+                session_info.gate_lineage,
                 &settings,
                 batch,
             )
@@ -246,6 +247,7 @@ pub async fn upload_keyframes(
         verified = gate.verified,
         map_wide = gate.map_wide,
         bridged = gate.bridged,
+        weak = gate.weak,
         revisits = gate.revisits.len(),
         saturated = gate.saturated.len(),
         "novelty gate"
@@ -254,22 +256,7 @@ pub async fn upload_keyframes(
         batch.keyframes.iter().map(|k| k.bow.clone()).collect();
     let client_ids: Vec<String> = batch.keyframes.iter().map(|k| k.client_id.clone()).collect();
     let prepared = started.elapsed();
-    let gated = session_info.map_from_session.is_some() && settings.novelty_gate;
     let mut outcome = state.store.insert_keyframes(map, session, batch).await?;
-    if gated {
-        // Committed: the session's next batch continues the gate's hysteresis from here.
-        match engine.gate_lineage.lock() {
-            Ok(mut l) => match gate.lineage {
-                Some(g) => {
-                    l.insert(session, g);
-                }
-                None => {
-                    l.remove(&session);
-                }
-            },
-            Err(_) => tracing::error!("the novelty gate's lineage lock was poisoned"),
-        }
-    }
     tracing::debug!(?prepared, stored = ?(started.elapsed() - prepared), "keyframe batch");
     // Committed: update the in-memory engine (accepted keyframes are the non-duplicates, in order).
     let fresh = client_ids.iter().zip(bows).filter(|(c, _)| !outcome.duplicates.contains(c));

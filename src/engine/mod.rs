@@ -7,10 +7,10 @@
 //! readers are CPU work in blocking threads, never held across an `.await`.
 
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, RwLock};
+use std::sync::{Arc, RwLock};
 use std::time::Instant;
 
-use crate::model::{KeyframeId, MapId, PointId, SessionId, VocabularyId};
+use crate::model::{KeyframeId, MapId, PointId, VocabularyId};
 use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
 use crate::store::{MapStore, StoreError};
 use crate::vocab::{BowVector, Vocabulary};
@@ -34,20 +34,6 @@ pub struct MapEngine {
     pub covisibility: RwLock<CovisibilityGraph>,
     /// Decoded keyframes (with feature vectors) for relocalization.
     pub keyframes: cache::KeyframeCache,
-    /// The novelty gate's hysteresis state after each session's last committed batch
-    /// ([`GateLineage`]), so that a session's keyframe sequence is judged the same however the
-    /// client splits it into batches. Not persisted: after a restart a session's next batch
-    /// starts without one (at worst one missed verification starts an experience).
-    pub gate_lineage: Mutex<HashMap<SessionId, GateLineage>>,
-}
-
-/// Where a session's keyframe sequence stands for the novelty gate's hysteresis
-/// (`upkeep::novelty`): the session whose experience last verified one of its keyframes, and
-/// how many unverified keyframes have followed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct GateLineage {
-    pub owner: SessionId,
-    pub misses: usize,
 }
 
 impl Default for MapEngine {
@@ -56,7 +42,6 @@ impl Default for MapEngine {
             places: RwLock::new(None),
             covisibility: RwLock::new(CovisibilityGraph::new(MIN_SHARED_POINTS)),
             keyframes: cache::KeyframeCache::default(),
-            gate_lineage: Mutex::new(HashMap::new()),
         }
     }
 }

@@ -28,9 +28,9 @@ use crate::features::Descriptor;
 use crate::geometry::Pose;
 use crate::lifelong::{CullPlan, CullPolicy, MapSettings, PlaceKey};
 use crate::model::{
-    BatchOutcome, JobId, JobInfo, JobState, KeyframeId, MapCounts, MapId, MapInfo, NewBatch,
-    PointId, PointSource, RelocAttempt, SessionId, SessionInfo, SessionState, StoredKeyframe,
-    StoredPoint, VocabularyId, VocabularyInfo, VocabularySource,
+    BatchOutcome, GateLineage, JobId, JobInfo, JobState, KeyframeId, LineageUpdate, MapCounts,
+    MapId, MapInfo, NewBatch, PointId, PointSource, RelocAttempt, SessionId, SessionInfo,
+    SessionState, StoredKeyframe, StoredPoint, VocabularyId, VocabularyInfo, VocabularySource,
 };
 
 /// Rows per multi-row statement: well under SQLite's 32766 bound parameters.
@@ -175,11 +175,15 @@ impl SqliteStore {
             map_from_session: frame.as_deref().map(codec::pose_from_blob).transpose()?,
             keyframes: row.get::<i64, _>("keyframes") as u64,
             created_at: row.get("created_at"),
+            gate_lineage: row.get::<Option<i64>, _>("gate_owner").map(|owner| GateLineage {
+                owner: SessionId(owner),
+                misses: row.get::<i64, _>("gate_misses").max(0) as usize,
+            }),
         })
     }
 
     const SESSION_COLUMNS: &'static str = "s.session_id, s.robot, s.label, s.state, \
-        s.map_from_session, s.created_at, (SELECT COUNT(*) FROM keyframes k \
+        s.map_from_session, s.created_at, s.gate_owner, s.gate_misses, (SELECT COUNT(*) FROM keyframes k \
         WHERE k.map_id = s.map_id AND k.session_id = s.session_id) AS keyframes";
 
     /// Look up the map points of `(session, local id)` pairs that already exist.
@@ -446,6 +450,7 @@ impl MapStore for SqliteStore {
             map_from_session,
             keyframes: 0,
             created_at,
+            gate_lineage: None,
         })
     }
 
@@ -745,6 +750,11 @@ impl MapStore for SqliteStore {
             .map(|(_, p)| *p)
             .collect();
         lifelong::record_travel(&mut tx, map, session, &travelled, fresh.len(), at).await?;
+        if let LineageUpdate::Set(lineage) = batch.gate_lineage
+            && !(travelled.is_empty() && fresh.is_empty())
+        {
+            lifelong::record_lineage(&mut tx, map, session, lineage).await?;
+        }
         sqlx::query("UPDATE maps SET next_keyframe = ?, next_point = ? WHERE map_id = ?")
             .bind(next_keyframe)
             .bind(next_point)

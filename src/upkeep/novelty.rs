@@ -32,17 +32,20 @@
 //! session's experience at their own place (stored while it is short of
 //! `keyframes_per_experience` keyframes, dropped as visits after) instead of starting an
 //! experience; a third starts one. A real appearance change then loses its first two keyframes
-//! (the third and later ones are stored as the new experience). The count runs over the
-//! session's keyframe sequence, across its upload batches (the state after a committed batch is
-//! kept in the engine, [`GateLineage`]), so the decisions do not depend on the batch size.
+//! (the third and later ones are stored as the new experience). A keyframe too sparse for its
+//! miss to mean anything (fewer keypoints than `min_inliers / novelty_min_inlier_fraction`, see
+//! [`SparseKeyframe`]) is bridged without spending a miss. The count runs over the
+//! session's keyframe sequence, across its upload batches (the state after a batch is stored
+//! with the session in the batch's transaction, [`GateLineage`]), so the decisions depend
+//! neither on the batch size nor on a restart between batches.
 
 use std::collections::HashMap;
 
 use std::sync::Arc;
 
+use crate::engine::MapEngine;
 use crate::engine::cache::CachedKeyframe;
 use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
-use crate::engine::{GateLineage, MapEngine};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
 use crate::lifelong::{
@@ -50,8 +53,8 @@ use crate::lifelong::{
     PlaceKey, Verification,
 };
 use crate::model::{
-    ExperienceSlot, KeyframeId, MapId, NewBatch, PlaceAssignment, SessionId, StoredKeyframe,
-    VocabularyId,
+    ExperienceSlot, GateLineage, KeyframeId, LineageUpdate, MapId, NewBatch, PlaceAssignment,
+    SessionId, StoredKeyframe, VocabularyId,
 };
 use crate::reloc::{Query, RelocStatus, Relocalizer};
 use crate::retrieval::{
@@ -79,15 +82,48 @@ pub struct GateReport {
     /// session S, taken as revisits of S's experience at their own place instead of starting
     /// a new one (one missed verification is not an appearance change).
     pub bridged: usize,
-    /// The hysteresis state after the batch's last keyframe, for the session's next batch
-    /// (stored in the engine by the caller once the batch is committed).
-    pub lineage: Option<GateLineage>,
+    /// Of the bridged keyframes, those too sparse to count as a miss ([`SparseKeyframe`]).
+    pub weak: usize,
 }
 
 /// Unverified keyframes in a row, after a verified one, still taken as the same appearance
 /// (a verification gap at a turn or a cell edge, measured as two in the simulator); one more
 /// starts a new experience.
 const MAX_BRIDGED_MISSES: usize = 2;
+
+/// Which keyframes are too sparse for a missed verification to say anything.
+///
+/// A keyframe verifies with at least `min_inlier_fraction` of its keypoints as inliers *and* at
+/// least the pipeline's absolute floor of `min_inliers`. Below `min_inliers / min_inlier_fraction`
+/// keypoints (150 with the defaults 15 and 0.10) the floor is the binding test, and it asks for
+/// a larger share of the keyframe than any other keyframe must match: a bare wall at a turn with
+/// 34 keypoints would need 44 % of them verified, where a same-appearance pass explains 8–25 %.
+/// Its miss is then the expected outcome under *either* appearance, so it is no evidence of an
+/// appearance change: such a keyframe is bridged without spending one of the lineage's misses
+/// (and, like every bridged keyframe, joins the lineage's experience). It never starts a
+/// lineage: with no verified keyframe before it, it takes the gate's own decision.
+///
+/// Keypoints, not correspondences: a night keyframe has as many keypoints as a day one but few
+/// correspondences to a day experience — *that* miss is the evidence the gate exists to see.
+#[derive(Debug, Clone, Copy)]
+struct SparseKeyframe {
+    below: usize,
+}
+
+impl SparseKeyframe {
+    fn new(min_inliers: usize, min_inlier_fraction: f64) -> SparseKeyframe {
+        let below = if min_inlier_fraction > 0.0 {
+            (min_inliers as f64 / min_inlier_fraction).ceil().min(usize::MAX as f64) as usize
+        } else {
+            0
+        };
+        SparseKeyframe { below }
+    }
+
+    fn is_weak(self, keypoints: usize) -> bool {
+        keypoints < self.below
+    }
+}
 
 /// Placeholder ids for experiences this batch creates (never collide with stored ids).
 fn pending_id(n: usize) -> ExperienceId {
@@ -223,6 +259,7 @@ pub async fn gate_batch(
     map: MapId,
     session: SessionId,
     map_from_session: Pose,
+    carried: Option<GateLineage>,
     settings: &MapSettings,
     batch: NewBatch,
 ) -> Result<(NewBatch, GateReport), StoreError> {
@@ -235,6 +272,7 @@ pub async fn gate_batch(
     let min_inlier_fraction = settings.novelty_min_inlier_fraction;
     let max_experiences = settings.max_experiences_per_place;
     let keyframes_per_experience = settings.novelty.keyframes_per_experience;
+    let sparse = SparseKeyframe::new(relocalizer.config.min_inliers, min_inlier_fraction);
     // Phase 1 (async): the places of the batch and their stored experiences with keyframes.
     let places: Vec<Option<PlaceKey>> =
         batch.keyframes.iter().map(|k| grid.place_of(&(map_from_session * k.pose)).ok()).collect();
@@ -286,7 +324,6 @@ pub async fn gate_batch(
     )
     .await?;
 
-    let carried = engine.gate_lineage.lock().map_err(|_| poisoned())?.get(&session).copied();
     // Phase 2 (CPU): the decisions, in upload order, each seeing the ones before it.
     tokio::task::spawn_blocking(move || {
         let places_lock = engine.places.read().map_err(|_| poisoned())?;
@@ -372,12 +409,19 @@ pub async fn gate_batch(
                     .map(|owner| GateLineage { owner, misses: 0 }),
                 _ => None,
             };
+            // A keyframe too sparse for the inlier fraction to be the binding test is weak
+            // evidence either way: bridged without spending one of the lineage's misses.
+            let weak = sparse.is_weak(kf.keypoints.len());
             if let (NoveltyDecision::NewExperience { .. }, Some(GateLineage { owner, misses })) =
                 (&decision, previous)
-                && misses < MAX_BRIDGED_MISSES
+                && (weak || misses < MAX_BRIDGED_MISSES)
                 && let Some(e) = list.iter_mut().find(|e| e.session == owner)
             {
-                lineage = Some(GateLineage { owner, misses: misses + 1 });
+                let misses = if weak { misses } else { misses + 1 };
+                lineage = Some(GateLineage { owner, misses });
+                if weak {
+                    report.weak += 1;
+                }
                 report.bridged += 1;
                 // As a verified revisit: stored while the experience is short of keyframes,
                 // dropped (a visit) once it has them — else every lap would add its misses.
@@ -454,7 +498,7 @@ pub async fn gate_batch(
         }
         batch.keyframes = kept;
         report.tried = verifier.tried.get();
-        report.lineage = lineage;
+        batch.gate_lineage = LineageUpdate::Set(lineage);
         Ok((batch, report))
     })
     .await
@@ -624,5 +668,22 @@ impl MapWide<'_> {
                 false_accept_probability: outcome.false_accept_probability,
             },
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SparseKeyframe;
+
+    #[test]
+    fn sparse_below_the_floor_over_the_fraction() {
+        // The defaults: 15 inliers, 10 % of the keypoints → 150 keypoints.
+        let sparse = SparseKeyframe::new(15, 0.10);
+        assert!(sparse.is_weak(34) && sparse.is_weak(149));
+        assert!(!sparse.is_weak(150) && !sparse.is_weak(1000));
+        // 15 / 0.3 = 50 exactly (ceil of a float that may land a hair above 50).
+        assert!(SparseKeyframe::new(15, 0.3).is_weak(49));
+        // No fraction rule: the floor alone decides, no keyframe is weak.
+        assert!(!SparseKeyframe::new(15, 0.0).is_weak(0));
     }
 }

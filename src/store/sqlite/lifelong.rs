@@ -13,7 +13,7 @@ use crate::lifelong::{
     CullPlan, CullPolicy, ExperienceId, KeyframePoints, ObserverCounts, PlaceKey, PointSet,
     WitnessKey, Witnesses, plan_cull,
 };
-use crate::model::{KeyframeId, MapId, PointId, SessionId};
+use crate::model::{GateLineage, KeyframeId, MapId, PointId, SessionId};
 use crate::store::{LifelongCounts, RegionAttempts, StoreError, StoreResult, StoredExperience};
 
 type Tx = Transaction<'static, Sqlite>;
@@ -458,6 +458,25 @@ pub(super) async fn record_travel(
     )
     .bind(map.0)
     .bind(at)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// Stores the novelty gate's hysteresis state of `session` after a batch.
+pub(super) async fn record_lineage(
+    tx: &mut Transaction<'static, Sqlite>,
+    map: MapId,
+    session: SessionId,
+    lineage: Option<GateLineage>,
+) -> StoreResult<()> {
+    sqlx::query(
+        "UPDATE sessions SET gate_owner = ?, gate_misses = ? WHERE map_id = ? AND session_id = ?",
+    )
+    .bind(lineage.map(|l| l.owner.0))
+    .bind(lineage.map_or(0, |l| l.misses as i64))
+    .bind(map.0)
+    .bind(session.0)
     .execute(&mut **tx)
     .await?;
     Ok(())
