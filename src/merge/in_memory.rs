@@ -7,8 +7,9 @@
 //! [`ClosureTarget::MapFrame`], or the allowed keyframes of the query's own session for
 //! [`ClosureTarget::OwnSession`].
 //!
-//! Retrieval must see the same subset: the grouped query keeps only candidates sharing ≥ 80 %
-//! of the best candidate's common words, so a query whose own keyframe sat in the index would
+//! Retrieval must see the same subset: the grouped query keeps only candidates sharing a
+//! fraction (`RelocConfig::grouping`) of the best candidate's common words, so a query whose own
+//! keyframe sat in the index would
 //! retrieve only itself. Hence one index over the map-frame sessions, and for intra-session
 //! queries a small pool of indices grown incrementally over the allowed keyframes (queries walk
 //! a session forwards, so the allowed set only grows; the pool holds one index per thread).

@@ -16,13 +16,19 @@ pub struct RelocConfig {
     /// score alike, and the spatially aware matching can only veto copies it has seen.
     pub top_k: usize,
     /// Retrieval grouping. ORB-SLAM keeps candidates with ≥ 0.8 of the most common words and
-    /// groups ≥ 0.75 of the best group score; we keep 0.6 / all groups and let `top_k` cut.
-    /// 0.6, not retrieval's default 0 (which ranks the right place first more often, see
+    /// groups ≥ 0.75 of the best group score; we keep 0.5 / all groups and let `top_k` cut.
+    /// 0.5, not retrieval's default 0 (which ranks the right place first more often, see
     /// [`GroupingParams::min_common_words_ratio`]): the relocalizer is precision-first, and
     /// without the filter `bench reloc` at 10 000 keyframes gave 17 wrong answers of 2000 (11
     /// night queries, 6 out-of-map) against 0 with it — keyframes sharing few of the query's
     /// words are more often the rack template's copies, and the filter keeps them out of the
-    /// places the gates must judge.
+    /// places the gates must judge. Not higher either: a filter removes the right place when
+    /// copies share more words with the query than it does, and then nothing vetoes a copy's
+    /// leftover matches. At 0.6 the 50-lap `bench lifelong` map answered one query 5.17 m off
+    /// (16 of 33 inliers at the rack template's copy 5 m ahead): the keyframe at the query's own
+    /// pose shared 71 words against the best copy's 122 (71 < 0.6 · 122); at 0.5 it is kept and
+    /// answers (66 of 73 inliers, 7 mm off). `bench reloc` at 0.5 against 0.6, 10 000 keyframes:
+    /// 0 wrong in both, day 96.1 / 95.9 %, night 76.9 / 75.4 %, pallets moved 88.4 / 88.4 %.
     pub grouping: GroupingParams,
     /// Covisible neighbours of a candidate whose map points join its correspondence search (10):
     /// one keyframe sees only part of what the query sees when the query is a metre away.
@@ -72,7 +78,7 @@ impl Default for RelocConfig {
         RelocConfig {
             top_k: 16,
             grouping: GroupingParams {
-                min_common_words_ratio: 0.6,
+                min_common_words_ratio: 0.5,
                 min_group_score_ratio: 0.0,
                 ..GroupingParams::default()
             },
