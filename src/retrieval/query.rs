@@ -184,10 +184,11 @@ impl InvertedIndex {
     }
 
     /// ORB-SLAM-style place candidates: keyframes sharing ≥ `min_common_words_ratio` × the
-    /// maximum number of common words are scored; each one's group score is its score plus the scores of its best
-    /// covisible neighbours that were also scored; groups reaching 0.75 × the best group score
-    /// are kept, each represented by its best-scoring member. A single aliased keyframe without
-    /// covisible support thus loses to a consistent group of slightly lower individual scores.
+    /// maximum number of common words are scored; each one's group score is its score plus the
+    /// scores of its best covisible neighbours that were also scored; groups reaching
+    /// `min_group_score_ratio` × the best group score are kept, each represented by its
+    /// best-scoring member. A single aliased keyframe without covisible support thus loses to a
+    /// consistent group of slightly lower individual scores.
     pub fn query_grouped(
         &self,
         bow: &BowVector,

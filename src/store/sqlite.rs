@@ -749,11 +749,12 @@ impl MapStore for SqliteStore {
             .filter(|(c, _)| !stored_ids.contains(c))
             .map(|(_, p)| *p)
             .collect();
-        lifelong::record_travel(&mut tx, map, session, &travelled, fresh.len(), at).await?;
-        if let LineageUpdate::Set(lineage) = batch.gate_lineage
-            && !(travelled.is_empty() && fresh.is_empty())
-        {
-            lifelong::record_lineage(&mut tx, map, session, lineage).await?;
+        // A pure retry (nothing new stored, nothing driven) changes no session state.
+        if !(travelled.is_empty() && fresh.is_empty()) {
+            lifelong::record_travel(&mut tx, map, session, &travelled, at).await?;
+            if let LineageUpdate::Set(lineage) = batch.gate_lineage {
+                lifelong::record_lineage(&mut tx, map, session, lineage).await?;
+            }
         }
         sqlx::query("UPDATE maps SET next_keyframe = ?, next_point = ? WHERE map_id = ?")
             .bind(next_keyframe)

@@ -113,7 +113,8 @@ struct SparseKeyframe {
 impl SparseKeyframe {
     fn new(min_inliers: usize, min_inlier_fraction: f64) -> SparseKeyframe {
         let below = if min_inlier_fraction > 0.0 {
-            (min_inliers as f64 / min_inlier_fraction).ceil().min(usize::MAX as f64) as usize
+            // `as` saturates: a tiny fraction makes every keyframe weak, never wraps.
+            (min_inliers as f64 / min_inlier_fraction).ceil() as usize
         } else {
             0
         };

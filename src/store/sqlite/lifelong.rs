@@ -416,13 +416,8 @@ pub(super) async fn record_travel(
     map: MapId,
     session: SessionId,
     travelled: &[[f64; 3]],
-    stored: usize,
     at: f64,
 ) -> StoreResult<()> {
-    if travelled.is_empty() && stored == 0 {
-        // A pure retry: nothing drove, nothing was stored.
-        return Ok(());
-    }
     let last: Option<Vec<u8>> = sqlx::query_scalar(
         "SELECT last_position FROM sessions WHERE map_id = ? AND session_id = ?",
     )
