@@ -23,6 +23,7 @@ use base64::engine::general_purpose::STANDARD as BASE64;
 use serde::Serialize;
 use serde_json::{Value, json};
 
+use super::plot::{LineChart, Series};
 use crate::api::ApiConfig;
 use crate::client::{Client, WireFormat};
 use crate::features::Descriptor;
@@ -265,7 +266,7 @@ pub async fn run(config: &LifelongBenchConfig) -> anyhow::Result<LifelongBenchRe
     let after = |r: &PolicyReport, lap: usize| r.keyframes_after_lap.get(lap).copied().unwrap_or(0);
     let lap2 = after(&bounded, 2.min(config.laps.saturating_sub(1)));
     let last = bounded.keyframes_after_lap.last().copied().unwrap_or(0);
-    draw_plot(&config.plot, &[&unbounded.keyframes_after_lap, &bounded.keyframes_after_lap])
+    draw_plot(&config.plot, &unbounded.keyframes_after_lap, &bounded.keyframes_after_lap)
         .context("drawing the plot")?;
     Ok(LifelongBenchReport {
         lap_length_m: patrol.lap_length(),
@@ -278,49 +279,19 @@ pub async fn run(config: &LifelongBenchConfig) -> anyhow::Result<LifelongBenchRe
     })
 }
 
-/// Keyframes (y) against laps (x), one polyline per series: red = unbounded, blue = bounded,
-/// grey grid lines every 10 laps and every 10 % of the y range.
-fn draw_plot(path: &Path, series: &[&Vec<u64>]) -> anyhow::Result<()> {
-    const W: u32 = 800;
-    const H: u32 = 500;
-    const M: u32 = 40;
-    let mut img = image::RgbImage::from_pixel(W, H, image::Rgb([255, 255, 255]));
-    let laps = series.iter().map(|s| s.len()).max().unwrap_or(1).max(2);
-    let top = series.iter().flat_map(|s| s.iter()).copied().max().unwrap_or(1).max(1) as f64;
-    let x_of = |lap: usize| M as f64 + (W - 2 * M) as f64 * lap as f64 / (laps - 1) as f64;
-    let y_of = |v: f64| (H - M) as f64 - (H - 2 * M) as f64 * v / top;
-    let grey = image::Rgb([220, 220, 220]);
-    for lap in (0..laps).step_by(10) {
-        line(&mut img, (x_of(lap), y_of(0.0)), (x_of(lap), y_of(top)), grey);
-    }
-    for i in 0..=10 {
-        let v = top * i as f64 / 10.0;
-        line(&mut img, (x_of(0), y_of(v)), (x_of(laps - 1), y_of(v)), grey);
-    }
-    let black = image::Rgb([0, 0, 0]);
-    line(&mut img, (x_of(0), y_of(0.0)), (x_of(laps - 1), y_of(0.0)), black);
-    line(&mut img, (x_of(0), y_of(0.0)), (x_of(0), y_of(top)), black);
-    let colours = [image::Rgb([200, 30, 30]), image::Rgb([30, 60, 200])];
-    for (s, c) in series.iter().zip(colours) {
-        for (i, w) in s.windows(2).enumerate() {
-            let a = (x_of(i), y_of(w[0] as f64));
-            let b = (x_of(i + 1), y_of(w[1] as f64));
-            for d in [-1.0, 0.0, 1.0] {
-                line(&mut img, (a.0, a.1 + d), (b.0, b.1 + d), c);
-            }
-        }
-    }
-    img.save(path)?;
-    Ok(())
-}
-
-fn line(img: &mut image::RgbImage, a: (f64, f64), b: (f64, f64), c: image::Rgb<u8>) {
-    let steps = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
-    for i in 0..=steps {
-        let t = i as f64 / steps as f64;
-        let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
-        if x >= 0.0 && y >= 0.0 && (x as u32) < img.width() && (y as u32) < img.height() {
-            img.put_pixel(x as u32, y as u32, c);
-        }
-    }
+/// Stored keyframes (y) against laps (x): red = unbounded, blue = bounded.
+fn draw_plot(path: &Path, unbounded: &[u64], bounded: &[u64]) -> anyhow::Result<()> {
+    let chart = LineChart {
+        x_label: "laps",
+        y_label: "keyframes",
+        series: vec![
+            Series { label: "unbounded", colour: [200, 30, 30], values: unbounded },
+            Series {
+                label: "bounded (novelty gate + culling)",
+                colour: [30, 60, 200],
+                values: bounded,
+            },
+        ],
+    };
+    chart.save(path).with_context(|| format!("writing {}", path.display()))
 }

@@ -2,6 +2,7 @@
 //! never in timed unit tests.
 
 pub mod lifelong;
+pub mod plot;
 pub mod rebuild;
 pub mod upload;
 
