@@ -23,6 +23,7 @@ pub mod p3p;
 pub mod ransac;
 pub mod refine;
 pub mod stats;
+pub mod two_view;
 
 pub use crate::rng::SplitMix64;
 pub use absolute_pose::{
@@ -38,3 +39,4 @@ pub use loss::{LossAccumulator, RobustLoss};
 pub use p3p::p3p;
 pub use ransac::{Ransac, RansacOptions, RansacOutcome, ransac_budget};
 pub use refine::{RefineOptions, RefineReport, pose_covariance, refine_pose};
+pub use two_view::{FundamentalEstimator, Homography, HomographyEstimator};
