@@ -11,6 +11,7 @@ pub mod features;
 pub mod geometry;
 pub mod graph;
 pub mod lifelong;
+pub mod loop_detection;
 pub mod matching;
 pub mod merge;
 pub mod model;

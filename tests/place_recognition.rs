@@ -2,8 +2,8 @@
 //! (`lifemap::vocab`) → the keyframe database (`lifemap::retrieval::InvertedIndex`).
 //!
 //! Vocabulary: like ORB-SLAM's generic `ORBvoc.txt` (trained on Bovisa, used everywhere), the
-//! vocabulary is trained on images that are NOT in any evaluated set — the TUM fr1/fr2/fr3
-//! frames, slambook2 ch5 and ICL-NUIM living room (34 images, 32 385 descriptors; k = 10 with
+//! vocabulary is trained on images that are NOT in the evaluated set — the TUM fr1/fr2/fr3
+//! frames, slambook2 ch5 and ICL-NUIM living room (the last left out when ICL is evaluated; 34 images, 32 385 descriptors; k = 10 with
 //! L = 5 for the 640×480 sets and L = 4 for the 160×120 corridor, see the functions below; a
 //! 10⁶-word tree on a few dozen images would give most words a single training descriptor).
 //! The fr2/desk `rgb/` frames show the ch11 desk from the side of `1.png`/`10.png`, but none
@@ -15,9 +15,14 @@
 //!   rank the other first among the nine other frames.
 //! - Corridor (Milford 2013, 160×120): database = the 111 reference frames, queries = the 111
 //!   query frames; a query is correct at rank 1 when the top reference lies in its ground-truth
-//!   list (`ground_truth.csv`: query i ↔ ref i−2 … i+2).
+//!   list (`ground_truth.csv`: query i ↔ ref i−2 … i+2). BoW recall is reported with floors;
+//!   every query ranks a partner first with `lifemap::loop_detection` (verified pairs, then
+//!   sequences), asserted.
+//! - ICL-NUIM living room (5 frames; excluded from the vocabulary for its own test): each
+//!   frame's best non-adjacent frame overlaps it by the ground-truth depth, and 5 ranks 1 first.
 //! - 7-Scenes stairs: cross-session revisits seq-01 ↔ seq-03, seq-02 ↔ seq-04 (reported only,
-//!   see the test; within-session neighbours are asserted).
+//!   see the test; self-retrieval is asserted). Its README: "Use it for depth/pose-level tests,
+//!   not feature tests".
 //!
 //! The data must be present (`LIFEMAP_DATA` or `../shared/data`); a missing file fails the test.
 
@@ -26,7 +31,10 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use lifemap::features::Descriptor;
-use lifemap::orb::{GrayImage, OrbConfig, OrbExtractor};
+use lifemap::loop_detection::{
+    ImageFeatures, SequenceMatcher, SequenceParams, Similarity, TwoViewVerifier, similarity_matrix,
+};
+use lifemap::orb::{Features, GrayImage, OrbConfig, OrbExtractor};
 use lifemap::retrieval::{InvertedIndex, KeyframeId, MinScore, QueryParams, QueryScratch, Scoring};
 use lifemap::vocab::{BowVector, TrainParams, Vocabulary, train};
 
@@ -56,10 +64,11 @@ fn images(dir: &str, suffix: &str) -> Vec<PathBuf> {
     out
 }
 
-/// ORB descriptors of each image (default ORB-SLAM configuration, 1000 features), on 2 threads.
-fn descriptors_of(paths: &[PathBuf]) -> Vec<Vec<Descriptor>> {
-    let extractor = OrbExtractor::new(OrbConfig::default()).expect("default ORB config");
-    let mut out: Vec<Vec<Descriptor>> = vec![Vec::new(); paths.len()];
+/// ORB features of each image, upsampled by an integer `factor` first (1 = as stored), on 2
+/// threads.
+fn features_of(paths: &[PathBuf], config: &OrbConfig, factor: usize) -> Vec<Features> {
+    let extractor = OrbExtractor::new(config.clone()).expect("valid ORB config");
+    let mut out: Vec<Features> = vec![Features::default(); paths.len()];
     let chunk = paths.len().div_ceil(2).max(1);
     std::thread::scope(|scope| {
         for (slots, inputs) in out.chunks_mut(chunk).zip(paths.chunks(chunk)) {
@@ -68,7 +77,14 @@ fn descriptors_of(paths: &[PathBuf]) -> Vec<Vec<Descriptor>> {
                 for (slot, path) in slots.iter_mut().zip(inputs) {
                     let image = GrayImage::open(path)
                         .unwrap_or_else(|e| panic!("decoding {}: {e}", path.display()));
-                    *slot = extractor.extract(&image).descriptors;
+                    let image = if factor > 1 {
+                        image
+                            .resized(image.width() * factor, image.height() * factor)
+                            .expect("non-empty image")
+                    } else {
+                        image
+                    };
+                    *slot = extractor.extract(&image);
                 }
             });
         }
@@ -76,19 +92,24 @@ fn descriptors_of(paths: &[PathBuf]) -> Vec<Vec<Descriptor>> {
     out
 }
 
+/// ORB descriptors of each image (default ORB-SLAM configuration, 1000 features), on 2 threads.
+fn descriptors_of(paths: &[PathBuf]) -> Vec<Vec<Descriptor>> {
+    features_of(paths, &OrbConfig::default(), 1).into_iter().map(|f| f.descriptors).collect()
+}
+
 /// The images the generic vocabulary is trained on (none of them is evaluated here).
 fn training_images() -> Vec<PathBuf> {
-    [
-        ("tum_fr1_xyz/rgb", ".png"),
-        ("tum_fr2_desk/rgb", ".png"),
-        ("tum_fr3_long_office_household/rgb", ".png"),
-        ("slambook2_ch5_rgbd/color", ".png"),
-        ("icl_nuim_living_room_slambook2/color", ".png"),
-    ]
-    .iter()
-    .flat_map(|(dir, suffix)| images(dir, suffix))
-    .collect()
+    TRAINING_SETS.iter().flat_map(|(dir, suffix)| images(dir, suffix)).collect()
 }
+
+/// Image folders of the generic vocabulary's training set.
+const TRAINING_SETS: [(&str, &str); 5] = [
+    ("tum_fr1_xyz/rgb", ".png"),
+    ("tum_fr2_desk/rgb", ".png"),
+    ("tum_fr3_long_office_household/rgb", ".png"),
+    ("slambook2_ch5_rgbd/color", ".png"),
+    ("icl_nuim_living_room_slambook2/color", ".png"),
+];
 
 /// ORB descriptors of the training images, extracted once per test binary.
 fn training_descriptors() -> &'static [Vec<Descriptor>] {
@@ -278,6 +299,142 @@ fn corridor_recall_with_generic_vocabulary() {
     assert!(at1 >= 0.28, "generic recall@1 {at1}");
     assert!(at5 >= 0.70, "generic recall@5 {at5}");
     assert!(own1 >= 0.48, "on-set recall@1 {own1}");
+}
+
+/// The revisit criterion on the corridor, met by loop detection over image sequences
+/// (`lifemap::loop_detection`): every pair of frames is verified by fundamental-matrix inliers,
+/// then each query ranks the references by the mean inliers along a 21-frame diagonal
+/// (SeqSLAM). Single images cannot do it: BoW ranks the partner first for 30.6 % of the
+/// queries (above) and verified inliers for about 80 %, the misses ±3–6 frames from the truth,
+/// where the next frames down the corridor look the same.
+///
+/// Features for the geometric stage: the 160×120 frames upsampled ×2 with FAST thresholds
+/// 10 / 5 (~920 features per image instead of ~320; ORB's FAST ring and 31-pixel patches are
+/// sized for VGA), σ = 2 px in the upsampled frame (1 px at the original resolution). Measured
+/// with default features: 58.6 % single-frame, and sequences need 31 frames for 100 %.
+#[test]
+fn corridor_sequences_of_verified_pairs_rank_every_partner_first() {
+    let config = OrbConfig { fast_threshold: 10, fast_min_threshold: 5, ..OrbConfig::default() };
+    let refs = features_of(&images("vpr_corridor/ref", ".jpg"), &config, 2);
+    let queries = features_of(&images("vpr_corridor/query", ".jpg"), &config, 2);
+    let truth = corridor_ground_truth();
+    assert_eq!((refs.len(), queries.len(), truth.len()), (111, 111, 111));
+    let started = Instant::now();
+    let verifier = TwoViewVerifier { sigma_px: 2.0, ..TwoViewVerifier::default() };
+    let r: Vec<ImageFeatures> = refs.iter().map(ImageFeatures::from).collect();
+    let q: Vec<ImageFeatures> = queries.iter().map(ImageFeatures::from).collect();
+    let similarity = similarity_matrix(&verifier, &q, &r);
+    println!(
+        "corridor: {:.0} features per image, {} pairs verified in {:.1} s",
+        refs.iter().chain(&queries).map(Features::len).sum::<usize>() as f64 / 222.0,
+        111 * 111,
+        started.elapsed().as_secs_f64()
+    );
+
+    let single_frame = (0..111)
+        .filter(|&query| {
+            let row = similarity.row(query);
+            let best = (0..row.len()).fold(0, |b, i| if row[i] > row[b] { i } else { b });
+            truth[query].contains(&best)
+        })
+        .count();
+    println!("corridor single-frame verified inliers: rank-1 {single_frame}/111");
+    for length in [1, 5, 9, 13, 17, 21, 25] {
+        let params =
+            SequenceParams { length, min_overlap: length.div_ceil(2), ..SequenceParams::default() };
+        let matcher = SequenceMatcher::new(params).expect("valid parameters");
+        let hits = (0..111)
+            .filter(|&query| truth[query].contains(&matcher.rank(&similarity, query)[0].0))
+            .count();
+        println!("corridor sequence of {length:>2} frames: rank-1 {hits}/111");
+    }
+
+    // The same sequence search over BoW scores alone (generic vocabulary, default features).
+    let vocabulary = generic_vocabulary_l4();
+    let bow_refs: Vec<BowVector> = descriptors_of(&images("vpr_corridor/ref", ".jpg"))
+        .iter()
+        .map(|d| vocabulary.transform(d))
+        .collect();
+    let index = database(&bow_refs);
+    let mut scratch = QueryScratch::default();
+    let mut bow_scores = vec![0.0f32; 111 * 111];
+    for (query, d) in descriptors_of(&images("vpr_corridor/query", ".jpg")).iter().enumerate() {
+        for (r, score) in ranking(&index, &vocabulary.transform(d), &mut scratch) {
+            bow_scores[query * 111 + r] = score;
+        }
+    }
+    let bow_similarity = Similarity::from_values(111, 111, bow_scores).expect("111 × 111");
+    for length in [1, 9, 17, 21, 31] {
+        let params =
+            SequenceParams { length, min_overlap: length.div_ceil(2), ..SequenceParams::default() };
+        let matcher = SequenceMatcher::new(params).expect("valid parameters");
+        let hits = (0..111)
+            .filter(|&query| truth[query].contains(&matcher.rank(&bow_similarity, query)[0].0))
+            .count();
+        println!("corridor sequence of {length:>2} frames of BoW scores: rank-1 {hits}/111");
+    }
+
+    let matcher = SequenceMatcher::new(SequenceParams::default()).expect("valid defaults");
+    let mut misses = Vec::new();
+    let mut closest = f32::INFINITY;
+    for (query, partners) in truth.iter().enumerate() {
+        let ranked = matcher.rank(&similarity, query);
+        if !partners.contains(&ranked[0].0) {
+            misses.push((query, ranked[0].0));
+        }
+        let best_of = |want: bool| {
+            ranked.iter().find(|(r, _)| partners.contains(r) == want).map_or(0.0, |x| x.1)
+        };
+        closest = closest.min(best_of(true) / best_of(false));
+    }
+    println!("corridor, 21 frames: smallest best-partner / best-other score ratio {closest:.3}");
+    assert!(misses.is_empty(), "queries whose top reference is not a partner: {misses:?}");
+    // Measured 91 of 111 (82.0 %); deterministic (seeded RANSAC, rows split by thread only).
+    assert!(single_frame >= 86, "single-frame rank-1 {single_frame}/111");
+}
+
+/// Vocabulary trained on the generic set minus the ICL-NUIM frames, for evaluating them.
+fn generic_vocabulary_l5_without_icl() -> Vocabulary {
+    let documents: Vec<&[Descriptor]> = training_images()
+        .iter()
+        .zip(training_descriptors())
+        .filter(|(path, _)| !path.to_string_lossy().contains("icl_nuim"))
+        .map(|(_, d)| d.as_slice())
+        .collect();
+    assert_eq!(documents.len(), training_descriptors().len() - 5);
+    train(&documents, &vocabulary_params(5)).expect("training succeeds")
+}
+
+/// ICL-NUIM living room (README: 1 and 5 both see the lamp/plant corner; 1-2 and 4-5
+/// overlap). Each frame's best non-adjacent frame (|i − j| > 1) by BoW score must really
+/// overlap it, and 5 must rank 1 first. Frame 1 is the room's wide view: by the ground-truth
+/// depth (lift, move by the GT poses, compare depths within 3 %) 23 % of its pixels are seen
+/// in 3, 29 % in 4 and 27 % in 5 (and 42 %, 91 %, 91 % of theirs in 1), so all three are its
+/// revisits; it ranks 3 first (the shared painting and sofa: 85 matches, 59 F inliers, where
+/// the lamp and plant of 5 give 7 matches — the README's own ORB check found 6–38 matches on
+/// these low-texture pairs).
+#[test]
+fn icl_living_room_frames_rank_an_overlapping_frame_first() {
+    let vocabulary = generic_vocabulary_l5_without_icl();
+    let dir = data_dir().join("icl_nuim_living_room_slambook2/color");
+    let paths: Vec<PathBuf> = (1..=5).map(|i| dir.join(format!("{i}.png"))).collect();
+    let descriptors = descriptors_of(&paths);
+    let bows: Vec<BowVector> = descriptors.iter().map(|d| vocabulary.transform(d)).collect();
+    let index = database(&bows);
+    let mut scratch = QueryScratch::default();
+    // Frame pairs (1-based, unordered) with ground-truth overlap ≥ 20 % one way or the other.
+    let overlapping = [(1, 2), (1, 3), (1, 4), (1, 5), (2, 4), (2, 5), (4, 5)];
+    let overlaps = |a: usize, b: usize| overlapping.contains(&(a.min(b), a.max(b)));
+    let mut best = Vec::new();
+    for (q, bow) in bows.iter().enumerate() {
+        let ranked = ranking(&index, bow, &mut scratch);
+        let (top, score) =
+            best_allowed(&ranked, |r| r.abs_diff(q) > 1).expect("a non-adjacent frame");
+        println!("ICL {}.png → {}.png (score {score:.3})", q + 1, top + 1);
+        assert!(overlaps(q + 1, top + 1), "{}.png ranks {}.png first", q + 1, top + 1);
+        best.push(top + 1);
+    }
+    assert_eq!(best[4], 1, "5.png must rank 1.png first");
 }
 
 #[test]

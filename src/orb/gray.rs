@@ -90,6 +90,14 @@ impl GrayImage {
         &self.data[y * self.width..(y + 1) * self.width]
     }
 
+    /// Bilinear resize to `width × height` (OpenCV's `INTER_LINEAR` with pixel-centre
+    /// alignment, the same resampling as the pyramid). Upsampling a low-resolution camera ×2
+    /// before extraction lets FAST find corners its 16-pixel circle misses at 160×120.
+    /// `None` for a zero size.
+    pub fn resized(&self, width: usize, height: usize) -> Option<GrayImage> {
+        (width > 0 && height > 0).then(|| super::pyramid::resize_bilinear(self, width, height))
+    }
+
     /// The image rotated by 90° clockwise (as displayed, y down), by exact pixel transposition:
     /// pixel `(x, y)` moves to `(height − 1 − y, x)`. Used to test rotation invariance.
     pub fn rotated_90_cw(&self) -> GrayImage {

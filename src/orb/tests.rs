@@ -222,3 +222,20 @@ fn dataset_helper_lists_intensity_images_only() {
     assert_eq!(ch7.len(), 2);
     assert!(ch7.iter().all(|(_, f)| (90..=100).contains(&f.len())));
 }
+
+#[test]
+fn resized_images_keep_constants_and_ramps() {
+    let flat = GrayImage::filled(40, 30, 93);
+    let up = flat.resized(80, 60).expect("non-zero size");
+    assert_eq!((up.width(), up.height()), (80, 60));
+    assert!(up.data().iter().all(|&v| v == 93));
+    // A horizontal ramp stays a non-decreasing ramp over the same range.
+    let ramp = GrayImage::from_raw(8, 2, (0..16).map(|i| (i % 8) as u8 * 30).collect()).unwrap();
+    let up = ramp.resized(16, 4).expect("non-zero size");
+    for y in 0..4 {
+        let row = up.row(y);
+        assert!(row.windows(2).all(|w| w[0] <= w[1]), "{row:?}");
+        assert_eq!((row[0], row[15]), (0, 210));
+    }
+    assert!(flat.resized(0, 10).is_none());
+}
