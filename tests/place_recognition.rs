@@ -301,6 +301,18 @@ fn corridor_recall_with_generic_vocabulary() {
     assert!(own1 >= 0.48, "on-set recall@1 {own1}");
 }
 
+/// Queries whose top reference, by sequences of `length` frames over `similarity`, is a partner.
+fn sequence_rank1_hits(similarity: &Similarity, length: usize, truth: &[Vec<usize>]) -> usize {
+    let params =
+        SequenceParams { length, min_overlap: length.div_ceil(2), ..SequenceParams::default() };
+    let matcher = SequenceMatcher::new(params).expect("valid parameters");
+    (0..truth.len())
+        .filter(|&query| {
+            matcher.rank(similarity, query).first().is_some_and(|top| truth[query].contains(&top.0))
+        })
+        .count()
+}
+
 /// The revisit criterion on the corridor, met by loop detection over image sequences
 /// (`lifemap::loop_detection`): every pair of frames is verified by fundamental-matrix inliers,
 /// then each query ranks the references by the mean inliers along a 21-frame diagonal
@@ -340,12 +352,7 @@ fn corridor_sequences_of_verified_pairs_rank_every_partner_first() {
         .count();
     println!("corridor single-frame verified inliers: rank-1 {single_frame}/111");
     for length in [1, 5, 9, 13, 17, 21, 25] {
-        let params =
-            SequenceParams { length, min_overlap: length.div_ceil(2), ..SequenceParams::default() };
-        let matcher = SequenceMatcher::new(params).expect("valid parameters");
-        let hits = (0..111)
-            .filter(|&query| truth[query].contains(&matcher.rank(&similarity, query)[0].0))
-            .count();
+        let hits = sequence_rank1_hits(&similarity, length, &truth);
         println!("corridor sequence of {length:>2} frames: rank-1 {hits}/111");
     }
 
@@ -365,12 +372,7 @@ fn corridor_sequences_of_verified_pairs_rank_every_partner_first() {
     }
     let bow_similarity = Similarity::from_values(111, 111, bow_scores).expect("111 × 111");
     for length in [1, 9, 17, 21, 31] {
-        let params =
-            SequenceParams { length, min_overlap: length.div_ceil(2), ..SequenceParams::default() };
-        let matcher = SequenceMatcher::new(params).expect("valid parameters");
-        let hits = (0..111)
-            .filter(|&query| truth[query].contains(&matcher.rank(&bow_similarity, query)[0].0))
-            .count();
+        let hits = sequence_rank1_hits(&bow_similarity, length, &truth);
         println!("corridor sequence of {length:>2} frames of BoW scores: rank-1 {hits}/111");
     }
 
