@@ -3,8 +3,8 @@
 //!
 //! Vocabulary: like ORB-SLAM's generic `ORBvoc.txt` (trained on Bovisa, used everywhere), the
 //! vocabulary is trained on images that are NOT in the evaluated set — the TUM fr1/fr2/fr3
-//! frames, slambook2 ch5 and ICL-NUIM living room (the last left out when ICL is evaluated; 34 images, 32 385 descriptors; k = 10 with
-//! L = 5 for the 640×480 sets and L = 4 for the 160×120 corridor, see the functions below; a
+//! frames, slambook2 ch5 and ICL-NUIM living room (left out when ICL itself is evaluated;
+//! 34 images, 32 385 descriptors; k = 10 with L = 5 for the 640×480 sets and L = 4 for the 160×120 corridor, see the functions below; a
 //! 10⁶-word tree on a few dozen images would give most words a single training descriptor).
 //! The fr2/desk `rgb/` frames show the ch11 desk from the side of `1.png`/`10.png`, but none
 //! of them is an evaluated image. The slambook2 ch7 pair is excluded because its `1.png` is
@@ -317,8 +317,8 @@ fn sequence_rank1_hits(similarity: &Similarity, length: usize, truth: &[Vec<usiz
 /// (`lifemap::loop_detection`): every pair of frames is verified by fundamental-matrix inliers,
 /// then each query ranks the references by the mean inliers along a 21-frame diagonal
 /// (SeqSLAM). Single images cannot do it: BoW ranks the partner first for 30.6 % of the
-/// queries (above) and verified inliers for about 80 %, the misses ±3–6 frames from the truth,
-/// where the next frames down the corridor look the same.
+/// queries (above) and verified inliers for 82.0 % (91 of 111), the misses ±3–6 frames from the
+/// truth, where the next frames down the corridor look the same.
 ///
 /// Features for the geometric stage: the 160×120 frames upsampled ×2 with FAST thresholds
 /// 10 / 5 (~920 features per image instead of ~320; ORB's FAST ring and 31-pixel patches are
@@ -351,9 +351,16 @@ fn corridor_sequences_of_verified_pairs_rank_every_partner_first() {
         })
         .count();
     println!("corridor single-frame verified inliers: rank-1 {single_frame}/111");
+    let mut by_length = Vec::new();
     for length in [1, 5, 9, 13, 17, 21, 25] {
         let hits = sequence_rank1_hits(&similarity, length, &truth);
         println!("corridor sequence of {length:>2} frames: rank-1 {hits}/111");
+        by_length.push((length, hits));
+    }
+    // Measured 91, 91, 101, 109, then 111 from 17 frames on; the default (21) is asserted
+    // below with its misses listed, the lengths around it here.
+    for (length, hits) in by_length.iter().filter(|(l, _)| *l >= 17) {
+        assert_eq!(*hits, 111, "sequences of {length} frames");
     }
 
     // The same sequence search over BoW scores alone (generic vocabulary, default features).
@@ -436,7 +443,10 @@ fn icl_living_room_frames_rank_an_overlapping_frame_first() {
         assert!(overlaps(q + 1, top + 1), "{}.png ranks {}.png first", q + 1, top + 1);
         best.push(top + 1);
     }
-    assert_eq!(best[4], 1, "5.png must rank 1.png first");
+    // Every non-adjacent frame of 1, 2 and 4 overlaps them, so for those three the overlap
+    // test above cannot fail; the measured answers are asserted too (the pipeline is
+    // deterministic): 3 and 5 are the frames the test actually discriminates.
+    assert_eq!(best, [3, 5, 1, 1, 1], "best non-adjacent frame of 1.png … 5.png");
 }
 
 #[test]

@@ -46,26 +46,27 @@ impl LineChart<'_> {
         let n = self.series.iter().map(|s| s.values.len()).max().unwrap_or(0).max(2);
         let max = self.series.iter().flat_map(|s| s.values.iter()).copied().max().unwrap_or(0);
         let y_step = nice_step(max.max(1), 8);
-        let y_top = max.max(1).div_ceil(y_step) * y_step;
+        let y_top = max.max(1).div_ceil(y_step).saturating_mul(y_step);
         let x_step = nice_step(n as u64, 10);
         let (x0, x1) = (f64::from(LEFT), f64::from(WIDTH - RIGHT));
         let (y0, y1) = (f64::from(HEIGHT - BOTTOM), f64::from(TOP));
         let x_of = |x: f64| x0 + (x1 - x0) * (x - 1.0) / (n - 1) as f64;
         let y_of = |v: f64| y0 + (y1 - y0) * v / y_top as f64;
 
-        let mut v = 0;
-        while v <= y_top {
+        let mut tick = Some(0u64);
+        while let Some(v) = tick.filter(|&v| v <= y_top) {
             let y = y_of(v as f64);
             line(&mut img, (x0, y), (x1, y), GREY);
             let label = v.to_string();
             let w = text_width(&label);
-            text(&mut img, LEFT - 8 - w, y as u32 - 7, &label, BLACK);
-            v += y_step;
+            text(&mut img, LEFT.saturating_sub(8 + w), (y as u32).saturating_sub(7), &label, BLACK);
+            tick = v.checked_add(y_step);
         }
-        let mut x = x_step.max(1);
+        // Ticks at 1 and at multiples of the step (the first multiple is 2 when the step is 1).
+        let mut x = if x_step <= 1 { 2 } else { x_step };
         let ticks = std::iter::once(1).chain(std::iter::from_fn(|| {
             let t = x;
-            x += x_step;
+            x = x.saturating_add(x_step.max(1));
             (t <= n as u64).then_some(t)
         }));
         for t in ticks {
@@ -85,7 +86,7 @@ impl LineChart<'_> {
         let x_label_width = text_width(self.x_label);
         text(
             &mut img,
-            (LEFT + WIDTH - RIGHT - x_label_width) / 2,
+            (LEFT + WIDTH - RIGHT).saturating_sub(x_label_width) / 2,
             HEIGHT - 26,
             self.x_label,
             BLACK,
@@ -102,7 +103,7 @@ impl LineChart<'_> {
                     line(&mut img, (a.0, a.1 + d), (b.0, b.1 + d), colour);
                 }
             }
-            let lx = WIDTH - RIGHT - 20 - text_width(s.label) - 40;
+            let lx = (WIDTH - RIGHT - 60).saturating_sub(text_width(s.label));
             for d in 0..3 {
                 let y = f64::from(legend_y + 6 + d);
                 line(&mut img, (f64::from(lx), y), (f64::from(lx + 30), y), colour);
@@ -125,7 +126,7 @@ pub fn nice_step(max: u64, max_ticks: u64) -> u64 {
     let mut magnitude = 1u64;
     loop {
         for m in [1, 2, 5] {
-            let step = m * magnitude;
+            let step = magnitude.saturating_mul(m);
             if max.div_ceil(step) <= max_ticks.max(1) {
                 return step;
             }
@@ -234,6 +235,7 @@ mod tests {
         assert_eq!(nice_step(51, 10), 10);
         assert_eq!(nice_step(1, 8), 1);
         assert_eq!(nice_step(u64::MAX, 8), 5 * 10u64.pow(18));
+        assert_eq!(nice_step(u64::MAX, 1), u64::MAX, "saturates instead of overflowing");
     }
 
     #[test]
@@ -292,5 +294,14 @@ mod tests {
             series: vec![Series { label: "s", colour: [1, 2, 3], values: &one }],
         };
         assert_eq!(single.render().height(), HEIGHT);
+        // Huge values and labels wider than the margins clip instead of overflowing.
+        let huge = [u64::MAX - 1, u64::MAX];
+        let long = "unbounded unbounded unbounded unbounded unbounded unbounded unbounded";
+        let wide = LineChart {
+            x_label: long,
+            y_label: long,
+            series: vec![Series { label: long, colour: [1, 2, 3], values: &huge }],
+        };
+        assert_eq!(wide.render().width(), WIDTH);
     }
 }

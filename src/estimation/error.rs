@@ -6,6 +6,10 @@ use thiserror::Error;
 pub enum EstimationError {
     #[error("{points} points but {pixels} pixels: correspondences must pair up")]
     LengthMismatch { points: usize, pixels: usize },
+    #[error(
+        "{first} points in the first view but {second} in the second: correspondences must pair up"
+    )]
+    ViewLengthMismatch { first: usize, second: usize },
     #[error("need at least {need} correspondences, got {got}")]
     TooFewCorrespondences { got: usize, need: usize },
     #[error("invalid input: {0}")]

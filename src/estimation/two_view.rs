@@ -21,6 +21,7 @@
 
 use nalgebra::{Matrix3, Point2, SMatrix, SymmetricEigen, Vector3};
 
+use super::error::EstimationError;
 use super::estimator::Estimator;
 
 /// Hartley normalisation `T` (isotropic scale + translation): `T·x` has its centroid at the
@@ -142,17 +143,19 @@ struct Correspondences {
 }
 
 impl Correspondences {
-    fn new(x1: &[Point2<f64>], x2: &[Point2<f64>]) -> Correspondences {
-        assert_eq!(x1.len(), x2.len(), "one point in each image per correspondence");
+    fn new(x1: &[Point2<f64>], x2: &[Point2<f64>]) -> Result<Correspondences, EstimationError> {
+        if x1.len() != x2.len() {
+            return Err(EstimationError::ViewLengthMismatch { first: x1.len(), second: x2.len() });
+        }
         let (t1, t2) = (hartley_normalization(x1), hartley_normalization(x2));
-        Correspondences {
+        Ok(Correspondences {
             n1: x1.iter().map(|p| apply(&t1, p)).collect(),
             n2: x2.iter().map(|p| apply(&t2, p)).collect(),
             x1: x1.to_vec(),
             x2: x2.to_vec(),
             t1,
             t2,
-        }
+        })
     }
 }
 
@@ -181,10 +184,12 @@ pub struct FundamentalEstimator {
 }
 
 impl FundamentalEstimator {
-    /// `x1[i]` in the first image corresponds to `x2[i]` in the second (pixels). Panics if the
-    /// lengths differ.
-    pub fn new(x1: &[Point2<f64>], x2: &[Point2<f64>]) -> FundamentalEstimator {
-        FundamentalEstimator { data: Correspondences::new(x1, x2), lo_rounds: 4 }
+    /// `x1[i]` in the first image corresponds to `x2[i]` in the second (pixels).
+    pub fn new(
+        x1: &[Point2<f64>],
+        x2: &[Point2<f64>],
+    ) -> Result<FundamentalEstimator, EstimationError> {
+        Ok(FundamentalEstimator { data: Correspondences::new(x1, x2)?, lo_rounds: 4 })
     }
 
     fn normal_matrix(&self, idx: &[usize]) -> SMatrix<f64, 9, 9> {
@@ -335,8 +340,11 @@ pub struct HomographyEstimator {
 impl HomographyEstimator {
     /// `x1[i]` in the first image corresponds to `x2[i]` in the second (pixels). Panics if the
     /// lengths differ.
-    pub fn new(x1: &[Point2<f64>], x2: &[Point2<f64>]) -> HomographyEstimator {
-        HomographyEstimator { data: Correspondences::new(x1, x2), lo_rounds: 4 }
+    pub fn new(
+        x1: &[Point2<f64>],
+        x2: &[Point2<f64>],
+    ) -> Result<HomographyEstimator, EstimationError> {
+        Ok(HomographyEstimator { data: Correspondences::new(x1, x2)?, lo_rounds: 4 })
     }
 
     /// Normalised DLT over `idx` (≥ 4 correspondences), in pixels; `None` if degenerate.
@@ -483,7 +491,7 @@ mod tests {
     #[test]
     fn eight_exact_correspondences_give_the_true_f() {
         let (a, b, f_true) = two_views(30, 1);
-        let est = FundamentalEstimator::new(&a[..8], &b[..8]);
+        let est = FundamentalEstimator::new(&a[..8], &b[..8]).unwrap();
         let f = est.fit_linear(&(0..8).collect::<Vec<_>>()).expect("an F");
         assert!(same_up_to_sign(&f, &f_true) < 1e-6, "{f} vs {f_true}");
         assert!(f.determinant().abs() < 1e-12);
@@ -497,7 +505,7 @@ mod tests {
     #[test]
     fn seven_point_solutions_include_the_true_f() {
         let (a, b, f_true) = two_views(7, 2);
-        let est = FundamentalEstimator::new(&a, &b);
+        let est = FundamentalEstimator::new(&a, &b).unwrap();
         let mut out = Vec::new();
         est.solve_minimal(&[0, 1, 2, 3, 4, 5, 6], &mut out);
         assert!(!out.is_empty() && out.len() <= 3);
@@ -529,7 +537,7 @@ mod tests {
         // H = K (R + t nᵀ / d) K⁻¹.
         let k = Matrix3::new(K[0], 0.0, K[2], 0.0, K[1], K[3], 0.0, 0.0, 1.0);
         let h_true = k * (r.matrix() + t * n.transpose() / 5.0) * k.try_inverse().unwrap();
-        let est = HomographyEstimator::new(&a, &b);
+        let est = HomographyEstimator::new(&a, &b).unwrap();
         let mut out = Vec::new();
         est.solve_minimal(&[0, 5, 10, 15], &mut out);
         let h = out.first().expect("an H");
@@ -540,7 +548,7 @@ mod tests {
         // Collinear samples are degenerate: no model, never NaN.
         let line: Vec<Point2<f64>> =
             (0..4).map(|i| Point2::new(i as f64, 2.0 * i as f64)).collect();
-        let est = HomographyEstimator::new(&line, &a[..4]);
+        let est = HomographyEstimator::new(&line, &a[..4]).unwrap();
         out.clear();
         est.solve_minimal(&[0, 1, 2, 3], &mut out);
         assert!(out.is_empty(), "{out:?}");
@@ -572,25 +580,36 @@ mod tests {
         let (a, b, f_true) = two_views(150, 4);
         let (x1, x2, truth) = with_outliers(&a, &b, 5);
         let opts = RansacOptions { threshold: 2.0, ..RansacOptions::default() };
-        let out = Ransac::new(opts.clone()).run(&FundamentalEstimator::new(&x1, &x2)).unwrap();
+        let out =
+            Ransac::new(opts.clone()).run(&FundamentalEstimator::new(&x1, &x2).unwrap()).unwrap();
         let agree = out.inliers.iter().zip(&truth).filter(|(a, b)| a == b).count();
         // An outlier lies within 2 px of its epipolar line by chance now and then.
         assert!(agree >= 140, "{agree}/150 agree, {} inliers", out.num_inliers);
         assert!(same_up_to_sign(&out.model, &f_true) < 0.05);
 
         // A general 3-D scene has no dominant plane: H explains far fewer matches than F.
-        let h = Ransac::new(opts).run(&HomographyEstimator::new(&x1, &x2)).unwrap();
+        let h = Ransac::new(opts).run(&HomographyEstimator::new(&x1, &x2).unwrap()).unwrap();
         assert!(h.num_inliers < out.num_inliers / 2, "{} vs {}", h.num_inliers, out.num_inliers);
+    }
+
+    #[test]
+    fn views_of_different_lengths_are_an_error() {
+        let p = vec![Point2::new(1.0, 2.0); 8];
+        assert!(matches!(
+            FundamentalEstimator::new(&p, &p[..7]),
+            Err(EstimationError::ViewLengthMismatch { first: 8, second: 7 })
+        ));
+        assert!(HomographyEstimator::new(&p[..3], &p).is_err());
     }
 
     #[test]
     fn degenerate_samples_give_no_nan_models() {
         let p = vec![Point2::new(10.0, 10.0); 8];
-        let est = FundamentalEstimator::new(&p, &p);
+        let est = FundamentalEstimator::new(&p, &p).unwrap();
         let mut out = Vec::new();
         est.solve_minimal(&[0, 1, 2, 3, 4, 5, 6], &mut out);
         assert!(out.iter().all(|f| f.iter().all(|v| v.is_finite())));
-        let est = HomographyEstimator::new(&p, &p);
+        let est = HomographyEstimator::new(&p, &p).unwrap();
         out.clear();
         let mut hs = Vec::new();
         est.solve_minimal(&[0, 1, 2, 3], &mut hs);

@@ -5,7 +5,7 @@
 //! 1. [`TwoViewVerifier`] scores an image pair by the correspondences a rigid two-view model
 //!    explains: ratio-test ORB matches, then the inliers of a fundamental matrix fitted by the
 //!    crate's LO-RANSAC ([`crate::estimation::FundamentalEstimator`]) — DLoopDetector's check
-//!    after bag-of-words retrieval. [`similarity_matrix`] runs it over every pair on both cores.
+//!    after bag-of-words retrieval. [`similarity_matrix`] runs it over every pair on all cores.
 //! 2. [`SequenceMatcher`] ranks references for a query by the mean similarity along a short
 //!    diagonal of the matrix (SeqSLAM, Milford & Wyeth 2012): a revisit is a run of consecutive
 //!    frames matching consecutive frames, an aliased look-alike is usually one frame.
@@ -39,4 +39,6 @@ pub enum LoopDetectionError {
     InvalidParams(String),
     #[error("the similarity matrix is {rows}×{cols}, got {values} values")]
     ShapeMismatch { rows: usize, cols: usize, values: usize },
+    #[error("similarity ({row}, {col}) is not a finite number")]
+    NonFinite { row: usize, col: usize },
 }

@@ -17,7 +17,8 @@ pub struct Similarity {
 }
 
 impl Similarity {
-    /// From row-major values (`values[q · cols + r]`).
+    /// From row-major values (`values[q · cols + r]`), all finite (a NaN would compare above
+    /// every score).
     pub fn from_values(
         rows: usize,
         cols: usize,
@@ -26,12 +27,26 @@ impl Similarity {
         if rows.checked_mul(cols) != Some(values.len()) {
             return Err(LoopDetectionError::ShapeMismatch { rows, cols, values: values.len() });
         }
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(LoopDetectionError::NonFinite { row: i / cols, col: i % cols });
+        }
         Ok(Similarity { rows, cols, values })
     }
 
-    pub fn from_fn(rows: usize, cols: usize, f: impl Fn(usize, usize) -> f32) -> Similarity {
+    /// From `f(q, r)` for every cell.
+    pub fn from_fn(
+        rows: usize,
+        cols: usize,
+        f: impl Fn(usize, usize) -> f32,
+    ) -> Result<Similarity, LoopDetectionError> {
         let values = (0..rows).flat_map(|q| (0..cols).map(move |r| (q, r))).map(|(q, r)| f(q, r));
-        Similarity { rows, cols, values: values.collect() }
+        Similarity::from_values(rows, cols, values.collect())
+    }
+
+    /// From counts the caller made (`rows × cols` of them, finite by construction).
+    pub(super) fn from_counts(rows: usize, cols: usize, values: Vec<f32>) -> Similarity {
+        debug_assert_eq!(rows * cols, values.len());
+        Similarity { rows, cols, values }
     }
 
     pub fn rows(&self) -> usize {
@@ -42,13 +57,13 @@ impl Similarity {
         self.cols
     }
 
-    /// Panics outside the matrix.
+    /// The similarity of query `q` and reference `r`. Panics outside the matrix.
     pub fn get(&self, q: usize, r: usize) -> f32 {
         assert!(q < self.rows && r < self.cols, "({q}, {r}) outside {}×{}", self.rows, self.cols);
         self.values[q * self.cols + r]
     }
 
-    /// Row `q`.
+    /// Row `q` (the query's similarity to every reference). Panics if `q ≥ rows`.
     pub fn row(&self, q: usize) -> &[f32] {
         &self.values[q * self.cols..(q + 1) * self.cols]
     }
@@ -57,7 +72,8 @@ impl Similarity {
 /// Where the window sits relative to the query frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WindowAnchor {
-    /// `length / 2` frames either side: offline matching of recorded sessions (merging).
+    /// ⌊length / 2⌋ frames before the query and the rest after it (as many on both sides for
+    /// an odd length): offline matching of recorded sessions (merging).
     Centred,
     /// The query frame and the `length − 1` before it: online detection, where later frames do
     /// not exist yet.
@@ -77,10 +93,10 @@ pub struct SequenceParams {
 
 impl Default for SequenceParams {
     /// 21 frames centred, one velocity, scoring from 11 pairs on. On the corridor set every
-    /// length from 17 ranks all partners first (`tests/place_recognition.rs`); 21 keeps a margin
-    /// without smearing revisits shorter than the window. Searching velocities 0.8–1.25 made
-    /// that set worse (92.8 % at 21 frames: more freedom for a look-alike diagonal), so robots with different speeds
-    /// between sessions should pass their speed ratios explicitly.
+    /// length from 17 ranks all partners first (`tests/place_recognition.rs`); 21 leaves four
+    /// frames of slack above that. Searching velocities 0.8–1.25 on the same matrix made the
+    /// set worse (92.8 % at 21 frames: more freedom for a look-alike diagonal), so robots whose
+    /// speeds differ between sessions should pass their speed ratios explicitly.
     fn default() -> Self {
         SequenceParams {
             length: 21,
@@ -177,10 +193,12 @@ mod tests {
     }
 
     /// A traversal revisiting the reference 3 frames ahead (`r = q + 3`), similarity 10 on the
-    /// diagonal and uniform noise in [0, 6) elsewhere, plus a look-alike spike of 20 per row
+    /// diagonal and uniform noise in [0, 4) elsewhere, plus a look-alike spike of 15 per row
     /// at a random column: single-frame argmax always picks the spike. Random spikes do line
-    /// up (3 of 15 on some diagonal happens several times per matrix), but even 5 of them
-    /// average (5·20 + 10·6) / 15 < 10.
+    /// up (3 of 15 on some diagonal happens several times per 60 × 60 matrix); a wrong line
+    /// outscores the diagonal's 10 only with k spikes where (15k + 4(w − k)) / w ≥ 10, i.e.
+    /// k ≥ 9 of a full window (w = 15) or k ≥ 5 of the 8 in-range pairs at the matrix's edges —
+    /// for any seed, about 10⁻⁷ per line.
     fn noisy_diagonal(n: usize, seed: u64) -> Similarity {
         let mut rng = SplitMix64::new(seed);
         let spikes: Vec<usize> = (0..n)
@@ -193,16 +211,17 @@ mod tests {
                 }
             })
             .collect();
-        let noise: Vec<f32> = (0..n * n).map(|_| rng.range(0.0, 6.0) as f32).collect();
+        let noise: Vec<f32> = (0..n * n).map(|_| rng.range(0.0, 4.0) as f32).collect();
         Similarity::from_fn(n, n, |q, r| {
             if r == spikes[q] {
-                20.0
+                15.0
             } else if r == q + 3 {
                 10.0
             } else {
                 noise[q * n + r]
             }
         })
+        .expect("finite values")
     }
 
     #[test]
@@ -223,7 +242,7 @@ mod tests {
 
     #[test]
     fn the_score_is_the_mean_along_the_line() {
-        let s = Similarity::from_fn(5, 5, |q, r| (10 * q + r) as f32);
+        let s = Similarity::from_fn(5, 5, |q, r| (10 * q + r) as f32).unwrap();
         let m = matcher(3, &[1.0], WindowAnchor::Centred);
         // (1,1), (2,2), (3,3) → 11, 22, 33.
         assert_eq!(m.score(&s, 2, 2), Some(22.0));
@@ -241,7 +260,7 @@ mod tests {
     #[test]
     fn velocities_follow_a_faster_reference_traversal() {
         // The reference traversal moves twice as fast: query q sees reference 2q.
-        let s = Similarity::from_fn(40, 80, |q, r| if r == 2 * q { 10.0 } else { 1.0 });
+        let s = Similarity::from_fn(40, 80, |q, r| if r == 2 * q { 10.0 } else { 1.0 }).unwrap();
         let same_speed = matcher(9, &[1.0], WindowAnchor::Centred);
         let searched = matcher(9, &[1.0, 2.0], WindowAnchor::Centred);
         let q = 20;
@@ -264,6 +283,15 @@ mod tests {
         assert_eq!(
             Similarity::from_values(2, 3, vec![0.0; 5]).unwrap_err(),
             LoopDetectionError::ShapeMismatch { rows: 2, cols: 3, values: 5 }
+        );
+        let mut values = vec![0.0; 6];
+        values[4] = f32::NAN;
+        assert_eq!(
+            Similarity::from_values(2, 3, values).unwrap_err(),
+            LoopDetectionError::NonFinite { row: 1, col: 1 }
+        );
+        assert!(
+            Similarity::from_fn(1, 2, |_, r| if r == 1 { f32::INFINITY } else { 0.0 }).is_err()
         );
     }
 }

@@ -51,8 +51,11 @@ impl<'a> From<&'a crate::orb::Features> for ImageFeatures<'a> {
 pub struct PairVerification {
     /// Ratio-test matches from the first image to the second.
     pub matches: usize,
-    /// Matches consistent with the best fundamental matrix (0 below 8 matches: with 7 the
-    /// 7-point solver fits any set exactly).
+    /// Matches consistent with the best fundamental matrix. 0 below 8 matches (the 7-point
+    /// solver fits any 7 exactly); from 8 on, at least the 7 of the sample that made the model,
+    /// so unrelated pairs with many matches sit at a floor of 7–15 and true revisits above it.
+    /// Ranking and sequence means compare pairs, so the floor shifts scores without reordering
+    /// them much; a significance test would use the crate's `InlierGate`.
     pub inliers: usize,
 }
 
@@ -60,9 +63,10 @@ pub struct PairVerification {
 ///
 /// A fundamental matrix, not a homography: a revisit seen from a slightly different path is a
 /// general two-view geometry (corridor walls, floor and far end are not one plane); on the
-/// corridor set homography inliers ranked the partner first for 66 % of the queries against
-/// 77 % for F. Intrinsics are not needed, which is the point: this is the check for image sets
-/// that come without calibration or depth.
+/// corridor set, re-ranking the BoW order by homography inliers put the partner first for
+/// 66 % of the queries against 77 % by F inliers (the experiment on branch `geo-verify`; ranking
+/// by F inliers alone, ties to the lowest index, gives 82 %). Intrinsics are not needed, which
+/// is the point: this is the check for image sets that come without calibration or depth.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TwoViewVerifier {
     pub matching: MatchOptions,
@@ -108,15 +112,17 @@ impl TwoViewVerifier {
             matches.iter().map(|m| pixel(&b.keypoints[m.map as usize])).collect();
         let options =
             RansacOptions { threshold: 3.84f64.sqrt() * self.sigma_px, ..self.ransac.clone() };
-        let inliers = Ransac::new(options)
-            .run(&FundamentalEstimator::new(&x1, &x2))
-            .map_or(0, |outcome| outcome.num_inliers);
+        // One point per match in each view, so the lengths always agree.
+        let Ok(estimator) = FundamentalEstimator::new(&x1, &x2) else {
+            return PairVerification { matches: matches.len(), inliers: 0 };
+        };
+        let inliers = Ransac::new(options).run(&estimator).map_or(0, |outcome| outcome.num_inliers);
         PairVerification { matches: matches.len(), inliers }
     }
 }
 
 /// Verified inliers of every (query, reference) pair: row `q`, column `r`. Rows are split over
-/// the machine's cores (each pair is independent).
+/// the machine's cores (each pair is independent, so the result does not depend on the split).
 pub fn similarity_matrix(
     verifier: &TwoViewVerifier,
     queries: &[ImageFeatures],
@@ -141,8 +147,7 @@ pub fn similarity_matrix(
             }
         });
     }
-    Similarity::from_values(queries.len(), cols, values)
-        .unwrap_or_else(|_| unreachable!("the buffer has rows × cols values"))
+    Similarity::from_counts(queries.len(), cols, values)
 }
 
 #[cfg(test)]

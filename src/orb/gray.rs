@@ -93,9 +93,10 @@ impl GrayImage {
     /// Bilinear resize to `width × height` (OpenCV's `INTER_LINEAR` with pixel-centre
     /// alignment, the same resampling as the pyramid). Upsampling a low-resolution camera ×2
     /// before extraction lets FAST find corners its 16-pixel circle misses at 160×120.
-    /// `None` for a zero size.
+    /// `None` for a zero target size or an empty image.
     pub fn resized(&self, width: usize, height: usize) -> Option<GrayImage> {
-        (width > 0 && height > 0).then(|| super::pyramid::resize_bilinear(self, width, height))
+        let nonempty = width > 0 && height > 0 && self.width > 0 && self.height > 0;
+        nonempty.then(|| super::pyramid::resize_bilinear(self, width, height))
     }
 
     /// The image rotated by 90° clockwise (as displayed, y down), by exact pixel transposition:

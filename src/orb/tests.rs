@@ -238,4 +238,5 @@ fn resized_images_keep_constants_and_ramps() {
         assert_eq!((row[0], row[15]), (0, 210));
     }
     assert!(flat.resized(0, 10).is_none());
+    assert!(GrayImage::filled(0, 10, 0).resized(4, 4).is_none());
 }
