@@ -175,6 +175,35 @@ fn epipolar_residual_sq(f: &Matrix3<f64>, x1: &Point2<f64>, x2: &Point2<f64>) ->
     (e2 / n1).max(e2 / n2)
 }
 
+/// The LO step of Chum et al. 2003 shared by both models: least squares on the current
+/// model's inliers (`fit` returns the model and its MSAC score), re-collect, repeat for at most
+/// `rounds` while the score improves on `score`; the best improved model, if any.
+fn iterated_least_squares<E: Estimator>(
+    estimator: &E,
+    model: &E::Model,
+    score: f64,
+    threshold_sq: f64,
+    rounds: usize,
+    fit: impl Fn(&[usize]) -> Option<(E::Model, f64)>,
+) -> Option<(E::Model, f64)>
+where
+    E::Model: Clone,
+{
+    let mut best: Option<(E::Model, f64)> = None;
+    let mut current = model.clone();
+    let mut inliers = Vec::new();
+    for _ in 0..rounds {
+        estimator.collect_inliers(&current, threshold_sq, &mut inliers);
+        let Some((candidate, s)) = fit(&inliers) else { break };
+        if s >= best.as_ref().map_or(score, |b| b.1) {
+            break;
+        }
+        current = candidate.clone();
+        best = Some((candidate, s));
+    }
+    best
+}
+
 /// Fundamental matrix between two views, `x₂ᵀ F x₁ = 0` (pixels). Model: F, ‖F‖_F = 1, rank 2.
 #[derive(Debug, Clone)]
 pub struct FundamentalEstimator {
@@ -278,20 +307,9 @@ impl Estimator for FundamentalEstimator {
         score: f64,
         threshold_sq: f64,
     ) -> Option<(Matrix3<f64>, f64)> {
-        let mut best: Option<(Matrix3<f64>, f64)> = None;
-        let mut current = *model;
-        let mut inliers = Vec::new();
-        for _ in 0..self.lo_rounds {
-            self.collect_inliers(&current, threshold_sq, &mut inliers);
-            let Some(f) = self.fit_linear(&inliers) else { break };
-            let s = self.score(&f, threshold_sq);
-            if s >= best.as_ref().map_or(score, |b| b.1) {
-                break;
-            }
-            best = Some((f, s));
-            current = f;
-        }
-        best
+        iterated_least_squares(self, model, score, threshold_sq, self.lo_rounds, |idx| {
+            self.fit_linear(idx).map(|f| (f, self.score(&f, threshold_sq)))
+        })
     }
 }
 
@@ -418,20 +436,9 @@ impl Estimator for HomographyEstimator {
         score: f64,
         threshold_sq: f64,
     ) -> Option<(Homography, f64)> {
-        let mut best: Option<(Homography, f64)> = None;
-        let mut current = *model;
-        let mut inliers = Vec::new();
-        for _ in 0..self.lo_rounds {
-            self.collect_inliers(&current, threshold_sq, &mut inliers);
-            let Some(h) = self.fit_linear(&inliers) else { break };
-            let s = self.score(&h, threshold_sq);
-            if s >= best.as_ref().map_or(score, |b| b.1) {
-                break;
-            }
-            best = Some((h, s));
-            current = h;
-        }
-        best
+        iterated_least_squares(self, model, score, threshold_sq, self.lo_rounds, |idx| {
+            self.fit_linear(idx).map(|h| (h, self.score(&h, threshold_sq)))
+        })
     }
 }
 
