@@ -62,13 +62,9 @@ impl LineChart<'_> {
             text(&mut img, LEFT.saturating_sub(8 + w), (y as u32).saturating_sub(7), &label, BLACK);
             tick = v.checked_add(y_step);
         }
-        // Ticks at 1 and at multiples of the step (the first multiple is 2 when the step is 1).
-        let mut x = if x_step <= 1 { 2 } else { x_step };
-        let ticks = std::iter::once(1).chain(std::iter::from_fn(|| {
-            let t = x;
-            x = x.saturating_add(x_step.max(1));
-            (t <= n as u64).then_some(t)
-        }));
+        // Ticks at 1 and at the multiples of the step after it.
+        let ticks =
+            std::iter::once(1).chain((x_step.max(2)..=n as u64).step_by(x_step.max(1) as usize));
         for t in ticks {
             let px = x_of(t as f64);
             line(&mut img, (px, y0), (px, y1), GREY);

@@ -175,26 +175,24 @@ fn epipolar_residual_sq(f: &Matrix3<f64>, x1: &Point2<f64>, x2: &Point2<f64>) ->
     (e2 / n1).max(e2 / n2)
 }
 
-/// The LO step of Chum et al. 2003 shared by both models: least squares on the current
-/// model's inliers (`fit` returns the model and its MSAC score), re-collect, repeat for at most
-/// `rounds` while the score improves on `score`; the best improved model, if any.
+/// The LO step of Chum et al. 2003 shared by both models: least squares (`fit`) on the current
+/// model's inliers, re-collect, repeat for at most `rounds` while the MSAC score improves on
+/// `score`; the best improved model, if any.
 fn iterated_least_squares<E: Estimator>(
     estimator: &E,
     model: &E::Model,
     score: f64,
     threshold_sq: f64,
     rounds: usize,
-    fit: impl Fn(&[usize]) -> Option<(E::Model, f64)>,
-) -> Option<(E::Model, f64)>
-where
-    E::Model: Clone,
-{
+    fit: impl Fn(&[usize]) -> Option<E::Model>,
+) -> Option<(E::Model, f64)> {
     let mut best: Option<(E::Model, f64)> = None;
     let mut current = model.clone();
     let mut inliers = Vec::new();
     for _ in 0..rounds {
         estimator.collect_inliers(&current, threshold_sq, &mut inliers);
-        let Some((candidate, s)) = fit(&inliers) else { break };
+        let Some(candidate) = fit(&inliers) else { break };
+        let s = estimator.msac_score(&candidate, threshold_sq, f64::INFINITY);
         if s >= best.as_ref().map_or(score, |b| b.1) {
             break;
         }
@@ -260,12 +258,6 @@ impl FundamentalEstimator {
         let f = svd.recompose().ok()?;
         self.denormalize(&f)
     }
-
-    fn score(&self, f: &Matrix3<f64>, threshold_sq: f64) -> f64 {
-        (0..self.data.x1.len())
-            .map(|i| epipolar_residual_sq(f, &self.data.x1[i], &self.data.x2[i]).min(threshold_sq))
-            .sum()
-    }
 }
 
 impl Estimator for FundamentalEstimator {
@@ -308,7 +300,7 @@ impl Estimator for FundamentalEstimator {
         threshold_sq: f64,
     ) -> Option<(Matrix3<f64>, f64)> {
         iterated_least_squares(self, model, score, threshold_sq, self.lo_rounds, |idx| {
-            self.fit_linear(idx).map(|f| (f, self.score(&f, threshold_sq)))
+            self.fit_linear(idx)
         })
     }
 }
@@ -356,8 +348,7 @@ pub struct HomographyEstimator {
 }
 
 impl HomographyEstimator {
-    /// `x1[i]` in the first image corresponds to `x2[i]` in the second (pixels). Panics if the
-    /// lengths differ.
+    /// `x1[i]` in the first image corresponds to `x2[i]` in the second (pixels).
     pub fn new(
         x1: &[Point2<f64>],
         x2: &[Point2<f64>],
@@ -404,12 +395,6 @@ impl HomographyEstimator {
         let sv = h.h.singular_values();
         (sv[2] > 1e-8 * sv[0]).then_some(h)
     }
-
-    fn score(&self, h: &Homography, threshold_sq: f64) -> f64 {
-        (0..self.data.x1.len())
-            .map(|i| transfer_residual_sq(h, &self.data.x1[i], &self.data.x2[i]).min(threshold_sq))
-            .sum()
-    }
 }
 
 impl Estimator for HomographyEstimator {
@@ -437,7 +422,7 @@ impl Estimator for HomographyEstimator {
         threshold_sq: f64,
     ) -> Option<(Homography, f64)> {
         iterated_least_squares(self, model, score, threshold_sq, self.lo_rounds, |idx| {
-            self.fit_linear(idx).map(|h| (h, self.score(&h, threshold_sq)))
+            self.fit_linear(idx)
         })
     }
 }

@@ -8,11 +8,11 @@
 //! [`ClosureTarget::OwnSession`].
 //!
 //! Retrieval must see the same subset: the grouped query keeps only candidates sharing a
-//! fraction (`RelocConfig::grouping`) of the best candidate's common words, so a query whose own
-//! keyframe sat in the index would
-//! retrieve only itself. Hence one index over the map-frame sessions, and for intra-session
-//! queries a small pool of indices grown incrementally over the allowed keyframes (queries walk
-//! a session forwards, so the allowed set only grows; the pool holds one index per thread).
+//! fraction (`RelocConfig::grouping`) of the best candidate's common words, so a query whose
+//! own keyframe sat in the index would retrieve only itself. Hence one index over the map-frame
+//! sessions, and for intra-session queries a small pool of indices grown incrementally over the
+//! allowed keyframes (queries walk a session forwards, so the allowed set only grows; the pool
+//! holds one index per thread).
 //!
 //! Ids: keyframe `i` of session `s` is `s << 32 | i`, point `p` is `s << 40 | p`
 //! ([`crate::reloc::sim_map`]), so a session id must be in `0..2²⁴`.
