@@ -41,8 +41,13 @@ info:
       a listed path with a method it does not take `405 method_not_allowed`, and an unexpected
       server failure `500 internal`.
     - Ids (`map`, `session`, `keyframe`, point ids) are strings chosen by the server (today
-      decimal integers); a path id that cannot exist is simply not found (404). The exception
-      is `client_id`, chosen by the client for idempotency.
+      decimal integers without sign or leading zeros); a path id that cannot exist is simply
+      not found (404), and only the id as the server wrote it names a resource: `01` or `+1`
+      is not `1`. The exception is `client_id`, chosen by the client for idempotency.
+    - Names (a map's `name`, a session's `robot` and `label`) are 1–200 characters, not
+      blank, without control characters (newlines included), bidirectional formatting
+      characters or zero-width characters (schema `Name`); otherwise `422 invalid_name` or
+      `422 invalid_name_character`.
     - A pose is `{"position": [x, y, z], "orientation": [qx, qy, qz, qw]}` (metres; unit
       quaternion, ROS order). A keyframe pose is **T_frame←camera**: it maps camera coordinates
       into the session (or map) frame, i.e. the camera-to-world convention of the TUM RGB-D
@@ -59,6 +64,16 @@ info:
       vector applied on the left: T_true = Exp(δ) · T_est (schema `Covariance`).
     - Numbers are finite: NaN or infinity (possible in bincode) is `422 non_finite_number`;
       `1e999` in JSON is `400 malformed_json`.
+    - Limits (all configurable, see the README's settings table): a request's headers must
+      arrive within the header timeout (5 s; also the keep-alive idle timeout), or the
+      connection is closed without an answer; a body that stalls longer than the body timeout
+      (10 s) is `408 body_timeout`; an operation not answered within its time limit
+      (relocalize and retrieve 5 s, keyframe uploads and vocabulary imports 120 s, the rest
+      30 s) is `503 timeout` with `Retry-After` (a write under way still completes or rolls
+      back whole, so retrying a batch is safe); a relocalization that finds its queue full, or
+      no free slot within 1 s, is `503 overloaded` with `Retry-After`; at most 10000 keypoints
+      per query or keyframe (`422 too_many_keypoints`). At the connection cap (1024, kept
+      below the open-file limit) new connections wait to be accepted.
   license:
     name: Apache-2.0
     identifier: Apache-2.0
@@ -93,15 +108,21 @@ paths:
       operationId: readyz
       tags: [service]
       summary: Readiness probe
-      description: Answers `ready` once the store answers a query.
+      description: |
+        Answers once start-up recovery is done (interrupted jobs re-queued or failed, every
+        keyframe indexed under its map's active vocabulary) and the store answers a query.
+        While the store refuses writes (disk full, read-only) the answer stays `200` — reads,
+        relocalization above all, are still served, and taking the node out of rotation would
+        stop robots from relocalizing — but the body says `degraded: storage_full …` or
+        `degraded: storage_read_only …` (and `/metrics` has `lifemap_storage_fault`).
       responses:
         '200':
-          description: The store is reachable; the body is `ready`.
+          description: 'The store is reachable; the body is `ready`, or `degraded: <code> …` while writes are refused.'
           content:
             text/plain:
               schema:
                 type: string
-                const: ready
+                pattern: '^(ready|degraded: (storage_full|storage_read_only) .*)$'
         '500':
           $ref: '#/components/responses/Internal'
   /openapi.yaml:
@@ -193,13 +214,18 @@ paths:
         '422':
           description: |
             `invalid_body` (JSON that does not match `CreateMap`), `invalid_name` (the name is
-            blank or longer than 200 bytes).
+            blank or longer than 200 characters), `invalid_name_character` (the name contains a
+            control, bidirectional or zero-width character; see `Name`).
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
     get:
       operationId: listMaps
       tags: [maps]
@@ -243,6 +269,10 @@ paths:
           $ref: '#/components/responses/MapNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/stats:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -334,6 +364,10 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/cull:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -390,6 +424,10 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/merge:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -462,6 +500,10 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/sessions:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -519,13 +561,18 @@ paths:
         '422':
           description: |
             `invalid_body` (JSON that does not match `CreateSession`), `invalid_name` (`robot`
-            or `label` is blank or longer than 200 bytes).
+            or `label` is blank or longer than 200 characters), `invalid_name_character`
+            (`robot` or `label` contains a control, bidirectional or zero-width character).
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
     get:
       operationId: listSessions
       tags: [maps]
@@ -583,6 +630,10 @@ paths:
           $ref: '#/components/responses/MapOrSessionNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/sessions/{session}/keyframes:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -677,7 +728,8 @@ paths:
               depth or point position;
             - `invalid_quaternion`: an orientation whose norm is not within 1e-3 of 1;
             - `invalid_camera`: `fx` or `fy` not positive, or `width` or `height` zero;
-            - `too_many_keypoints`: more than 100000 keypoints in one keyframe;
+            - `too_many_keypoints`: more keypoints in one keyframe than the server's
+              `max_keypoints` (10000 by default);
             - `keypoint_outside_image`: a keypoint outside [-0.5, width-0.5) × [-0.5, height-0.5);
             - `invalid_keypoint`: an octave that is not an integer 0–255, or an angle that is
               neither −1 nor within [0, 360];
@@ -694,8 +746,14 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Error'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/sessions/{session}/trajectory:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -803,9 +861,11 @@ paths:
           text/plain:
             schema:
               type: string
+              minLength: 1
             example: |
-              10 6  0 0
-              0 0 252 188 188 242 169 109 85 143 187 191 164 25 222 255 72 27 129 215 237 16 58 111 219 51 219 211 85 127 192 112 134 34  0
+              2 1  0 0
+              0 1 252 188 188 242 169 109 85 143 187 191 164 25 222 255 72 27 129 215 237 16 58 111 219 51 219 211 85 127 192 112 134 34  0.693147
+              0 1 3 67 67 13 86 146 170 112 68 64 91 230 33 0 183 228 126 40 18 239 197 144 36 204 32 172 44 85 170 128 63 121  0.693147
       responses:
         '202':
           description: The vocabulary parsed; the import job is queued.
@@ -845,6 +905,10 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/vocabulary/train:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -884,13 +948,19 @@ paths:
               schema:
                 $ref: '#/components/schemas/JobAccepted'
         '400':
-          description: '`malformed_json`: the body is neither empty nor JSON.'
+          description: '`malformed_json` (the body is neither empty nor JSON), `unreadable_body` (the transfer failed).'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Error'
         '404':
           $ref: '#/components/responses/MapNotFound'
+        '413':
+          description: '`payload_too_large`: the body exceeds the server''s body limit.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
         '422':
           description: |
             `invalid_body` (JSON that does not match `TrainVocabulary`, e.g. a negative or
@@ -902,6 +972,10 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
   /v1/maps/{map}/vocabulary/export:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -1000,12 +1074,15 @@ paths:
           description: |
             `invalid_body`, `invalid_camera`, `keypoint_outside_image`, `invalid_keypoint`,
             `descriptor_length_mismatch`, `invalid_quaternion` / `non_finite_number` (prior pose),
-            `invalid_covariance` (prior covariance not 36 finite numbers), `too_many_keypoints`,
-            `invalid_query` (the pipeline rejected the query).
+            `invalid_covariance` (prior covariance not 36 finite numbers), `too_many_keypoints`
+            (more than the server's `max_keypoints`, 10000 by default), `invalid_query` (the
+            pipeline rejected the query).
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Error'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '500':
           $ref: '#/components/responses/Internal'
   /v1/maps/{map}/retrieve:
@@ -1075,11 +1152,15 @@ paths:
           description: |
             `invalid_body` (JSON that does not match `RetrieveRequest`), `invalid_top` (`top`
             not within 1–1000), `descriptor_length_mismatch` (`descriptors` does not decode to
-            32 bytes per keypoint or, without `keypoints`, to a multiple of 32 bytes).
+            32 bytes per keypoint or, without `keypoints`, to a multiple of 32 bytes),
+            `too_many_keypoints` (more keypoints, or without them descriptors, than the
+            server's `max_keypoints`, 10000 by default).
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Error'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '500':
           $ref: '#/components/responses/Internal'
   /v1/jobs/{job}:
@@ -1117,6 +1198,7 @@ components:
       description: A map id, as returned in `Map.id`. An id that does not exist is `404 map_not_found`.
       schema:
         type: string
+        pattern: '^(0|[1-9][0-9]*)$'
       example: '1'
     Session:
       name: session
@@ -1125,6 +1207,7 @@ components:
       description: A session id of the map, as returned in `Session.id`. An id that does not exist is `404 session_not_found`.
       schema:
         type: string
+        pattern: '^(0|[1-9][0-9]*)$'
       example: '1'
     Keyframe:
       name: keyframe
@@ -1133,6 +1216,7 @@ components:
       description: A keyframe id of the map, as returned in `BatchResult.accepted`. An id that does not exist is `404 keyframe_not_found`.
       schema:
         type: string
+        pattern: '^(0|[1-9][0-9]*)$'
       example: '1'
     Job:
       name: job
@@ -1141,11 +1225,43 @@ components:
       description: A job id, as returned in `JobAccepted.job`, of the form `<map>-<n>` (the map id, a hyphen, the job's number within the map). An id that does not exist is `404 job_not_found`.
       schema:
         type: string
-        pattern: '^[0-9]+-[0-9]+$'
+        pattern: '^(0|[1-9][0-9]*)-(0|[1-9][0-9]*)$'
       example: '1-3'
   responses:
+    Unavailable:
+      description: |
+        `overloaded` (relocalize only: the relocalization queue is full, or no slot freed
+        within the queue wait) or `timeout` (not answered within the operation's time limit).
+        Retry after the `Retry-After` seconds; nothing half-done is stored.
+      headers:
+        Retry-After:
+          description: Seconds to wait before retrying.
+          schema:
+            type: integer
+            minimum: 0
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
     Internal:
       description: '`internal`: an unexpected server or storage failure; nothing was changed.'
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    StorageFull:
+      description: '`storage_full`: the database cannot grow (disk full, or its `--db-max-bytes` cap); nothing was stored. Reads are still served; writes commit again once space returns (the server probes for it every second and `/readyz` stops saying `degraded`).'
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    StorageReadOnly:
+      description: '`storage_read_only`: the database, its file system or its connection refuses writes; nothing was stored. Reads are still served. `Retry-After` says when to try again.'
+      headers:
+        Retry-After:
+          description: Seconds to wait before retrying.
+          schema:
+            type: integer
       content:
         application/json:
           schema:
@@ -1173,7 +1289,10 @@ components:
       description: |
         Every 4xx/5xx answer. `code` is stable and machine-readable; `message` is for humans
         and may change. Codes not tied to one operation: `route_not_found` (404, no such path),
-        `method_not_allowed` (405, the path does not take that method), `internal` (500).
+        `method_not_allowed` (405, the path does not take that method), `body_timeout` (408,
+        the body stalled), `timeout` (503 with `Retry-After`, the operation's time limit
+        passed), `internal` (500), and on any write `storage_read_only` (503, with
+        `Retry-After`) and `storage_full` (507).
       type: object
       required: [error]
       properties:
@@ -1270,15 +1389,26 @@ components:
       description: Standard base64 (with padding) of n × 32 bytes, one 256-bit ORB/BRIEF descriptor per keypoint, in keypoint order.
       type: string
       contentEncoding: base64
+    Name:
+      description: |
+        A map name, robot or label: 1–200 characters with at least one that is not white
+        space, and none of U+0000–U+001F, U+007F–U+009F (controls, newlines included), U+00AD,
+        U+061C, U+180E, U+200B–U+200F, U+2028–U+202E, U+2060–U+2064, U+2066–U+206F, U+FEFF,
+        U+FFF9–U+FFFB (line separators, bidirectional embeddings, overrides, isolates and
+        marks, zero-width spaces and joiners, invisible operators): they hide or reorder what
+        an operator reads.
+      type: string
+      minLength: 1
+      maxLength: 200
+      pattern: '^[^\u0000-\u001f\u007f-\u009f\u00ad\u061c\u180e\u200b-\u200f\u2028-\u202e\u2060-\u2064\u2066-\u206f\ufeff\ufff9-\ufffb]*[^\s\u0000-\u001f\u007f-\u009f\u00ad\u061c\u180e\u200b-\u200f\u2028-\u202e\u2060-\u2064\u2066-\u206f\ufeff\ufff9-\ufffb][^\u0000-\u001f\u007f-\u009f\u00ad\u061c\u180e\u200b-\u200f\u2028-\u202e\u2060-\u2064\u2066-\u206f\ufeff\ufff9-\ufffb]*$'
+      examples: [warehouse-a]
     CreateMap:
       type: object
       required: [name]
       properties:
         name:
-          description: Unique among maps; 1–200 bytes, not blank.
-          type: string
-          minLength: 1
-          examples: [warehouse-a]
+          description: Unique among maps (see `Name`).
+          $ref: '#/components/schemas/Name'
     Map:
       type: object
       required: [id, name, created_at]
@@ -1301,18 +1431,23 @@ components:
     MergeRequest:
       type: object
       required: [sessions]
+      additionalProperties: false
       properties:
         sessions:
-          description: Ids of the sessions to merge (1–64). Every session already in the map frame takes part as the target.
+          description: Ids of the sessions to merge (1–64, distinct). Every session already in the map frame takes part as the target.
           type: array
           items:
             type: string
+          minItems: 1
+          maxItems: 64
+          uniqueItems: true
         ground_truth:
           description: Optional true `T_map←camera` (any fixed frame) per keyframe, for the report's ATE.
           type: array
           items:
             type: object
             required: [session, client_id, pose]
+            additionalProperties: false
             properties:
               session:
                 type: string
@@ -1320,9 +1455,12 @@ components:
                 type: string
               pose:
                 $ref: '#/components/schemas/Pose'
+      examples:
+        - sessions: ['2']
     MapSettings:
       type: object
-      description: Per-map lifelong settings; every field optional with the default shown.
+      description: Per-map lifelong settings; every field optional with the default shown; unknown fields are rejected.
+      additionalProperties: false
       properties:
         cull:
           $ref: '#/components/schemas/CullPolicy'
@@ -1333,6 +1471,7 @@ components:
           type: object
           description: 'A place is a floor cell of the map frame x a heading bin of the optical axis (default 2 m, 8 bins).'
           required: [cell_size, heading_bins]
+          additionalProperties: false
           properties:
             cell_size:
               type: number
@@ -1340,8 +1479,10 @@ components:
             heading_bins:
               type: integer
               minimum: 1
+              maximum: 65535
         novelty:
           type: object
+          additionalProperties: false
           properties:
             min_verified:
               description: Experiences that must verify a keyframe for it to be no novelty (default 1).
@@ -1373,6 +1514,7 @@ components:
           exclusiveMinimum: 0
     CullPolicy:
       type: object
+      additionalProperties: false
       properties:
         redundancy_threshold:
           type: number
@@ -1385,21 +1527,26 @@ components:
           description: Points with fewer observers after a removal are deleted (1; the SQLite store supports only 1).
           type: integer
           minimum: 1
+          maximum: 1
         cull_unplaced:
           description: Whether keyframes without a place (session not in the map frame) may be culled (default false).
           type: boolean
     CullRequest:
       type: object
+      additionalProperties: false
       properties:
         dry_run:
           type: boolean
         keyframes:
-          description: Keyframe ids to check, in order (all keyframes of the map when absent).
-          type: array
+          description: Keyframe ids to check, in order (all keyframes of the map when absent or null).
+          type: [array, 'null']
           items:
             type: string
         policy:
-          $ref: '#/components/schemas/CullPolicy'
+          description: Thresholds for this pass (the map's `cull` settings when absent or null).
+          anyOf:
+            - $ref: '#/components/schemas/CullPolicy'
+            - type: 'null'
     CullReport:
       type: object
       required: [dry_run, checked, culled, points_deleted, observer_decrements, policy, keyframes]
@@ -1502,13 +1649,13 @@ components:
       required: [robot]
       properties:
         robot:
-          description: 1–200 bytes, not blank.
-          type: string
-          minLength: 1
-          examples: [amr-17]
+          description: The robot's name (see `Name`).
+          $ref: '#/components/schemas/Name'
         label:
-          description: Optional; when given 1–200 bytes, not blank.
-          type: [string, 'null']
+          description: Optional (null or absent for none); when given, a `Name`.
+          anyOf:
+            - $ref: '#/components/schemas/Name'
+            - type: 'null'
         in_map_frame:
           description: The robot uploads poses already in the map frame (it relocalized on boot); default false. The first session of a map is always in the map frame.
           type: boolean
@@ -1571,7 +1718,7 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/Keypoint'
-          maxItems: 100000
+          maxItems: 10000
         descriptors:
           $ref: '#/components/schemas/Descriptors'
         landmarks:
@@ -1613,6 +1760,27 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/Point'
+      examples:
+        - keyframes:
+            - client_id: kf-000123
+              timestamp: 1305031102.175304
+              pose:
+                position: [0, 0, 0]
+                orientation: [0, 0, 0, 1]
+              camera:
+                fx: 517.3
+                fy: 516.5
+                cx: 318.6
+                cy: 255.3
+                width: 640
+                height: 480
+              keypoints:
+                - [320.5, 240.0, 0, 87.2]
+              descriptors: /Ly88qltVY+7v6QZ3v9IG4HX7RA6b9sz29NVf8BwhiI=
+              landmarks: [17]
+          points:
+            - id: 17
+              position: [1.0, 0.2, 3.1]
     BatchResult:
       type: object
       required: [accepted, duplicates, culled, novel_experiences]
@@ -1832,7 +2000,11 @@ components:
           maximum: 1
         report:
           description: |
-            Null until the job ends. A failed job: `{"error": "human text"}`. A done
+            Null until the job ends, except a `vocabulary_train` job's, which holds its
+            request while queued or running (`{"request": {"k", "levels"}}`, plus `"requeued"`
+            when a restart queued it again). A failed job: `{"error": "human text"}` (a job a
+            restart interrupted: `"interrupted by a restart: …"`, saying what to do; a
+            map's first training is queued again instead, under the same id). A done
             `vocabulary_train` job: `{"vocabulary", "k", "levels", "words",
             "training_descriptors", "train_seconds", "keyframes_indexed"}`; a done
             `vocabulary_import` job: `{"vocabulary", "words", "keyframes_indexed"}`
@@ -1854,6 +2026,7 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/Keypoint'
+          maxItems: 10000
         descriptors:
           $ref: '#/components/schemas/Descriptors'
         prior:
@@ -1874,6 +2047,18 @@ components:
             in the map frame from then on. The `reason` then ends with "session anchored in the
             map frame by this fix".
           type: [string, 'null']
+      examples:
+        - camera:
+            fx: 517.3
+            fy: 516.5
+            cx: 318.6
+            cy: 255.3
+            width: 640
+            height: 480
+          keypoints:
+            - [320.5, 240.0, 0, 87.2]
+          descriptors: /Ly88qltVY+7v6QZ3v9IG4HX7RA6b9sz29NVf8BwhiI=
+          session: '1'
     RelocalizeResponse:
       type: object
       required: [status, reason, pose, covariance, keyframe, inliers, correspondences, inlier_threshold, false_accept_probability, retrieval, ransac, timings_us]
@@ -1953,6 +2138,9 @@ components:
           minimum: 1
           maximum: 1000
           default: 10
+      examples:
+        - descriptors: /Ly88qltVY+7v6QZ3v9IG4HX7RA6b9sz29NVf8BwhiI=
+          top: 10
     Candidate:
       type: object
       required: [keyframe, score, common_words]

@@ -13,21 +13,10 @@ use crate::api::dto::{
 use crate::codec;
 
 /// The wire format of large request bodies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum WireFormat {
     Json,
     Bincode,
-}
-
-impl std::str::FromStr for WireFormat {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "json" => Ok(WireFormat::Json),
-            "bincode" => Ok(WireFormat::Bincode),
-            _ => Err(format!("unknown wire format {s:?} (json or bincode)")),
-        }
-    }
 }
 
 /// A session file as `lifemap sim` writes it (the upload schema plus metadata; ground truth and

@@ -45,10 +45,27 @@ pub enum CodecError {
 }
 
 /// Decode an `application/x-bincode` body into the request type `T`.
+///
+/// Decoding is bounded by the body's own size: a length prefix cannot make the decoder allocate
+/// more than [`claim_limit`] bytes, so a 9-byte body claiming a 64 GiB string is a
+/// `CodecError::Bincode`, not an allocation failure.
 pub fn decode_bincode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    let (value, used) =
-        bincode::serde::decode_from_slice::<T, _>(bytes, bincode::config::standard())
-            .map_err(|e| CodecError::Bincode(e.to_string()))?;
+    // bincode's limit is a const generic; the smallest class that admits the body is used.
+    let claim = claim_limit(bytes.len());
+    let decoded = if claim <= 1 << 16 {
+        decode_with_limit::<T, { 1 << 16 }>(bytes)
+    } else if claim <= 1 << 20 {
+        decode_with_limit::<T, { 1 << 20 }>(bytes)
+    } else if claim <= 1 << 24 {
+        decode_with_limit::<T, { 1 << 24 }>(bytes)
+    } else if claim <= 1 << 28 {
+        decode_with_limit::<T, { 1 << 28 }>(bytes)
+    } else if claim <= 1 << 32 {
+        decode_with_limit::<T, { 1 << 32 }>(bytes)
+    } else {
+        return Err(CodecError::Bincode(format!("a body of {} bytes is too large", bytes.len())));
+    };
+    let (value, used) = decoded?;
     if used != bytes.len() {
         return Err(CodecError::Bincode(format!(
             "{} trailing bytes after the body",
@@ -56,6 +73,26 @@ pub fn decode_bincode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T,
         )));
     }
     Ok(value)
+}
+
+/// The most memory a valid body of `len` bytes can claim while decoding: every wire byte decodes
+/// to at most 8 bytes (a one-byte varint becomes a `u64`/`usize`), and strings and byte arrays
+/// claim exactly their wire length.
+pub fn claim_limit(len: usize) -> usize {
+    len.saturating_mul(8).max(64)
+}
+
+fn decode_with_limit<T: serde::de::DeserializeOwned, const LIMIT: usize>(
+    bytes: &[u8],
+) -> Result<(T, usize), CodecError> {
+    let config = bincode::config::standard().with_limit::<LIMIT>();
+    bincode::serde::decode_from_slice::<T, _>(bytes, config).map_err(|e| match e {
+        bincode::error::DecodeError::LimitExceeded => CodecError::Bincode(format!(
+            "a length prefix claims more than the {} bytes of the body can hold",
+            bytes.len()
+        )),
+        e => CodecError::Bincode(e.to_string()),
+    })
 }
 
 /// Encode a request for an `application/x-bincode` body (used by clients and tests).
@@ -283,6 +320,33 @@ mod tests {
         let (dr, dt) = se3::pose_error(&t, &back);
         assert!(dr < 1e-12 && dt < 1e-12);
         assert!(pose_from_blob(&[0u8; 55]).is_err());
+    }
+
+    #[test]
+    fn bincode_length_prefixes_cannot_claim_more_than_the_body() {
+        // A string length of 2^36 and of u64::MAX: each used to abort or panic in the allocator.
+        for hostile in [
+            &[0xfd, 0, 0, 0, 0, 0x10, 0, 0, 0][..],
+            &[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff][..],
+            &[0xfc, 0xff, 0xff, 0xff, 0x7f][..],
+        ] {
+            let err = decode_bincode::<(String, Vec<u32>)>(hostile).unwrap_err();
+            assert!(matches!(err, CodecError::Bincode(_)), "{err}");
+            assert!(decode_bincode::<Vec<Vec<u8>>>(hostile).is_err());
+        }
+        // Bodies in every limit class still decode, up to a string of 3 MiB.
+        for len in [0usize, 10, 9_000, 200_000, 3 << 20] {
+            let value = (len as u64, "d".repeat(len), vec![1u8; len / 3]);
+            let bytes = encode_bincode(&value).unwrap();
+            assert_eq!(decode_bincode::<(u64, String, Vec<u8>)>(&bytes).unwrap(), value);
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn bincode_never_panics_on_arbitrary_bytes(bytes in proptest::collection::vec(any::<u8>(), 0..64)) {
+            let _ = decode_bincode::<(String, Vec<u64>, Option<Vec<String>>)>(&bytes);
+        }
     }
 
     #[test]

@@ -25,6 +25,7 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
         db: dir.path().join("demo.db"),
         listen: "127.0.0.1:0".parse()?,
         api: ApiConfig::default(),
+        db_max_bytes: None,
     };
     let server = RunningServer::start(&config).await?;
     println!("lifemap demo: server on {} with database {}", server.url(), config.db.display());

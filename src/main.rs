@@ -3,9 +3,9 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 
-use lifemap::api::ApiConfig;
+use lifemap::api::{ApiConfig, Limits};
 use lifemap::client::{Client, SessionFile, WireFormat};
 use lifemap::server::{Server, ServerConfig, shutdown_signal};
 
@@ -36,6 +36,11 @@ enum Command {
         /// Most keyframes per upload batch.
         #[arg(long, env = "LIFEMAP_MAX_BATCH", default_value_t = 1000)]
         max_batch: usize,
+        #[command(flatten)]
+        limits: LimitArgs,
+        /// Cap on the database file's size in bytes (writes beyond answer 507 storage_full).
+        #[arg(long, env = "LIFEMAP_DB_MAX_BYTES")]
+        db_max_bytes: Option<u64>,
     },
     /// Upload session files (as `lifemap sim` writes them) to a server, one session per file.
     Upload {
@@ -62,8 +67,8 @@ enum Command {
         #[arg(long, default_value = "./sim")]
         out: PathBuf,
         /// `full` (4 aisles × 20 bays, 1000 features) or `small` (for tests and demos).
-        #[arg(long, default_value = "full")]
-        preset: String,
+        #[arg(long, value_enum, default_value_t = lifemap::sim::Preset::Full)]
+        preset: lifemap::sim::Preset,
         #[arg(long)]
         aisles: Option<usize>,
         #[arg(long)]
@@ -108,6 +113,68 @@ enum Command {
     },
 }
 
+/// Time limits and caps of `serve` (`lifemap::api::Limits`; times in seconds).
+#[derive(Args)]
+struct LimitArgs {
+    /// Seconds a request's headers may take to arrive; also closes idle keep-alive connections.
+    #[arg(long, env = "LIFEMAP_HEADER_TIMEOUT", default_value_t = Limits::default().header_timeout.as_secs_f64())]
+    header_timeout: f64,
+    /// Seconds a request body may stall before 408 body_timeout.
+    #[arg(long, env = "LIFEMAP_BODY_TIMEOUT", default_value_t = Limits::default().body_timeout.as_secs_f64())]
+    body_timeout: f64,
+    /// Handler time limit of relocalize and retrieve (503 timeout beyond).
+    #[arg(long, env = "LIFEMAP_RELOC_TIMEOUT", default_value_t = Limits::default().reloc_timeout.as_secs_f64())]
+    reloc_timeout: f64,
+    /// Handler time limit of keyframe uploads and vocabulary imports.
+    #[arg(long, env = "LIFEMAP_UPLOAD_TIMEOUT", default_value_t = Limits::default().upload_timeout.as_secs_f64())]
+    upload_timeout: f64,
+    /// Handler time limit of every other route.
+    #[arg(long, env = "LIFEMAP_REQUEST_TIMEOUT", default_value_t = Limits::default().request_timeout.as_secs_f64())]
+    request_timeout: f64,
+    /// Open connections at most (kept below the open-file limit).
+    #[arg(long, env = "LIFEMAP_MAX_CONNECTIONS", default_value_t = Limits::default().max_connections)]
+    max_connections: usize,
+    /// Relocalizations computing at once (0: one per core).
+    #[arg(long, env = "LIFEMAP_RELOC_SLOTS", default_value_t = Limits::default().reloc_slots)]
+    reloc_slots: usize,
+    /// Relocalizations waiting for a slot at most (503 overloaded beyond).
+    #[arg(long, env = "LIFEMAP_RELOC_QUEUE", default_value_t = Limits::default().reloc_queue)]
+    reloc_queue: usize,
+    /// Seconds a relocalization may wait for a slot (503 overloaded beyond).
+    #[arg(long, env = "LIFEMAP_RELOC_QUEUE_WAIT", default_value_t = Limits::default().reloc_queue_wait.as_secs_f64())]
+    reloc_queue_wait: f64,
+    /// Keypoints per query or keyframe at most (422 too_many_keypoints beyond).
+    #[arg(long, env = "LIFEMAP_MAX_KEYPOINTS", default_value_t = Limits::default().max_keypoints)]
+    max_keypoints: usize,
+    /// Seconds SIGTERM gives in-flight requests and a running job before closing.
+    #[arg(long, env = "LIFEMAP_SHUTDOWN_GRACE", default_value_t = Limits::default().shutdown_grace.as_secs_f64())]
+    shutdown_grace: f64,
+}
+
+impl LimitArgs {
+    fn limits(&self) -> anyhow::Result<Limits> {
+        let seconds = |name: &str, s: f64| {
+            std::time::Duration::try_from_secs_f64(s)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .ok_or_else(|| anyhow::anyhow!("--{name} must be a positive number of seconds"))
+        };
+        Ok(Limits {
+            header_timeout: seconds("header-timeout", self.header_timeout)?,
+            body_timeout: seconds("body-timeout", self.body_timeout)?,
+            reloc_timeout: seconds("reloc-timeout", self.reloc_timeout)?,
+            upload_timeout: seconds("upload-timeout", self.upload_timeout)?,
+            request_timeout: seconds("request-timeout", self.request_timeout)?,
+            max_connections: self.max_connections.max(1),
+            reloc_slots: self.reloc_slots,
+            reloc_queue: self.reloc_queue,
+            reloc_queue_wait: seconds("reloc-queue-wait", self.reloc_queue_wait)?,
+            max_keypoints: self.max_keypoints,
+            shutdown_grace: seconds("shutdown-grace", self.shutdown_grace)?,
+        })
+    }
+}
+
 #[derive(Subcommand)]
 enum GraphCommand {
     /// Optimise a g2o pose graph; prints the cost per iteration and a JSON summary last.
@@ -115,13 +182,29 @@ enum GraphCommand {
         input: PathBuf,
         #[arg(long)]
         out: Option<PathBuf>,
-        /// `chordal` (Carlone et al. 2015) or `odometry` (the file's vertices).
-        #[arg(long, default_value = "chordal")]
-        init: String,
-        /// `file` (GTSAM's cost with the file's information) or `isotropic` (SE-Sync's objective).
-        #[arg(long, default_value = "file")]
-        weights: String,
+        #[arg(long, value_enum, default_value_t = GraphInit::Chordal)]
+        init: GraphInit,
+        #[arg(long, value_enum, default_value_t = GraphWeights::File)]
+        weights: GraphWeights,
     },
+}
+
+/// `graph optimize --init` (the pose-graph crate knows nothing of the CLI).
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum GraphInit {
+    /// Chordal relaxation (Carlone et al. 2015).
+    Chordal,
+    /// The file's vertices.
+    Odometry,
+}
+
+/// `graph optimize --weights`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum GraphWeights {
+    /// GTSAM's cost with the file's information matrices.
+    File,
+    /// SE-Sync's objective.
+    Isotropic,
 }
 
 #[derive(Subcommand)]
@@ -134,11 +217,10 @@ enum BenchCommand {
         batch: usize,
         #[arg(long, default_value_t = 1000)]
         features: usize,
-        #[arg(long, default_value = "bincode")]
+        #[arg(long, value_enum, default_value_t = WireFormat::Bincode)]
         format: WireFormat,
-        /// `depth` (a new point per keypoint) or `landmarks` (points shared along the track).
-        #[arg(long, default_value = "depth")]
-        points: String,
+        #[arg(long, value_enum, default_value_t = lifemap::bench::upload::PointMode::Depth)]
+        points: lifemap::bench::upload::PointMode,
         /// Upload without a vocabulary (no BoW vectors or postings written).
         #[arg(long)]
         no_vocabulary: bool,
@@ -184,6 +266,20 @@ enum BenchCommand {
         #[arg(long, default_value_t = 100)]
         per_transaction: usize,
     },
+    /// kill -9 the server at random moments during uploads, jobs, merges and culls, and check
+    /// what the store promises after every restart (seeded; prints the seed).
+    Crash {
+        #[arg(long, default_value_t = 20)]
+        rounds: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Robots uploading concurrently.
+        #[arg(long, default_value_t = 3)]
+        robots: usize,
+        /// Keep the database and the server log here.
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
     /// Lifelong growth: a ~200 m patrol lap after lap, day/night alternating, uploaded over
     /// HTTP to an unbounded map and to one with the novelty gate and culling.
     Lifelong {
@@ -198,6 +294,26 @@ enum BenchCommand {
     /// Merge time for two simulated ~2000-keyframe drifting sessions (closure search,
     /// consensus, graph solve) and the ATE before / after.
     Merge,
+    /// The server under a fleet's load on loopback: robots relocalizing alone, then with
+    /// uploaders, a training and a merge job; latency per route, status counts, RSS, shutdown.
+    Soak {
+        /// Seconds of the load phase.
+        #[arg(long, default_value_t = 60)]
+        seconds: u64,
+        /// Seconds of the relocalization-only phase before it.
+        #[arg(long, default_value_t = 20)]
+        idle_seconds: u64,
+        #[arg(long, default_value_t = 32)]
+        robots: usize,
+        #[arg(long, default_value_t = 4)]
+        uploaders: usize,
+        /// The lifemap binary to run as the server (default: this one), e.g. an older build.
+        #[arg(long)]
+        server_binary: Option<PathBuf>,
+        /// Arguments passed on to `serve` (after `--`), e.g. `-- --reloc-queue 64`.
+        #[arg(last = true)]
+        server_args: Vec<String>,
+    },
     /// Time to the optimum on the public pose-graph sets against GTSAM's anchors.
     Graph {
         /// The folder with the `.g2o` files.
@@ -230,15 +346,20 @@ async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<Strin
 async fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Serve { db, listen, body_limit, max_batch } => {
+        Command::Serve { db, listen, body_limit, max_batch, limits, db_max_bytes } => {
             init_tracing();
+            let limits = limits.limits()?;
             let config = ServerConfig {
                 db,
                 listen,
-                api: ApiConfig { body_limit, max_batch, ..ApiConfig::default() },
+                api: ApiConfig { body_limit, max_batch, limits, ..ApiConfig::default() },
+                db_max_bytes,
             };
             let server = Server::bind(&config).await?;
             server.run(shutdown_signal()).await?;
+            // Within the grace period or not, stop now: a job's thread still computing must
+            // not hold the process (the runtime would wait for blocking tasks).
+            std::process::exit(0);
         }
         Command::Upload { server, map, batch, format, files } => {
             let client = Client::new(&server);
@@ -265,11 +386,6 @@ async fn main() -> anyhow::Result<()> {
             no_depth,
             no_landmarks,
         } => {
-            let preset = match preset.as_str() {
-                "full" => lifemap::sim::Preset::Full,
-                "small" => lifemap::sim::Preset::Small,
-                other => anyhow::bail!("unknown preset {other:?} (full or small)"),
-            };
             let args = lifemap::sim::SimArgs {
                 seed,
                 out_dir: out,
@@ -292,17 +408,16 @@ async fn main() -> anyhow::Result<()> {
             use lifemap::graph::{InitMethod, OptimizeOptions, WeightMode};
             let mut opts = OptimizeOptions::new(input);
             opts.output = out;
-            opts.init = match init.as_str() {
-                "chordal" => InitMethod::Chordal,
-                "odometry" => InitMethod::Odometry,
-                other => anyhow::bail!("unknown --init {other:?} (chordal or odometry)"),
+            opts.init = match init {
+                GraphInit::Chordal => InitMethod::Chordal,
+                GraphInit::Odometry => InitMethod::Odometry,
             };
-            opts.weights = match weights.as_str() {
-                "file" => WeightMode::File,
-                "isotropic" => WeightMode::Isotropic,
-                other => anyhow::bail!("unknown --weights {other:?} (file or isotropic)"),
+            opts.weights = match weights {
+                GraphWeights::File => WeightMode::File,
+                GraphWeights::Isotropic => WeightMode::Isotropic,
             };
-            lifemap::graph::optimize_command(&opts, &mut std::io::stdout().lock())?;
+            let summary = lifemap::graph::optimize_command(&opts, &mut std::io::stdout().lock())?;
+            println!("{}", serde_json::to_string(&summary)?);
         }
         Command::Bench { command } => {
             let filter = tracing_subscriber::EnvFilter::try_from_env("LIFEMAP_LOG")
@@ -317,12 +432,7 @@ async fn main() -> anyhow::Result<()> {
 async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
     match command {
         BenchCommand::Upload { keyframes, batch, features, format, points, no_vocabulary } => {
-            use lifemap::bench::upload::{PointMode, UploadBenchConfig};
-            let points = match points.as_str() {
-                "depth" => PointMode::Depth,
-                "landmarks" => PointMode::Landmarks,
-                other => anyhow::bail!("unknown --points {other:?} (depth or landmarks)"),
-            };
+            use lifemap::bench::upload::UploadBenchConfig;
             let config = UploadBenchConfig {
                 keyframes,
                 batch,
@@ -354,18 +464,18 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
         }
         BenchCommand::Pnp { problems: Some(path), .. } => {
             let text = std::fs::read_to_string(&path)?;
-            for line in lifemap::estimation::bench::run_pnp_problems(&text)? {
+            for line in lifemap::bench::pnp::run_pnp_problems(&text)? {
                 println!("{line}");
             }
         }
         BenchCommand::Pnp { problems: None, per_cell } => {
-            let options = lifemap::estimation::bench::default_bench_options();
-            let cells = lifemap::estimation::bench::pnp_benchmark(per_cell, 1, &options);
-            println!("{}", lifemap::estimation::bench::format_pnp_table(&cells));
+            let options = lifemap::bench::pnp::default_bench_options();
+            let cells = lifemap::bench::pnp::pnp_benchmark(per_cell, 1, &options);
+            println!("{}", lifemap::bench::pnp::format_pnp_table(&cells));
         }
         BenchCommand::Bow { data, no_large, max_keyframes } => {
+            use lifemap::bench::bow::{BowBenchConfig, run_bow_bench};
             use lifemap::orb::{OrbConfig, OrbExtractor, dump_dataset_features};
-            use lifemap::retrieval::bench::{BowBenchConfig, run_bow_bench};
             let dumps = tempfile::tempdir()?;
             let started = std::time::Instant::now();
             let extractor = OrbExtractor::new(OrbConfig::default())?;
@@ -389,8 +499,8 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
             let report = tokio::task::spawn_blocking(move || run_bow_bench(&config)).await??;
             println!("{report}");
             let recall = tokio::task::spawn_blocking(|| {
-                lifemap::retrieval::recall::retrieval_recall(
-                    &lifemap::retrieval::recall::RecallConfig::full(),
+                lifemap::bench::recall::retrieval_recall(
+                    &lifemap::bench::recall::RecallConfig::full(),
                 )
             })
             .await??;
@@ -424,6 +534,37 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 p.read_observations, p.read_bows, p.covisibility, p.vocabulary, p.index
             );
             println!("{}", serde_json::to_string(&r)?);
+        }
+        BenchCommand::Crash { rounds, seed, robots, dir } => {
+            let mut config = lifemap::bench::crash::CrashConfig::new(std::env::current_exe()?);
+            (config.rounds, config.seed, config.robots, config.dir) = (rounds, seed, robots, dir);
+            println!("crash: seed {seed}, {rounds} rounds, {robots} robots");
+            let r = lifemap::bench::crash::run(&config).await?;
+            for f in &r.failures {
+                println!("FAILED: {f}");
+            }
+            println!(
+                "crash: {} rounds, {} kills in {:.0} s: {} batches acknowledged, {} cut off, {} \
+                 keyframes stored, {} retrievals checked, {} jobs interrupted ({} re-queued, {} \
+                 failed with a reason), {} culls removed {} keyframes: {} failures",
+                r.rounds,
+                r.kills,
+                r.seconds,
+                r.batches_acknowledged,
+                r.batches_cut_off,
+                r.keyframes_stored,
+                r.retrievals_checked,
+                r.jobs_interrupted,
+                r.jobs_requeued,
+                r.jobs_failed_with_reason,
+                r.culls,
+                r.keyframes_culled,
+                r.failures.len()
+            );
+            println!("{}", serde_json::to_string(&r)?);
+            if !r.failures.is_empty() {
+                anyhow::bail!("{} checks failed (seed {seed})", r.failures.len());
+            }
         }
         BenchCommand::Lifelong { laps, night_changed_fraction, plot } => {
             let config = lifemap::bench::lifelong::LifelongBenchConfig {
@@ -470,6 +611,26 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 .await?
                 .map_err(anyhow::Error::msg)?;
             println!("{report}");
+        }
+        BenchCommand::Soak {
+            seconds,
+            idle_seconds,
+            robots,
+            uploaders,
+            server_binary,
+            server_args,
+        } => {
+            let config = lifemap::bench::soak::SoakConfig {
+                seconds,
+                idle_seconds,
+                robots,
+                uploaders,
+                server_binary,
+                server_args,
+            };
+            let report = lifemap::bench::soak::run(&config).await?;
+            println!("{report}");
+            println!("{}", serde_json::to_string(&report)?);
         }
         BenchCommand::Graph { data } => {
             let report = lifemap::graph::bench_graph(&data)?;

@@ -17,12 +17,27 @@ macro_rules! id_type {
         }
 
         impl std::str::FromStr for $name {
-            type Err = std::num::ParseIntError;
+            type Err = InvalidId;
+            /// Only the canonical form the server writes: `01`, `+1` or `-1` name no id.
             fn from_str(s: &str) -> Result<Self, Self::Err> {
-                s.parse::<i64>().map($name)
+                parse_canonical_id(s).map($name)
             }
         }
     };
+}
+
+/// A string that is not an id in the server's canonical form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("not a canonical id (decimal digits without sign or leading zeros)")]
+pub struct InvalidId;
+
+/// A non-negative decimal integer written without sign or leading zeros, as `Display` writes it.
+fn parse_canonical_id(s: &str) -> Result<i64, InvalidId> {
+    let digits = !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if !digits || (s.len() > 1 && s.starts_with('0')) {
+        return Err(InvalidId);
+    }
+    s.parse::<i64>().map_err(|_| InvalidId)
 }
 
 id_type!(
@@ -346,4 +361,19 @@ pub struct JobInfo {
     pub report: Option<serde_json::Value>,
     pub created_at: f64,
     pub updated_at: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_canonical_ids_parse() {
+        assert_eq!("1".parse::<MapId>(), Ok(MapId(1)));
+        assert_eq!("0".parse::<SessionId>(), Ok(SessionId(0)));
+        assert_eq!("9223372036854775807".parse::<KeyframeId>(), Ok(KeyframeId(i64::MAX)));
+        for bad in ["", "01", "00", "+1", "-1", " 1", "1 ", "1e3", "0x1", "9223372036854775808"] {
+            assert_eq!(bad.parse::<MapId>(), Err(InvalidId), "{bad:?}");
+        }
+    }
 }

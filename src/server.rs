@@ -1,22 +1,34 @@
-//! `lifemap serve`: open the store, build the router, serve until SIGINT/SIGTERM, then finish
-//! in-flight requests and close the database cleanly.
+//! `lifemap serve`: open the store, build the router, accept connections (at most
+//! `max_connections`, each HTTP/1.1 with the header timeout, which also closes idle keep-alive
+//! connections) until SIGINT/SIGTERM, then shut down within the grace period: stop accepting,
+//! let in-flight requests and a running job finish, close what is still open, checkpoint and
+//! close the database.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
+use tokio::sync::{Semaphore, watch};
+use tokio::task::JoinSet;
+use tokio::time::Instant;
 
-use crate::api::{self, ApiConfig, AppState};
+use crate::api::{self, ApiConfig, AppState, Limits, RelocAdmission};
 use crate::engine::Engine;
+use crate::shutdown::InFlight;
+use crate::store::health::StorageHealth;
 use crate::store::{MapStore, SqliteStore, StoreError};
-use crate::tasks::TaskQueue;
+use crate::tasks::{TaskQueue, recovery};
 
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
     pub db: PathBuf,
     pub listen: SocketAddr,
     pub api: ApiConfig,
+    /// Cap on the database file's size (writes beyond answer 507 `storage_full`).
+    pub db_max_bytes: Option<u64>,
 }
 
 /// A server bound to its address, ready to run.
@@ -24,61 +36,248 @@ pub struct Server {
     listener: TcpListener,
     app: axum::Router,
     store: Arc<SqliteStore>,
+    tasks: TaskQueue,
+    inflight: Arc<InFlight>,
+    reloc: Arc<RelocAdmission>,
+    limits: Limits,
+    max_connections: usize,
+    storage_watch: tokio::task::JoinHandle<()>,
 }
 
+/// File descriptors kept for the database, its WAL and the process itself, below the limit
+/// that caps connections.
+const RESERVED_FDS: u64 = 64;
+
 impl Server {
-    /// Open and migrate the database and bind the listener (port 0 picks a free port).
+    /// Open and migrate the database, recover what a previous process left unfinished (see
+    /// `tasks::recovery`) and bind the listener (port 0 picks a free port).
     pub async fn bind(config: &ServerConfig) -> anyhow::Result<Server> {
-        let store = Arc::new(SqliteStore::open(&config.db).await?);
-        let interrupted = store.fail_interrupted_jobs().await?;
-        if interrupted > 0 {
-            tracing::warn!(
-                interrupted,
-                "jobs left unfinished by the previous process marked failed"
-            );
-        }
+        let fd_limit = raise_fd_limit();
+        let limits = config.api.limits.clone();
+        let max_connections = connection_cap(limits.max_connections, fd_limit);
+        let store = Arc::new(SqliteStore::open_capped(&config.db, config.db_max_bytes).await?);
         let (engine, loaded) = Engine::load(store.as_ref()).await?;
         tracing::info!(?loaded, "in-memory indexes rebuilt from the store");
         let engine = Arc::new(engine);
         let shared: Arc<dyn MapStore> = store.clone();
+        let health = Arc::new(StorageHealth::default());
+        let tasks = TaskQueue::new(shared.clone(), engine.clone(), health.clone());
+        let recovered = recovery::recover_at_start(&tasks).await?;
+        if recovered != recovery::StartRecovery::default() {
+            tracing::warn!(?recovered, "recovered what the previous process left unfinished");
+        }
+        let storage_watch = tokio::spawn(recovery::watch_storage(tasks.clone()));
+        let inflight = Arc::new(InFlight::default());
+        let reloc = Arc::new(RelocAdmission::from_limits(&limits));
         let state = AppState {
             store: shared.clone(),
             engine: engine.clone(),
-            tasks: TaskQueue::new(shared, engine),
+            tasks: tasks.clone(),
+            health,
             config: Arc::new(config.api.clone()),
             relocalizer: Arc::new(crate::reloc::Relocalizer::new(
                 crate::reloc::RelocConfig::default(),
             )?),
             metrics: Arc::default(),
-            reloc_slots: Arc::new(tokio::sync::Semaphore::new(
-                std::thread::available_parallelism().map_or(2, |n| n.get()),
-            )),
+            reloc: reloc.clone(),
+            inflight: inflight.clone(),
         };
         let app = api::router(state);
         let listener = TcpListener::bind(config.listen).await?;
-        Ok(Server { listener, app, store })
+        Ok(Server {
+            listener,
+            app,
+            store,
+            tasks,
+            inflight,
+            reloc,
+            limits,
+            max_connections,
+            storage_watch,
+        })
     }
 
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
         self.listener.local_addr()
     }
 
-    /// Serve until `shutdown` resolves; in-flight requests finish before this returns.
+    /// The relocalization queue (tests hold its slots to make overload deterministic).
+    pub fn reloc_admission(&self) -> Arc<RelocAdmission> {
+        self.reloc.clone()
+    }
+
+    /// Serve until `shutdown` resolves, then stop within the grace period (see the module doc).
     pub async fn run(
         self,
         shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     ) -> Result<(), StoreError> {
         let addr = self.listener.local_addr().ok();
-        tracing::info!(?addr, "lifemap listening");
-        let served = axum::serve(self.listener, self.app).with_graceful_shutdown(shutdown).await;
-        if let Err(e) = served {
-            tracing::error!(error = %e, "server error");
+        tracing::info!(?addr, max_connections = self.max_connections, "lifemap listening");
+        let mut connections = Connections::new(self.max_connections, &self.limits);
+        connections.accept_until(self.listener, self.app, shutdown).await;
+        let deadline = Instant::now() + self.limits.shutdown_grace;
+        // Connections drain, handler tasks and the running job finish, all by the deadline.
+        tokio::join!(connections.drain(deadline), self.tasks.shutdown(deadline), async {
+            if tokio::time::timeout_at(deadline, self.inflight.wait_idle()).await.is_err() {
+                tracing::warn!(
+                    running = self.inflight.running(),
+                    "requests still running at the end of the grace period"
+                );
+            }
+        });
+        self.storage_watch.abort();
+        let closing = async {
+            // Every acknowledged write is already in the WAL, which SQLite replays on the next
+            // open: a checkpoint refused for lack of space loses nothing, so it is no failure.
+            match self.store.checkpoint().await {
+                Err(e) if e.fault().is_some() => {
+                    tracing::warn!(error = %e, "final WAL checkpoint refused; the WAL is kept")
+                }
+                other => other?,
+            }
+            self.store.close().await;
+            Ok::<_, StoreError>(())
+        };
+        // A write the grace period let go of may still hold a connection: bounded too.
+        match tokio::time::timeout(self.limits.shutdown_grace, closing).await {
+            Ok(closed) => closed?,
+            Err(_) => tracing::warn!("the database did not close within the grace period"),
         }
-        self.store.checkpoint().await?;
-        self.store.close().await;
         tracing::info!("lifemap stopped");
         Ok(())
     }
+}
+
+/// The accept loop and its connections.
+struct Connections {
+    /// One permit per open connection.
+    slots: Arc<Semaphore>,
+    http: hyper::server::conn::http1::Builder,
+    open: JoinSet<()>,
+    /// Set once shutdown starts: each connection closes after its current response.
+    stop: watch::Sender<bool>,
+}
+
+impl Connections {
+    fn new(max_connections: usize, limits: &Limits) -> Connections {
+        let mut http = hyper::server::conn::http1::Builder::new();
+        http.timer(TokioTimer::new()).header_read_timeout(limits.header_timeout);
+        Connections {
+            slots: Arc::new(Semaphore::new(max_connections.max(1))),
+            http,
+            open: JoinSet::new(),
+            stop: watch::Sender::new(false),
+        }
+    }
+
+    /// Accept until `shutdown` resolves; then the listener is closed.
+    async fn accept_until(
+        &mut self,
+        listener: TcpListener,
+        app: axum::Router,
+        shutdown: impl std::future::Future<Output = ()>,
+    ) {
+        tokio::pin!(shutdown);
+        loop {
+            // A free slot first: at the cap, new connections wait in the kernel's backlog.
+            let permit = tokio::select! {
+                _ = &mut shutdown => break,
+                permit = self.slots.clone().acquire_owned() => permit,
+            };
+            let Ok(permit) = permit else { break };
+            let stream = tokio::select! {
+                _ = &mut shutdown => break,
+                accepted = listener.accept() => match accepted {
+                    Ok((stream, _)) => stream,
+                    Err(e) => {
+                        // EMFILE and the like: back off instead of spinning.
+                        tracing::warn!(error = %e, "accept error");
+                        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                        continue;
+                    }
+                },
+            };
+            while self.open.try_join_next().is_some() {}
+            let _ = stream.set_nodelay(true);
+            let service = TowerToHyperService::new(app.clone());
+            let conn = self.http.serve_connection(TokioIo::new(stream), service);
+            let mut stopped = self.stop.subscribe();
+            self.open.spawn(async move {
+                let _permit = permit;
+                tokio::pin!(conn);
+                let ended = tokio::select! {
+                    ended = conn.as_mut() => ended,
+                    _ = async { stopped.wait_for(|s| *s).await.map(|_| ()) } => {
+                        conn.as_mut().graceful_shutdown();
+                        conn.await
+                    }
+                };
+                if let Err(e) = ended {
+                    tracing::debug!(error = %e, "connection ended with an error");
+                }
+            });
+        }
+        tracing::info!(open = self.open.len(), "shutting down: no longer accepting");
+    }
+
+    /// Ask every connection to close after its current response (idle ones close at once);
+    /// abort those still open at `deadline` (half-sent requests).
+    async fn drain(mut self, deadline: Instant) {
+        self.stop.send_replace(true);
+        let drained = tokio::time::timeout_at(deadline, async {
+            while self.open.join_next().await.is_some() {}
+        });
+        if drained.await.is_err() {
+            tracing::warn!(
+                open = self.open.len(),
+                "closing connections still open after the grace period"
+            );
+            self.open.shutdown().await;
+        }
+    }
+}
+
+/// The connection cap: the configured one, kept `RESERVED_FDS` below the file-descriptor limit.
+fn connection_cap(configured: usize, fd_limit: Option<u64>) -> usize {
+    let Some(limit) = fd_limit else { return configured };
+    let room = limit.saturating_sub(RESERVED_FDS).max(1);
+    if configured as u64 > room {
+        tracing::warn!(
+            configured,
+            fd_limit = limit,
+            cap = room,
+            "max_connections lowered to stay below the open-file limit"
+        );
+        room as usize
+    } else {
+        configured
+    }
+}
+
+/// Raise the soft open-file limit to the hard one (Linux defaults the soft limit to 1024 while
+/// the hard one is far higher); returns the soft limit in force, if known.
+fn raise_fd_limit() -> Option<u64> {
+    #[cfg(unix)]
+    {
+        let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        // SAFETY: getrlimit / setrlimit read and write the one `rlimit` struct passed.
+        if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) } != 0 {
+            return None;
+        }
+        // An unlimited hard limit is refused above the kernel's nr_open (2^20 by default).
+        let target = lim.rlim_max.min(1 << 20);
+        if lim.rlim_cur < target {
+            let raised = libc::rlimit { rlim_cur: target, rlim_max: lim.rlim_max };
+            // SAFETY: as above.
+            if unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &raised) } == 0 {
+                tracing::info!(from = lim.rlim_cur, to = target, "open-file limit raised");
+                lim = raised;
+            }
+        }
+        Some(lim.rlim_cur)
+    }
+    #[cfg(not(unix))]
+    None
 }
 
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM.
@@ -110,6 +309,8 @@ pub async fn shutdown_signal() {
 /// Start a server on a background task; returns its address and a handle that stops it.
 pub struct RunningServer {
     pub addr: SocketAddr,
+    /// The server's relocalization queue.
+    pub reloc: Arc<RelocAdmission>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<Result<(), StoreError>>>,
 }
@@ -118,11 +319,12 @@ impl RunningServer {
     pub async fn start(config: &ServerConfig) -> anyhow::Result<RunningServer> {
         let server = Server::bind(config).await?;
         let addr = server.local_addr()?;
+        let reloc = server.reloc_admission();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn(server.run(async move {
             let _ = rx.await;
         }));
-        Ok(RunningServer { addr, stop: Some(tx), task: Some(task) })
+        Ok(RunningServer { addr, reloc, stop: Some(tx), task: Some(task) })
     }
 
     pub fn url(&self) -> String {

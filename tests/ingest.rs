@@ -152,6 +152,39 @@ async fn post_raw(t: &TestServer, path: &str, content_type: &str, body: Vec<u8>)
     (status, serde_json::from_str(&text).unwrap_or(Value::String(text)))
 }
 
+/// Length prefixes that claim gigabytes once aborted the process (allocation failure) or panicked
+/// (capacity overflow); every bincode route must answer 400 and keep serving.
+#[tokio::test]
+async fn hostile_bincode_length_prefixes_get_400_on_every_route() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = map_and_session(&client, "hostile").await;
+    let routes = [
+        "/v1/maps".to_string(),
+        format!("/v1/maps/{map}/sessions"),
+        format!("/v1/maps/{map}/sessions/{session}/keyframes"),
+        format!("/v1/maps/{map}/relocalize"),
+        format!("/v1/maps/{map}/retrieve"),
+        format!("/v1/maps/{map}/merge"),
+    ];
+    let bodies: [&[u8]; 3] = [
+        &[0xfd, 0, 0, 0, 0, 0x10, 0, 0, 0],
+        &[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff],
+        &[0x01, 0xfd, 0, 0, 0, 0, 0x10, 0, 0, 0],
+    ];
+    let before = t.row_counts().await;
+    for route in &routes {
+        for body in bodies {
+            let (status, got) = post_raw(&t, route, "application/x-bincode", body.to_vec()).await;
+            assert_eq!(status, 400, "{route} {body:02x?}: {got}");
+            assert_eq!(got["error"]["code"], "malformed_bincode", "{route}: {got}");
+        }
+    }
+    assert_eq!(t.row_counts().await, before);
+    let health = client.http().get(client.url("/healthz")).send().await.unwrap();
+    assert_eq!(health.status(), 200, "the server must survive every hostile body");
+}
+
 #[tokio::test]
 async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
     let t = TestServer::start_with(ApiConfig {
@@ -361,6 +394,102 @@ async fn bad_input_gets_a_coded_4xx_and_stores_nothing() {
             422,
             "invalid_name",
         ),
+        (
+            "map name of 201 characters",
+            "/v1/maps".into(),
+            "application/json",
+            serde_json::to_vec(&json!({"name": "é".repeat(201)})).unwrap(),
+            422,
+            "invalid_name",
+        ),
+        (
+            "map name with NUL",
+            "/v1/maps".into(),
+            "application/json",
+            serde_json::to_vec(&json!({"name": "aisle\u{0}3"})).unwrap(),
+            422,
+            "invalid_name_character",
+        ),
+        (
+            "map name with a right-to-left override",
+            "/v1/maps".into(),
+            "application/json",
+            serde_json::to_vec(&json!({"name": "warehouse-\u{202E}a"})).unwrap(),
+            422,
+            "invalid_name_character",
+        ),
+        (
+            "map name with a zero-width space",
+            "/v1/maps".into(),
+            "application/json",
+            serde_json::to_vec(&json!({"name": "strict\u{200B}"})).unwrap(),
+            422,
+            "invalid_name_character",
+        ),
+        (
+            "map name with a newline",
+            "/v1/maps".into(),
+            "application/json",
+            serde_json::to_vec(&json!({"name": "line\nbreak"})).unwrap(),
+            422,
+            "invalid_name_character",
+        ),
+        (
+            "robot with a bidi isolate",
+            format!("/v1/maps/{map}/sessions"),
+            "application/json",
+            serde_json::to_vec(&json!({"robot": "amr-\u{2066}17"})).unwrap(),
+            422,
+            "invalid_name_character",
+        ),
+        (
+            "empty label",
+            format!("/v1/maps/{map}/sessions"),
+            "application/json",
+            b"{\"robot\": \"r\", \"label\": \"\"}".to_vec(),
+            422,
+            "invalid_name",
+        ),
+        (
+            "map body as an array of its fields",
+            "/v1/maps".into(),
+            "application/json",
+            b"[\"from-an-array\"]".to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "training body as an array",
+            format!("/v1/maps/{map}/vocabulary/train"),
+            "application/json",
+            b"[null, null]".to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "fractional levels",
+            format!("/v1/maps/{map}/vocabulary/train"),
+            "application/json",
+            b"{\"levels\": 3.5}".to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "map id with a leading zero",
+            format!("/v1/maps/0{map}/sessions/{session}/keyframes"),
+            "application/json",
+            with(&|_| {}),
+            404,
+            "map_not_found",
+        ),
+        (
+            "session id with a plus sign",
+            format!("/v1/maps/{map}/sessions/+{session}/keyframes"),
+            "application/json",
+            with(&|_| {}),
+            404,
+            "session_not_found",
+        ),
     ];
     let before = t.row_counts().await;
     for (name, path, ct, body, status, code) in cases {
@@ -451,4 +580,99 @@ async fn graceful_shutdown_finishes_in_flight_uploads() {
         Ok(r) => assert_eq!((r.accepted.len(), s.keyframes), (50, 50)),
         Err(_) => assert_eq!(s.keyframes, 0),
     }
+}
+
+/// Where the spec and the server once disagreed: whole floats are integers, null optional
+/// fields are absent, only canonical ids name resources, failed jobs report progress 0.
+#[tokio::test]
+async fn the_server_accepts_what_the_spec_allows_and_only_canonical_ids() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = map_and_session(&client, "hygiene").await;
+    client.upload(&map, &session, &batch(11, 2, 30), WireFormat::Json).await.unwrap();
+
+    // JSON Schema's integers include 1e1 and 3.0.
+    let (status, got) = post_raw(
+        &t,
+        &format!("/v1/maps/{map}/vocabulary/train"),
+        "application/json",
+        b"{\"k\": 1e1, \"levels\": 3.0}".to_vec(),
+    )
+    .await;
+    assert_eq!(status, 202, "{got}");
+    let job = got["job"].as_str().unwrap().to_owned();
+    let res = client
+        .http()
+        .put(client.url(&format!("/v1/maps/{map}/settings")))
+        .json(&json!({"places": {"cell_size": 2, "heading_bins": 8.0}, "max_experiences_per_place": 1e1}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 200);
+    let settings: Value = res.json().await.unwrap();
+    assert_eq!(
+        (settings["places"]["heading_bins"].clone(), settings["max_experiences_per_place"].clone()),
+        (json!(8), json!(10))
+    );
+
+    // `null` optional fields mean absent (as in bincode, where they are `None`).
+    let (status, got) = post_raw(
+        &t,
+        &format!("/v1/maps/{map}/cull"),
+        "application/json",
+        b"{\"dry_run\": true, \"keyframes\": null, \"policy\": null}".to_vec(),
+    )
+    .await;
+    assert_eq!(status, 200, "{got}");
+    assert_eq!(got["dry_run"], true);
+
+    // Only the id as the server wrote it names a resource.
+    for (path, code) in [
+        (format!("/v1/maps/0{map}"), "map_not_found"),
+        (format!("/v1/maps/+{map}"), "map_not_found"),
+        (format!("/v1/maps/{map}/sessions/+{session}"), "session_not_found"),
+        (format!("/v1/maps/{map}/sessions/0{session}/trajectory"), "session_not_found"),
+        (format!("/v1/jobs/0{job}"), "job_not_found"),
+        (format!("/v1/jobs/{}", job.replace('-', "-0")), "job_not_found"),
+    ] {
+        let res = client.http().get(client.url(&path)).send().await.unwrap();
+        assert_eq!(res.status(), 404, "{path}");
+        let body: Value = res.json().await.unwrap();
+        assert_eq!(body["error"]["code"], code, "{path}");
+    }
+    assert_eq!(
+        client.get_json(&format!("/v1/maps/{map}/sessions/{session}")).await.unwrap()["id"],
+        json!(session)
+    );
+
+    // Two keyframes of 30 descriptors are too few for k = 10 (100 needed): the job fails, with
+    // progress 0.
+    assert!(client.wait_for_job(&job).await.is_err(), "the job fails");
+    let failed = client.get_json(&format!("/v1/jobs/{job}")).await.unwrap();
+    assert_eq!(
+        (failed["state"].as_str(), failed["progress"].as_f64()),
+        (Some("failed"), Some(0.0)),
+        "{failed}"
+    );
+}
+
+/// A job a killed process left running is failed at the next start with progress 0 (the spec's
+/// value for failed jobs), not the fraction it had reached.
+#[tokio::test]
+async fn interrupted_jobs_are_failed_with_progress_zero() {
+    use lifemap::model::JobState;
+    use lifemap::store::{MapStore, SqliteStore};
+    use std::sync::Arc;
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(SqliteStore::open(&dir.path().join("jobs.db")).await.unwrap());
+    let map = store.create_map("jobs").await.unwrap().id;
+    let job = store.create_job(map, "merge").await.unwrap();
+    store.update_job(map, job, JobState::Running, 0.95, None).await.unwrap();
+    let (engine, _) = lifemap::engine::Engine::load(store.as_ref()).await.unwrap();
+    let tasks = lifemap::tasks::TaskQueue::new(store.clone(), Arc::new(engine), Arc::default());
+    let recovered = lifemap::tasks::recovery::recover_at_start(&tasks).await.unwrap();
+    assert_eq!(recovered.failed, 1);
+    let failed = store.get_job(map, job).await.unwrap();
+    assert_eq!((failed.state, failed.progress), (JobState::Failed, 0.0));
+    assert!(failed.report.is_some_and(|r| r["error"].as_str().is_some_and(|e| !e.is_empty())));
 }

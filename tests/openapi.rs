@@ -237,3 +237,30 @@ fn every_ref_points_to_a_defined_component() {
     assert!(defined.contains("#/components/schemas/Error"), "no shared Error schema");
     assert!(dangling.is_empty(), "$refs to undefined components:\n  {}", dangling.join("\n  "));
 }
+
+/// The block scalar of the first `example: |` after `operationId: {operation}`, dedented.
+fn operation_example(yaml: &str, operation: &str) -> String {
+    let mut lines = yaml.lines().skip_while(|l| l.trim() != format!("operationId: {operation}"));
+    assert!(lines.next().is_some(), "no operation {operation}");
+    let header = lines
+        .find(|l| l.trim() == "example: |")
+        .unwrap_or_else(|| panic!("{operation} has no block example"));
+    let indent = header.len() - header.trim_start().len();
+    lines
+        .take_while(|l| l.trim().is_empty() || l.len() - l.trim_start().len() > indent)
+        .map(|l| format!("{}\n", l.get(indent + 2..).unwrap_or("")))
+        .collect::<String>()
+        .trim_end_matches('\n')
+        .to_owned()
+        + "\n"
+}
+
+#[test]
+fn the_example_vocabulary_is_accepted() {
+    let text = operation_example(&spec(), "importVocabulary");
+    let vocabulary = lifemap::vocab::Vocabulary::from_dbow2_text(&text)
+        .unwrap_or_else(|e| panic!("the spec's example vocabulary is rejected: {e}\n{text}"));
+    assert!(vocabulary.num_words() >= 2);
+    // And it is in the exact form export writes.
+    assert_eq!(vocabulary.to_dbow2_text(), text);
+}

@@ -2,22 +2,73 @@
 //! `{"error": {"code", "message"}}`. Every rejection path of the server goes through here.
 
 use axum::Json;
-use axum::http::StatusCode;
+use axum::http::header::RETRY_AFTER;
+use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
 use super::dto::{ErrorBody, ErrorDetail};
 use crate::store::StoreError;
+use crate::store::health::Fault;
 
 #[derive(Debug, Clone)]
 pub struct ApiError {
     pub status: StatusCode,
     pub code: &'static str,
     pub message: String,
+    /// Seconds for a `Retry-After` header (overload, time limits, a read-only store).
+    pub retry_after: Option<u64>,
+    /// The storage fault that refused the write, carried to the response so the server's
+    /// storage health sees it (`api::watch_storage`).
+    pub fault: Option<RefusedWrite>,
 }
+
+/// A write the storage refused: the fault and the store's message (a response extension).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefusedWrite {
+    pub fault: Fault,
+    pub detail: String,
+}
+
+/// `Retry-After` of a 503 `storage_read_only`: an operator has to act, so not soon.
+const READ_ONLY_RETRY_AFTER_S: u64 = 30;
 
 impl ApiError {
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> ApiError {
-        ApiError { status, code, message: message.into() }
+        ApiError { status, code, message: message.into(), retry_after: None, fault: None }
+    }
+
+    /// 503 with `Retry-After`: the server cannot take this now; the same request may succeed
+    /// after `seconds`.
+    pub fn unavailable(code: &'static str, message: impl Into<String>, seconds: u64) -> ApiError {
+        ApiError {
+            retry_after: Some(seconds),
+            ..ApiError::new(StatusCode::SERVICE_UNAVAILABLE, code, message)
+        }
+    }
+
+    /// A write refused by a storage fault: 507 `storage_full` or 503 `storage_read_only`.
+    pub fn storage(fault: Fault, detail: &str) -> ApiError {
+        tracing::debug!(code = fault.code(), detail, "write refused by the storage");
+        let mut e = match fault {
+            Fault::Full => ApiError::new(
+                StatusCode::INSUFFICIENT_STORAGE,
+                "storage_full",
+                "the database is full: writes are refused until space is freed (reads are \
+                 served; nothing of this request was stored)",
+            ),
+            Fault::ReadOnly => {
+                let mut e = ApiError::new(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "storage_read_only",
+                    "the database is read-only: writes are refused until it is writable again \
+                     (reads are served; nothing of this request was stored)",
+                );
+                e.retry_after = Some(READ_ONLY_RETRY_AFTER_S);
+                e
+            }
+        };
+        e.fault = Some(RefusedWrite { fault, detail: detail.to_owned() });
+        e
     }
 
     /// 400: the body is not what the schema says.
@@ -55,6 +106,8 @@ impl From<StoreError> for ApiError {
                 ApiError::new(StatusCode::CONFLICT, code, message)
             }
             StoreError::Invalid { code, message } => ApiError::invalid(code, message),
+            StoreError::Full(detail) => ApiError::storage(Fault::Full, &detail),
+            StoreError::ReadOnly(detail) => ApiError::storage(Fault::ReadOnly, &detail),
             StoreError::Backend(message) => {
                 tracing::error!(%message, "storage error");
                 ApiError::internal("storage error")
@@ -67,8 +120,37 @@ impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let body =
             ErrorBody { error: ErrorDetail { code: self.code.to_owned(), message: self.message } };
-        (self.status, Json(body)).into_response()
+        let mut response = (self.status, Json(body)).into_response();
+        if let Some(seconds) = self.retry_after {
+            response.headers_mut().insert(RETRY_AFTER, HeaderValue::from(seconds));
+        }
+        if let Some(refused) = self.fault {
+            response.extensions_mut().insert(refused);
+        }
+        response
     }
 }
 
 pub type ApiResult<T> = Result<T, ApiError>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn storage_faults_answer_507_and_503_with_retry_after() {
+        let full = ApiError::from(StoreError::Full("database or disk is full".into()));
+        let response = full.into_response();
+        assert_eq!(response.status(), StatusCode::INSUFFICIENT_STORAGE);
+        let refused = response.extensions().get::<RefusedWrite>().map(|r| r.fault);
+        assert_eq!(refused, Some(Fault::Full));
+        assert!(response.headers().get(RETRY_AFTER).is_none());
+        let read_only = ApiError::from(StoreError::ReadOnly("readonly database".into()));
+        assert_eq!(read_only.code, "storage_read_only");
+        let response = read_only.into_response();
+        assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(response.headers().get(RETRY_AFTER).map(|v| v.as_bytes()), Some(&b"30"[..]));
+        let refused = response.extensions().get::<RefusedWrite>().map(|r| r.fault);
+        assert_eq!(refused, Some(Fault::ReadOnly));
+    }
+}

@@ -35,7 +35,8 @@ fn payload_too_large(limit: usize) -> ApiError {
     )
 }
 
-/// Read the whole body, enforcing the configured limit (413) before and while reading.
+/// Read the whole body, enforcing the configured limit (413) before and while reading; a body
+/// that stalls past the body timeout (`api::limits`) is 408.
 pub async fn read_limited(req: Request, limit: usize) -> Result<bytes::Bytes, ApiError> {
     let declared = req
         .headers()
@@ -51,20 +52,75 @@ pub async fn read_limited(req: Request, limit: usize) -> Result<bytes::Bytes, Ap
             if s.is::<http_body_util::LengthLimitError>() {
                 return payload_too_large(limit);
             }
+            if s.is::<tower_http::timeout::TimeoutError>() {
+                return ApiError::new(
+                    StatusCode::REQUEST_TIMEOUT,
+                    "body_timeout",
+                    "the request body stalled longer than the body timeout",
+                );
+            }
             source = s.source();
         }
         ApiError::bad_request("unreadable_body", format!("could not read the body: {e}"))
     })
 }
 
-/// Decode JSON, telling syntax errors (400) from schema errors (422).
+/// Decode a JSON request body (always an object), telling syntax errors (400) from schema errors
+/// (422).
+///
+/// JSON Schema counts `3.0` as an integer, serde does not: a body that fails only because an
+/// integer field holds a whole float is decoded again with such floats written as integers (only
+/// then, so well-formed bodies pay nothing).
 pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
-    serde_json::from_slice(bytes).map_err(|e| match e.classify() {
+    let is_object = bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{');
+    match serde_json::from_slice(bytes).map_err(json_error) {
+        // serde reads a struct from an array of its fields too; the schema does not.
+        Ok(_) if !is_object => {
+            Err(ApiError::invalid("invalid_body", "the body must be a JSON object"))
+        }
+        Err(e) if is_object && e.code == "invalid_body" => {
+            decode_with_integral_floats_as_integers(bytes).ok_or(e)
+        }
+        decoded => decoded,
+    }
+}
+
+fn json_error(e: serde_json::Error) -> ApiError {
+    match e.classify() {
         serde_json::error::Category::Data => {
             ApiError::invalid("invalid_body", format!("body does not match the schema: {e}"))
         }
         _ => ApiError::bad_request("malformed_json", format!("malformed JSON: {e}")),
-    })
+    }
+}
+
+fn decode_with_integral_floats_as_integers<T: DeserializeOwned>(bytes: &[u8]) -> Option<T> {
+    let mut value: serde_json::Value = serde_json::from_slice(bytes).ok()?;
+    integral_floats_to_integers(&mut value).then(|| serde_json::from_value(value).ok()).flatten()
+}
+
+/// Rewrites every whole float that fits `i64`/`u64` (`3.0`, `-0.0`, `1e3`) as an integer;
+/// whether any was rewritten.
+fn integral_floats_to_integers(value: &mut serde_json::Value) -> bool {
+    use serde_json::{Number, Value};
+    match value {
+        Value::Number(n) if n.is_f64() => {
+            let Some(x) = n.as_f64().filter(|x| x.fract() == 0.0) else { return false };
+            let int = if x < 0.0 {
+                (x >= i64::MIN as f64).then(|| Number::from(x as i64))
+            } else {
+                (x < u64::MAX as f64).then(|| Number::from(x as u64))
+            };
+            int.map(|i| *n = i).is_some()
+        }
+        Value::Array(items) => {
+            items.iter_mut().fold(false, |any, v| integral_floats_to_integers(v) | any)
+        }
+        Value::Object(fields) => {
+            fields.values_mut().fold(false, |any, v| integral_floats_to_integers(v) | any)
+        }
+        _ => false,
+    }
 }
 
 impl<T: DeserializeOwned + Send> FromRequest<AppState> for WireBody<T> {

@@ -14,7 +14,7 @@ use super::{AppState, OPENAPI_YAML, validate};
 use crate::engine::{bow_from_pairs, bow_to_pairs};
 use crate::features::Descriptor;
 use crate::geometry::{Pose, se3};
-use crate::model::{KeyframeId, MapId, MapInfo, SessionId, SessionInfo, StoredKeyframe};
+use crate::model::{JobState, KeyframeId, MapId, MapInfo, SessionId, SessionInfo, StoredKeyframe};
 use crate::retrieval::{GroupingParams, QueryParams, QueryScratch};
 use crate::tasks::vocabulary::{self as vocab_tasks, TrainRequest};
 use crate::tasks::{job_ref, parse_job_ref};
@@ -93,25 +93,23 @@ fn session_id(raw: &str) -> ApiResult<SessionId> {
     parse_id(raw, "session")
 }
 
-const MAX_NAME_BYTES: usize = 200;
-
-fn check_name(field: &str, value: &str) -> ApiResult<()> {
-    if value.trim().is_empty() || value.len() > MAX_NAME_BYTES {
-        return Err(ApiError::invalid(
-            "invalid_name",
-            format!("{field} must be 1–{MAX_NAME_BYTES} bytes and not blank"),
-        ));
-    }
-    Ok(())
-}
-
 pub async fn healthz() -> &'static str {
     "ok"
 }
 
-pub async fn readyz(State(state): State<AppState>) -> ApiResult<&'static str> {
+/// `ready`, or `degraded: <code> …` while the store refuses writes. Still 200 then: reads
+/// (relocalization, retrieval, keyframes) are served, and taking the node out of rotation would
+/// stop robots from relocalizing at all.
+pub async fn readyz(State(state): State<AppState>) -> ApiResult<String> {
     state.store.list_maps().await?;
-    Ok("ready")
+    Ok(match state.health.degraded() {
+        None => "ready".to_owned(),
+        Some(d) => format!(
+            "degraded: {} for {:.0} s: writes are refused, reads are served",
+            d.fault.code(),
+            d.since.elapsed().as_secs_f64()
+        ),
+    })
 }
 
 pub async fn openapi() -> Response {
@@ -122,7 +120,7 @@ pub async fn create_map(
     State(state): State<AppState>,
     WireBody(body): WireBody<CreateMap>,
 ) -> ApiResult<(StatusCode, Json<MapDto>)> {
-    check_name("name", &body.name)?;
+    validate::name("name", &body.name)?;
     let map = state.store.create_map(&body.name).await?;
     Ok((StatusCode::CREATED, Json(map_dto(map))))
 }
@@ -155,9 +153,9 @@ pub async fn create_session(
     WireBody(body): WireBody<CreateSession>,
 ) -> ApiResult<(StatusCode, Json<SessionDto>)> {
     let map = map_id(&map)?;
-    check_name("robot", &body.robot)?;
+    validate::name("robot", &body.robot)?;
     if let Some(label) = &body.label {
-        check_name("label", label)?;
+        validate::name("label", label)?;
     }
     let s = state
         .store
@@ -196,14 +194,14 @@ pub async fn upload_keyframes(
     WireBody(body): WireBody<KeyframeBatch>,
 ) -> ApiResult<Json<BatchResult>> {
     let (map, session) = (map_id(&map)?, session_id(&session)?);
-    let max_batch = state.config.max_batch;
+    let (max_batch, max_keypoints) = (state.config.max_batch, state.config.limits.max_keypoints);
     let engine = state.engine.map(map);
     let vocabulary = engine.vocabulary();
     // Decoding base64, back-projecting depth and the BoW transform are CPU work: keep them off
     // the reactor.
     let started = std::time::Instant::now();
-    let batch = tokio::task::spawn_blocking(move || {
-        let mut batch = validate::batch(&body, max_batch)?;
+    let batch = crate::background::spawn(move || {
+        let mut batch = validate::batch(&body, max_batch, max_keypoints)?;
         if let Some((id, vocab)) = vocabulary {
             for kf in &mut batch.keyframes {
                 kf.bow = Some(bow_to_pairs(&vocab.transform(&kf.descriptors)));
@@ -276,6 +274,14 @@ pub async fn upload_keyframes(
     if let Err(e) = engine.add_keyframes(vocabulary, &added) {
         tracing::error!(error = %e, "engine update failed after commit; reload the map");
     }
+    // Not indexed at commit (no vocabulary yet, or one swapped in since the BoW transform):
+    // index under whatever vocabulary is active once any swap in progress is done.
+    if !outcome.indexed
+        && !outcome.accepted.is_empty()
+        && let Err(e) = vocab_tasks::index_missing(state.store.as_ref(), &engine, map).await
+    {
+        tracing::warn!(error = %e, "indexing after upload failed; indexed after the next job or restart");
+    }
     // The cull pass over the batch's covisible neighbours: its own transaction, after the
     // batch's (a failure here loses nothing the client sent).
     if settings.cull_on_upload && !outcome.accepted.is_empty() {
@@ -296,8 +302,10 @@ pub async fn upload_keyframes(
             }
         }
     }
-    if vocabulary.is_none() {
-        maybe_auto_train(&state, map).await;
+    if vocabulary.is_none()
+        && let Err(e) = vocab_tasks::auto_train_if_due(&state.tasks, map).await
+    {
+        tracing::warn!(error = %e, "could not start automatic training");
     }
     Ok(Json(BatchResult {
         accepted: outcome.accepted.iter().map(KeyframeId::to_string).collect(),
@@ -356,24 +364,6 @@ pub async fn trajectory(
     Ok(Json(body).into_response())
 }
 
-/// Start training when a map without a vocabulary has enough descriptors (rule in
-/// `tasks::vocabulary`).
-async fn maybe_auto_train(state: &AppState, map: MapId) {
-    let Ok(counts) = state.store.map_counts(map).await else { return };
-    if counts.keyframes < vocab_tasks::AUTO_TRAIN_MIN_KEYFRAMES
-        || counts.descriptors < vocab_tasks::AUTO_TRAIN_MIN_DESCRIPTORS
-        || state.store.job_active(map, "vocabulary_train").await.unwrap_or(true)
-    {
-        return;
-    }
-    let req = TrainRequest { k: 10, levels: None };
-    match state.tasks.spawn(map, "vocabulary_train", move |ctx| vocab_tasks::train(ctx, req)).await
-    {
-        Ok(job) => tracing::info!(%map, %job, "automatic vocabulary training started"),
-        Err(e) => tracing::warn!(error = %e, "could not start automatic training"),
-    }
-}
-
 pub fn vocabulary_missing() -> ApiError {
     ApiError::new(
         StatusCode::CONFLICT,
@@ -414,10 +404,11 @@ pub async fn get_vocabulary(
 pub async fn train_vocabulary(
     State(state): State<AppState>,
     Path(map): Path<String>,
-    body: axum::body::Bytes,
+    req: axum::extract::Request,
 ) -> ApiResult<(StatusCode, Json<JobAccepted>)> {
     let map = map_id(&map)?;
     state.store.get_map(map).await?;
+    let body = super::extract::read_limited(req, state.config.body_limit).await?;
     // Both fields are optional, and so is the body.
     let body: TrainVocabulary = if body.iter().all(u8::is_ascii_whitespace) {
         TrainVocabulary::default()
@@ -434,8 +425,7 @@ pub async fn train_vocabulary(
         return Err(ApiError::invalid("invalid_vocabulary_shape", "levels must be within 1–8"));
     }
     let req = TrainRequest { k, levels: body.levels };
-    let job =
-        state.tasks.spawn(map, "vocabulary_train", move |ctx| vocab_tasks::train(ctx, req)).await?;
+    let job = vocab_tasks::spawn_training(&state.tasks, map, req).await?;
     Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
 }
 
@@ -460,7 +450,7 @@ pub async fn import_vocabulary(
     state.store.get_map(map).await?;
     let bytes = super::extract::read_limited(req, state.config.vocabulary_limit).await?;
     // Parse before queueing, so a bad file is a 4xx now rather than a failed job later.
-    let vocabulary = tokio::task::spawn_blocking(move || {
+    let vocabulary = crate::background::spawn(move || {
         let text = std::str::from_utf8(&bytes).map_err(|_| {
             ApiError::bad_request("invalid_utf8", "the vocabulary is not UTF-8 text")
         })?;
@@ -472,7 +462,7 @@ pub async fn import_vocabulary(
     .map_err(|e| ApiError::internal(format!("vocabulary parsing failed: {e}")))??;
     let job = state
         .tasks
-        .spawn(map, "vocabulary_import", move |ctx| vocab_tasks::import(ctx, vocabulary))
+        .spawn(map, vocab_tasks::IMPORT_JOB, move |ctx| vocab_tasks::import(ctx, vocabulary))
         .await?;
     Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
 }
@@ -502,8 +492,12 @@ pub async fn retrieve(
         return Err(ApiError::invalid("invalid_top", "top must be within 1–1000"));
     }
     let engine = state.engine.map(map);
+    let max_keypoints = state.config.limits.max_keypoints;
     let response = tokio::task::spawn_blocking(move || -> ApiResult<RetrieveResponse> {
         let started = std::time::Instant::now();
+        // Descriptors without keypoints are allowed here: cap whichever is sent.
+        let sent = body.keypoints.len().max(body.descriptors.len() / 4 * 3 / 32);
+        validate::keypoint_count(sent, max_keypoints, "query")?;
         let n = if body.keypoints.is_empty() { None } else { Some(body.keypoints.len()) };
         let descriptors = match n {
             Some(n) => validate::descriptors(&body.descriptors, n, "query")?,
@@ -558,7 +552,12 @@ pub async fn get_job(
     Path(job): Path<String>,
 ) -> ApiResult<Json<JobDto>> {
     let (map, id) = parse_job_ref(&job).ok_or_else(|| ApiError::not_found("job"))?;
-    let j = state.store.get_job(map, id).await?;
+    let mut j = state.store.get_job(map, id).await?;
+    // An end the store could not record yet (a storage fault) is the truth meanwhile.
+    if let Some(end) = state.tasks.unrecorded_end(map, id) {
+        j.progress = if end.state == JobState::Done { 1.0 } else { 0.0 };
+        (j.state, j.report) = (end.state, Some(end.report));
+    }
     Ok(Json(JobDto {
         id: job_ref(j.map, j.id),
         map: j.map.to_string(),

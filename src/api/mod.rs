@@ -5,6 +5,7 @@ pub mod dto;
 pub mod error;
 pub mod extract;
 mod handlers;
+pub mod limits;
 mod merge;
 pub mod metrics;
 mod relocalize;
@@ -20,12 +21,15 @@ use axum::http::{HeaderName, Request, StatusCode};
 use axum::routing::{get, post};
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::engine::Engine;
 use crate::store::MapStore;
+use crate::store::health::StorageHealth;
 use crate::tasks::TaskQueue;
 pub use error::{ApiError, ApiResult};
+pub use limits::{Limits, RelocAdmission};
 
 /// Server settings the handlers need.
 #[derive(Debug, Clone)]
@@ -36,6 +40,8 @@ pub struct ApiConfig {
     pub max_batch: usize,
     /// Largest accepted text vocabulary (ORB-SLAM's ORBvoc.txt is ~145 MB).
     pub vocabulary_limit: usize,
+    /// Time limits, connection cap, relocalization queue, keypoint cap, shutdown grace.
+    pub limits: Limits,
 }
 
 impl Default for ApiConfig {
@@ -44,6 +50,7 @@ impl Default for ApiConfig {
             body_limit: 16 * 1024 * 1024,
             max_batch: 1000,
             vocabulary_limit: 256 * 1024 * 1024,
+            limits: Limits::default(),
         }
     }
 }
@@ -53,10 +60,15 @@ pub struct AppState {
     pub store: Arc<dyn MapStore>,
     pub engine: Arc<Engine>,
     pub tasks: TaskQueue,
+    /// Whether the store refuses writes (disk full, read-only); `/readyz` reports it.
+    pub health: Arc<StorageHealth>,
     pub config: Arc<ApiConfig>,
     pub relocalizer: Arc<crate::reloc::Relocalizer>,
-    /// Bounds concurrent relocalizations to the cores, so uploads stay responsive.
-    pub reloc_slots: Arc<tokio::sync::Semaphore>,
+    /// Relocalizations computing at once (one per core) and waiting (bounded; `503 overloaded`
+    /// beyond).
+    pub reloc: Arc<RelocAdmission>,
+    /// Handler tasks still running, so shutdown can wait for them.
+    pub inflight: Arc<crate::shutdown::InFlight>,
     /// Request latency histograms for `/metrics`.
     pub metrics: Arc<metrics::RequestMetrics>,
 }
@@ -100,6 +112,7 @@ const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
 
 pub fn router(state: AppState) -> Router {
     use handlers::*;
+    let body_timeout = state.config.limits.body_timeout;
     let api = Router::new()
         .route("/maps", post(create_map).get(list_maps))
         .route("/maps/{map}", get(get_map).delete(delete_map))
@@ -127,10 +140,14 @@ pub fn router(state: AppState) -> Router {
         .nest("/v1", api)
         .fallback(route_not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), limits::deadline))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::record))
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), watch_storage))
         .with_state(state)
-        // Bodies are read (and limited) by `extract::WireBody`, which answers 413 with a code.
+        // Bodies are read (and limited) by `extract::WireBody`, which answers 413 with a code,
+        // and 408 when the body stalls past the body timeout.
         .layer(DefaultBodyLimit::disable())
+        .layer(RequestBodyTimeoutLayer::new(body_timeout))
         .layer(CatchPanicLayer::custom(|_| {
             axum::response::IntoResponse::into_response(ApiError::internal(
                 "the server hit an internal error",
@@ -151,6 +168,19 @@ pub fn router(state: AppState) -> Router {
                 ),
         )
         .layer(SetRequestIdLayer::new(REQUEST_ID, MakeRequestUuid))
+}
+
+/// Report writes refused by a storage fault (see [`ApiError::storage`]) to the storage health.
+async fn watch_storage(
+    axum::extract::State(state): axum::extract::State<AppState>,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    let response = next.run(request).await;
+    if let Some(refused) = response.extensions().get::<error::RefusedWrite>() {
+        state.health.report(refused.fault, &refused.detail);
+    }
+    response
 }
 
 async fn route_not_found() -> ApiError {

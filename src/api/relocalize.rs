@@ -5,10 +5,6 @@
 
 use std::time::Instant;
 
-use axum::Json;
-use axum::extract::{Path, State};
-use nalgebra::Matrix6;
-
 use super::dto::RelocalizeRequest;
 use super::error::{ApiError, ApiResult};
 use super::extract::{WireBody, parse_id};
@@ -16,7 +12,9 @@ use super::handlers::pose_dto;
 use super::{AppState, validate};
 use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
-use crate::reloc::{PosePrior, Query, RelocStatus};
+use crate::reloc::{Query, RelocStatus};
+use axum::Json;
+use axum::extract::{Path, State};
 
 pub async fn relocalize(
     State(state): State<AppState>,
@@ -32,31 +30,8 @@ pub async fn relocalize(
     if let Some(s) = session {
         state.store.get_session(map, s).await?;
     }
-    let camera = validate::camera(&body.camera)?;
-    let keypoints = validate::keypoints(&body.keypoints, &camera, "query")?;
-    let descriptors = validate::descriptors(&body.descriptors, keypoints.len(), "query")?;
-    let prior = match &body.prior {
-        None => None,
-        Some(p) => {
-            let pose = validate::pose(&p.pose, "prior.pose")?;
-            if p.covariance.len() != 36 {
-                return Err(ApiError::invalid(
-                    "invalid_covariance",
-                    format!("prior.covariance has {} numbers; 36 are required", p.covariance.len()),
-                ));
-            }
-            if p.covariance.iter().any(|v| !v.is_finite()) {
-                return Err(ApiError::invalid(
-                    "non_finite_number",
-                    "prior.covariance is not finite",
-                ));
-            }
-            Some(PosePrior {
-                t_map_camera: pose,
-                covariance: Matrix6::from_row_slice(&p.covariance),
-            })
-        }
-    };
+    let validate::RelocalizeQuery { camera, keypoints, descriptors, prior } =
+        validate::relocalize_query(&body, state.config.limits.max_keypoints)?;
     let prior_pose = prior.as_ref().map(|p| p.t_map_camera);
     let engine = state.engine.map(map);
     let Some((_, vocabulary)) = engine.vocabulary() else {
@@ -64,7 +39,7 @@ pub async fn relocalize(
     };
 
     // 1. Which keyframes will the pipeline read? (Cheap: BoW + index lookup.)
-    let _permit = state.reloc_slots.acquire().await.map_err(|_| ApiError::internal("closed"))?;
+    let _slot = state.reloc.admit().await?;
     let relocalizer = state.relocalizer.clone();
     let (engine1, vocab1, descriptors1) = (engine.clone(), vocabulary.clone(), descriptors.clone());
     let wanted = tokio::task::spawn_blocking(move || -> ApiResult<Vec<u64>> {
@@ -121,7 +96,7 @@ pub async fn relocalize(
     .await
     .map_err(|e| ApiError::internal(format!("relocalization failed: {e}")))??;
     let (outcome, map_keyframes) = outcome;
-    drop(_permit);
+    drop(_slot);
 
     let latency_us = started.elapsed().as_micros() as u64;
     // The region of the answer, or of the robot's prior when there is no answer.

@@ -19,6 +19,7 @@ use crate::lifelong::stats::{
 };
 use crate::lifelong::{CullDecision, CullPolicy, KeepReason, MapSettings};
 use crate::model::{KeyframeId, MapId};
+use crate::store::health::Fault;
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -58,7 +59,7 @@ pub async fn cull(
     };
     let settings = state.store.map_settings(map).await?;
     let policy = body.policy.unwrap_or(settings.cull);
-    policy.validate().map_err(|e| ApiError::invalid("invalid_settings", e.to_string()))?;
+    check_cull_policy(&policy)?;
     let candidates = body
         .keyframes
         .map(|ids| ids.iter().map(|k| parse_id::<KeyframeId>(k, "keyframe")).collect())
@@ -99,6 +100,19 @@ pub async fn get_settings(
     Ok(Json(state.store.map_settings(parse_id(&map, "map")?).await?))
 }
 
+/// A cull policy the store can apply: valid, and `min_point_observers` 1 (the SQLite store keeps
+/// every remaining observation of a point, so it cannot delete points that are still observed).
+fn check_cull_policy(policy: &CullPolicy) -> Result<(), ApiError> {
+    policy.validate().map_err(|e| ApiError::invalid("invalid_settings", e.to_string()))?;
+    if policy.min_point_observers > 1 {
+        return Err(ApiError::invalid(
+            "invalid_settings",
+            "min_point_observers > 1 is not supported by this store (use 1)",
+        ));
+    }
+    Ok(())
+}
+
 pub async fn put_settings(
     State(state): State<AppState>,
     Path(map): Path<String>,
@@ -106,6 +120,7 @@ pub async fn put_settings(
 ) -> ApiResult<Json<MapSettings>> {
     let map: MapId = parse_id(&map, "map")?;
     settings.validate().map_err(|e| ApiError::invalid("invalid_settings", e.to_string()))?;
+    check_cull_policy(&settings.cull)?;
     state.store.set_map_settings(map, &settings).await?;
     Ok(Json(settings))
 }
@@ -235,6 +250,20 @@ pub async fn metrics(State(state): State<AppState>) -> ApiResult<Response> {
         for r in rows {
             let _ = writeln!(out, "{r}");
         }
+    }
+    let fault = state.health.degraded().map(|d| d.fault);
+    let _ = writeln!(
+        out,
+        "# HELP lifemap_storage_fault Writes refused by the storage (1 for the current fault).\n\
+         # TYPE lifemap_storage_fault gauge"
+    );
+    for f in [Fault::Full, Fault::ReadOnly] {
+        let _ = writeln!(
+            out,
+            "lifemap_storage_fault{{code=\"{}\"}} {}",
+            f.code(),
+            u8::from(fault == Some(f))
+        );
     }
     state.metrics.render(&mut out);
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response())

@@ -4,16 +4,19 @@
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 
-use super::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PoseDto};
+use super::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PoseDto, PriorDto, RelocalizeRequest};
 use super::error::ApiError;
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose, se3};
 use crate::model::{NewBatch, NewKeyframe, PointSource};
+use crate::reloc::PosePrior;
 
 /// How far a quaternion's norm may be from 1 before it is rejected rather than normalised.
 pub const QUATERNION_TOLERANCE: f64 = 1e-3;
 pub const MAX_CLIENT_ID_BYTES: usize = 128;
-pub const MAX_KEYPOINTS: usize = 100_000;
+/// Longest map name, robot or label, in characters (Unicode scalar values, as JSON Schema's
+/// `maxLength` counts them).
+pub const MAX_NAME_CHARS: usize = 200;
 
 fn finite(values: &[f64], what: &str) -> Result<(), ApiError> {
     if values.iter().all(|v| v.is_finite()) {
@@ -21,6 +24,48 @@ fn finite(values: &[f64], what: &str) -> Result<(), ApiError> {
     } else {
         Err(ApiError::invalid("non_finite_number", format!("{what} contains NaN or infinity")))
     }
+}
+
+/// Characters a name may not contain: they are invisible or reorder what an operator reads
+/// (Unicode controls including newlines, line and paragraph separators, bidirectional embeddings,
+/// overrides, isolates and marks, zero-width spaces and joiners, the BOM, soft hyphen and the
+/// invisible operators), so two names that look the same could name different maps.
+pub fn is_forbidden_in_name(c: char) -> bool {
+    c.is_control()
+        || matches!(
+            c,
+            '\u{00AD}'
+                | '\u{061C}'
+                | '\u{180E}'
+                | '\u{200B}'..='\u{200F}'
+                | '\u{2028}'..='\u{202E}'
+                | '\u{2060}'..='\u{2064}'
+                | '\u{2066}'..='\u{206F}'
+                | '\u{FEFF}'
+                | '\u{FFF9}'..='\u{FFFB}'
+        )
+}
+
+/// A map name, robot or label: 1–[`MAX_NAME_CHARS`] characters, not blank, none of them
+/// [forbidden](is_forbidden_in_name).
+pub fn name(field: &str, value: &str) -> Result<(), ApiError> {
+    if value.trim().is_empty() || value.chars().count() > MAX_NAME_CHARS {
+        return Err(ApiError::invalid(
+            "invalid_name",
+            format!("{field} must be 1–{MAX_NAME_CHARS} characters and not blank"),
+        ));
+    }
+    if let Some((at, c)) = value.chars().enumerate().find(|&(_, c)| is_forbidden_in_name(c)) {
+        return Err(ApiError::invalid(
+            "invalid_name_character",
+            format!(
+                "{field} contains U+{:04X} at character {at}: control, bidirectional and \
+                 zero-width characters are not allowed in names",
+                c as u32
+            ),
+        ));
+    }
+    Ok(())
 }
 
 pub fn pose(p: &PoseDto, what: &str) -> Result<Pose, ApiError> {
@@ -64,15 +109,26 @@ pub fn camera(c: &CameraDto) -> Result<Camera, ApiError> {
     })
 }
 
-/// Keypoints `[x, y, octave, angle]` inside the image, octave an integer 0–255, angle −1 or
-/// within [0, 360].
-pub fn keypoints(raw: &[[f64; 4]], cam: &Camera, what: &str) -> Result<Vec<Keypoint>, ApiError> {
-    if raw.len() > MAX_KEYPOINTS {
+/// At most `max` keypoints (or descriptors) in one query or keyframe (`Limits::max_keypoints`).
+pub fn keypoint_count(n: usize, max: usize, what: &str) -> Result<(), ApiError> {
+    if n > max {
         return Err(ApiError::invalid(
             "too_many_keypoints",
-            format!("{what} has {} keypoints (at most {MAX_KEYPOINTS})", raw.len()),
+            format!("{what} has {n} keypoints (at most {max})"),
         ));
     }
+    Ok(())
+}
+
+/// At most `max` keypoints `[x, y, octave, angle]`, inside the image, octave an integer 0–255,
+/// angle −1 or within [0, 360].
+pub fn keypoints(
+    raw: &[[f64; 4]],
+    cam: &Camera,
+    max: usize,
+    what: &str,
+) -> Result<Vec<Keypoint>, ApiError> {
+    keypoint_count(raw.len(), max, what)?;
     raw.iter()
         .enumerate()
         .map(|(i, k)| {
@@ -123,7 +179,11 @@ pub fn descriptors(b64: &str, n: usize, what: &str) -> Result<Vec<Descriptor>, A
         .ok_or_else(|| ApiError::internal("descriptor bytes of checked length did not split"))
 }
 
-fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
+fn keyframe(
+    k: &KeyframeUpload,
+    index: usize,
+    max_keypoints: usize,
+) -> Result<NewKeyframe, ApiError> {
     let what = format!("keyframes[{index}]");
     if k.client_id.is_empty() || k.client_id.len() > MAX_CLIENT_ID_BYTES {
         return Err(ApiError::invalid(
@@ -134,7 +194,7 @@ fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
     finite(&[k.timestamp], &format!("{what}.timestamp"))?;
     let pose = pose(&k.pose, &format!("{what}.pose"))?;
     let camera = camera(&k.camera)?;
-    let keypoints = keypoints(&k.keypoints, &camera, &what)?;
+    let keypoints = keypoints(&k.keypoints, &camera, max_keypoints, &what)?;
     let n = keypoints.len();
     let descriptors = descriptors(&k.descriptors, n, &what)?;
     if let Some(l) = &k.landmarks {
@@ -195,7 +255,12 @@ fn keyframe(k: &KeyframeUpload, index: usize) -> Result<NewKeyframe, ApiError> {
     })
 }
 
-pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiError> {
+/// A whole upload batch: at most `max_keyframes` keyframes of at most `max_keypoints` each.
+pub fn batch(
+    b: &KeyframeBatch,
+    max_keyframes: usize,
+    max_keypoints: usize,
+) -> Result<NewBatch, ApiError> {
     if b.keyframes.len() > max_keyframes {
         return Err(ApiError::invalid(
             "batch_too_large",
@@ -211,8 +276,12 @@ pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiErr
             ));
         }
     }
-    let keyframes =
-        b.keyframes.iter().enumerate().map(|(i, k)| keyframe(k, i)).collect::<Result<_, _>>()?;
+    let keyframes = b
+        .keyframes
+        .iter()
+        .enumerate()
+        .map(|(i, k)| keyframe(k, i, max_keypoints))
+        .collect::<Result<_, _>>()?;
     let mut ids = std::collections::HashSet::new();
     let mut points = Vec::with_capacity(b.points.len());
     for (i, p) in b.points.iter().enumerate() {
@@ -229,4 +298,36 @@ pub fn batch(b: &KeyframeBatch, max_keyframes: usize) -> Result<NewBatch, ApiErr
         points.push((p.id, p.position));
     }
     Ok(NewBatch { keyframes, points, ..NewBatch::default() })
+}
+
+/// One frame's query for `POST /relocalize`, validated.
+#[derive(Debug, Clone)]
+pub struct RelocalizeQuery {
+    pub camera: Camera,
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<Descriptor>,
+    pub prior: Option<PosePrior>,
+}
+
+pub fn relocalize_query(
+    body: &RelocalizeRequest,
+    max_keypoints: usize,
+) -> Result<RelocalizeQuery, ApiError> {
+    let camera = camera(&body.camera)?;
+    let keypoints = keypoints(&body.keypoints, &camera, max_keypoints, "query")?;
+    let descriptors = descriptors(&body.descriptors, keypoints.len(), "query")?;
+    let prior = body.prior.as_ref().map(prior).transpose()?;
+    Ok(RelocalizeQuery { camera, keypoints, descriptors, prior })
+}
+
+fn prior(p: &PriorDto) -> Result<PosePrior, ApiError> {
+    let t_map_camera = pose(&p.pose, "prior.pose")?;
+    if p.covariance.len() != 36 {
+        return Err(ApiError::invalid(
+            "invalid_covariance",
+            format!("prior.covariance has {} numbers; 36 are required", p.covariance.len()),
+        ));
+    }
+    finite(&p.covariance, "prior.covariance")?;
+    Ok(PosePrior { t_map_camera, covariance: nalgebra::Matrix6::from_row_slice(&p.covariance) })
 }

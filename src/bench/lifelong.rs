@@ -141,6 +141,7 @@ async fn run_policy(
         db: dir.path().join("lifelong.db"),
         listen: "127.0.0.1:0".parse()?,
         api: ApiConfig::default(),
+        db_max_bytes: None,
     };
     let server = RunningServer::start(&server_config).await?;
     let client = Client::new(&server.url());

@@ -1,9 +1,15 @@
 //! Benchmarks behind `lifemap bench …`: they print what they measured. Speed targets live here,
 //! never in timed unit tests.
 
+pub mod bow;
+pub mod crash;
 pub mod lifelong;
+pub mod orb;
 pub mod plot;
+pub mod pnp;
 pub mod rebuild;
+pub mod recall;
+pub mod soak;
 pub mod upload;
 
 /// CPU time consumed by the calling thread so far (ns): `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`

@@ -18,9 +18,12 @@ use crate::codec;
 use crate::server::{RunningServer, ServerConfig};
 use crate::sim::rng::SimRng;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Where an uploaded keypoint's 3-D point comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PointMode {
+    /// A new point per keypoint, from its depth.
     Depth,
+    /// Points shared along the track (landmarks + points).
     Landmarks,
 }
 
@@ -119,6 +122,7 @@ pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
         db: dir.path().join("bench.db"),
         listen: "127.0.0.1:0".parse()?,
         api: ApiConfig { body_limit: 256 * 1024 * 1024, max_batch: 10_000, ..ApiConfig::default() },
+        db_max_bytes: None,
     };
     let server = RunningServer::start(&config).await?;
     let client = Client::new(&server.url());

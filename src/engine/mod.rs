@@ -10,9 +10,9 @@ use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
 use std::time::Instant;
 
-use crate::model::{KeyframeId, MapId, PointId, VocabularyId};
+use crate::model::{KeyframeId, MapId, PointId, VocabularyId, VocabularyInfo};
 use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
-use crate::store::{MapStore, StoreError};
+use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{BowVector, Vocabulary};
 
 pub mod cache;
@@ -34,6 +34,10 @@ pub struct MapEngine {
     pub covisibility: RwLock<CovisibilityGraph>,
     /// Decoded keyframes (with feature vectors) for relocalization.
     pub keyframes: cache::KeyframeCache,
+    /// Held while the map's vocabulary is swapped and while keyframes missing from its index
+    /// are indexed (`tasks::vocabulary::index_missing`): under it, `places` holds the store's
+    /// active vocabulary.
+    pub indexing: tokio::sync::Mutex<()>,
 }
 
 impl Default for MapEngine {
@@ -42,6 +46,7 @@ impl Default for MapEngine {
             places: RwLock::new(None),
             covisibility: RwLock::new(CovisibilityGraph::new(MIN_SHARED_POINTS)),
             keyframes: cache::KeyframeCache::default(),
+            indexing: tokio::sync::Mutex::new(()),
         }
     }
 }
@@ -82,21 +87,49 @@ impl MapEngine {
                 }
             }
         }
+        let Some(vocabulary) = vocabulary else { return Ok(()) };
+        let bows = keyframes.iter().filter_map(|(id, _, bow)| Some((*id, bow.as_ref()?)));
+        self.index_bows(vocabulary, bows)?;
+        Ok(())
+    }
+
+    /// Insert BoW vectors computed under `vocabulary` into the inverted index when that is the
+    /// installed vocabulary (keyframes already indexed are left alone); returns how many went in.
+    pub fn index_bows<'a>(
+        &self,
+        vocabulary: VocabularyId,
+        bows: impl IntoIterator<Item = (KeyframeId, &'a BowVector)>,
+    ) -> Result<usize, StoreError> {
         let mut places = self.places.write().map_err(poisoned)?;
-        if let Some(p) = places.as_mut()
-            && Some(p.vocabulary_id) == vocabulary
-        {
-            for (id, _, bow) in keyframes {
-                if let Some(bow) = bow
-                    && !p.index.contains(id.0 as u64)
-                {
-                    p.index
-                        .insert(id.0 as u64, bow)
-                        .map_err(|e| StoreError::Backend(e.to_string()))?;
-                }
+        let Some(p) = places.as_mut().filter(|p| p.vocabulary_id == vocabulary) else {
+            return Ok(0);
+        };
+        let mut inserted = 0;
+        for (id, bow) in bows {
+            if !p.index.contains(id.0 as u64) {
+                p.index.insert(id.0 as u64, bow).map_err(|e| StoreError::Backend(e.to_string()))?;
+                inserted += 1;
             }
         }
-        Ok(())
+        Ok(inserted)
+    }
+
+    /// Rebuild the vocabulary and inverted index from the store (after a vocabulary swap),
+    /// keeping the covisibility graph and keyframe cache: uploads updating those meanwhile lose
+    /// nothing. Returns how many keyframes the new index holds.
+    pub async fn reload_places(&self, store: &dyn MapStore, map: MapId) -> StoreResult<usize> {
+        let active = store.active_vocabulary(map).await?;
+        let bows = match &active {
+            Some((info, _)) => store.load_bows(map, info.id).await?,
+            None => Vec::new(),
+        };
+        let (places, _) =
+            tokio::task::spawn_blocking(move || build_places(active, bows, LoadPhases::default()))
+                .await
+                .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
+        let indexed = places.as_ref().map_or(0, |p| p.index.len());
+        *self.places.write().map_err(poisoned)? = places;
+        Ok(indexed)
     }
 
     /// Install a vocabulary and the index built from the stored BoW vectors under it.
@@ -213,32 +246,10 @@ impl Engine {
             .map_err(|e| StoreError::Backend(format!("covisibility rebuild failed: {e}")))?;
         phases.covisibility = seconds;
         let (active, bows, graph) = (active?, bows?, graph?);
-        let (places, phases) = tokio::task::spawn_blocking(
-            move || -> Result<(Option<PlaceIndex>, LoadPhases), StoreError> {
-                let Some((info, text)) = active else { return Ok((None, phases)) };
-                let t = Instant::now();
-                let vocabulary = Vocabulary::from_dbow2_text(&text)
-                    .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?;
-                phases.vocabulary = t.elapsed().as_secs_f64();
-                let t = Instant::now();
-                let index = InvertedIndex::rebuild(
-                    Scoring::L1,
-                    bows.into_iter().map(|(id, pairs)| (id.0 as u64, bow_from_pairs(&pairs))),
-                )
-                .map_err(|e| StoreError::Backend(e.to_string()))?;
-                phases.index = t.elapsed().as_secs_f64();
-                Ok((
-                    Some(PlaceIndex {
-                        vocabulary_id: info.id,
-                        vocabulary: Arc::new(vocabulary),
-                        index,
-                    }),
-                    phases,
-                ))
-            },
-        )
-        .await
-        .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
+        let (places, phases) =
+            tokio::task::spawn_blocking(move || build_places(active, bows, phases))
+                .await
+                .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
         let indexed = places.as_ref().map_or(0, |p| p.index.len());
         let engine = Arc::new(MapEngine {
             places: RwLock::new(places),
@@ -266,6 +277,29 @@ impl Engine {
         report.seconds = started.elapsed().as_secs_f64();
         Ok((engine, report))
     }
+}
+
+/// The vocabulary parsed from its stored text and the inverted index built in bulk from the
+/// BoW vectors stored under it (timed into `phases`).
+fn build_places(
+    active: Option<(VocabularyInfo, String)>,
+    bows: Vec<(KeyframeId, Vec<(u32, f32)>)>,
+    mut phases: LoadPhases,
+) -> StoreResult<(Option<PlaceIndex>, LoadPhases)> {
+    let Some((info, text)) = active else { return Ok((None, phases)) };
+    let t = Instant::now();
+    let vocabulary = Vocabulary::from_dbow2_text(&text)
+        .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?;
+    phases.vocabulary = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let index = InvertedIndex::rebuild(
+        Scoring::L1,
+        bows.into_iter().map(|(id, pairs)| (id.0 as u64, bow_from_pairs(&pairs))),
+    )
+    .map_err(|e| StoreError::Backend(e.to_string()))?;
+    phases.index = t.elapsed().as_secs_f64();
+    let places = PlaceIndex { vocabulary_id: info.id, vocabulary: Arc::new(vocabulary), index };
+    Ok((Some(places), phases))
 }
 
 impl MapEngine {

@@ -38,7 +38,7 @@ pub struct Verification {
     pub false_accept_probability: f64,
 }
 
-/// The relocalization pipeline, as the gate sees it (the lead supplies it). `K` is whatever the
+/// The relocalization pipeline, as the gate sees it (`upkeep::novelty` supplies it). `K` is whatever the
 /// pipeline needs of the new keyframe (features, camera, prior pose).
 pub trait ExperienceVerifier<K: ?Sized> {
     type Error;

@@ -42,8 +42,8 @@ pub struct FoundClosure {
     pub false_accept_probability: f64,
 }
 
-/// Finds loop closures; the lead implements it over the server's relocalizer, the tests use
-/// [`super::InMemoryClosureFinder`]. `Ok(None)`: no verified answer (not localized, ambiguous).
+/// Finds loop closures. [`super::InMemoryClosureFinder`] implements it with the relocalization
+/// pipeline over the involved sessions' keyframes (the merge job loads them from the store). `Ok(None)`: no verified answer (not localized, ambiguous).
 /// `Sync` so the search can run queries on several threads.
 pub trait ClosureFinder: Sync {
     fn find(&self, query: &ClosureQuery<'_>) -> Result<Option<FoundClosure>, FinderError>;

@@ -1,5 +1,5 @@
 //! [`ClosureFinder`] over the reference map ([`InMemoryMap`]) and the [`Relocalizer`]: what the
-//! tests and the benchmark use, and a model for the lead's store-backed finder.
+//! merge job (over keyframes loaded from the store), the tests and the benchmark use.
 //!
 //! Every session is stored in its *own* frame (anchored at identity in the inner map); a
 //! per-query [`TargetView`] then exposes only the keyframes a query may see, in the frame the

@@ -1,4 +1,4 @@
-//! Merging sessions into the map frame (issue 6): inter-session loop closures found by the
+//! Merging sessions into the map frame: inter-session loop closures found by the
 //! relocalization pipeline, a consensus over closures, and one pose graph over all involved
 //! sessions.
 //!

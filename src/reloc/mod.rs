@@ -18,8 +18,8 @@
 //! ```text
 //! ```
 //!
-//! Pure module: the map is read through the [`MapView`] trait (the lead implements it over the
-//! store; [`InMemoryMap`] is the reference implementation for tests and benches).
+//! Pure module: the map is read through the [`MapView`] trait (`engine::reloc_view` implements it
+//! over the in-memory index and the store; [`InMemoryMap`] is the reference implementation for tests and benches).
 //!
 //! Latency. A query reads ~10² keyframes (16 places × candidate + 10 covisible neighbours):
 //! ~6·10⁴–10⁵ observations of ~2–3·10⁴ distinct points, from a map far larger than the

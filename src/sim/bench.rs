@@ -4,9 +4,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::config::SimConfig;
-use super::error::SimError;
-use super::simulate;
+use super::{SimConfig, SimError, simulate};
 
 /// How long [`simulate`] took for one configuration.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -15,7 +15,6 @@ use base64::engine::general_purpose::STANDARD;
 use serde::{Deserialize, Serialize};
 
 use super::appearance::Appearance;
-use super::error::FileError;
 use super::query::SimQuery;
 use super::session::SimSession;
 use crate::features::{Descriptor, Keypoint};
@@ -320,4 +319,19 @@ impl QueriesFile {
             }),
         }
     }
+}
+
+/// A simulator file that does not decode into consistent keyframes or queries.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FileError {
+    #[error("{what}: descriptors are not valid base64: {message}")]
+    Base64 { what: String, message: String },
+    #[error("{what}: {bytes} descriptor bytes for {keypoints} keypoints (need 32 per keypoint)")]
+    DescriptorCount { what: String, bytes: usize, keypoints: usize },
+    #[error("{what}: {field} has {got} entries for {keypoints} keypoints")]
+    Length { what: String, field: &'static str, got: usize, keypoints: usize },
+    #[error("{what}: unknown appearance {label:?}")]
+    Appearance { what: String, label: String },
+    #[error("{what}: orientation is not a unit quaternion (norm {norm})")]
+    Quaternion { what: String, norm: String },
 }

@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use super::SimError;
 use super::appearance::Appearance;
 use super::config::SimConfig;
-use super::error::SimError;
 use super::file::{FileOptions, QueriesFile, SessionFile};
 use super::simulate;
 
 /// Size of the simulated building.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Preset {
     /// [`SimConfig::default`]: 4 aisles × 20 bays, 2 laps, 1000 features per frame.
     #[default]
@@ -136,11 +136,11 @@ impl fmt::Display for SimSummary {
 }
 
 /// Simulate according to `args` and write the files into `args.out_dir` (created if missing).
-pub fn run(args: &SimArgs) -> Result<SimSummary, SimError> {
+pub fn run(args: &SimArgs) -> Result<SimSummary, RunError> {
     let config = args.config()?;
     let out = simulate(&config)?;
     let dir = &args.out_dir;
-    std::fs::create_dir_all(dir).map_err(|source| SimError::Io { path: dir.clone(), source })?;
+    std::fs::create_dir_all(dir).map_err(|source| RunError::Io { path: dir.clone(), source })?;
     let options = args.file_options();
     let mut sessions = Vec::new();
     for s in &out.sessions {
@@ -177,10 +177,29 @@ pub fn run(args: &SimArgs) -> Result<SimSummary, SimError> {
     })
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SimError> {
-    let io = |source| SimError::Io { path: path.to_path_buf(), source };
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RunError> {
+    let io = |source| RunError::Io { path: path.to_path_buf(), source };
     let mut w = BufWriter::new(File::create(path).map_err(io)?);
     serde_json::to_writer(&mut w, value)
-        .map_err(|source| SimError::Json { path: path.to_path_buf(), source })?;
+        .map_err(|source| RunError::Json { path: path.to_path_buf(), source })?;
     w.flush().map_err(io)
+}
+
+/// Failure of `lifemap sim`: a bad configuration or a file that could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("cannot write {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot encode {path}: {source}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
 }

@@ -6,6 +6,7 @@
 //! - `map_points.observers` equals the number of distinct stored keyframes observing the point;
 //! - ids are allocated per map inside the writing transaction.
 
+pub mod health;
 pub mod sqlite;
 
 use async_trait::async_trait;
@@ -86,13 +87,44 @@ pub enum StoreError {
     /// The request is well-formed but refers to something that cannot be resolved.
     #[error("{message}")]
     Invalid { code: &'static str, message: String },
+    /// The database cannot grow (disk full, or its size cap `max_page_count`): SQLITE_FULL.
+    #[error("storage full: {0}")]
+    Full(String),
+    /// The database refuses writes (read-only file, file system or connection): SQLITE_READONLY.
+    #[error("storage read-only: {0}")]
+    ReadOnly(String),
     #[error("storage backend: {0}")]
     Backend(String),
 }
 
+impl StoreError {
+    /// The storage fault behind this error, if it is one (disk full, read-only).
+    pub fn fault(&self) -> Option<health::Fault> {
+        match self {
+            StoreError::Full(_) => Some(health::Fault::Full),
+            StoreError::ReadOnly(_) => Some(health::Fault::ReadOnly),
+            _ => None,
+        }
+    }
+}
+
+/// SQLite's primary result codes that mean "storage fault", not "bug".
+const SQLITE_READONLY: i32 = 8;
+const SQLITE_FULL: i32 = 13;
+
 impl From<sqlx::Error> for StoreError {
     fn from(e: sqlx::Error) -> Self {
-        StoreError::Backend(e.to_string())
+        // sqlx reports SQLite's extended result code; its low byte is the primary code.
+        let primary = e
+            .as_database_error()
+            .and_then(|d| d.code())
+            .and_then(|c| c.parse::<i32>().ok())
+            .map(|c| c & 0xff);
+        match primary {
+            Some(SQLITE_FULL) => StoreError::Full(e.to_string()),
+            Some(SQLITE_READONLY) => StoreError::ReadOnly(e.to_string()),
+            _ => StoreError::Backend(e.to_string()),
+        }
     }
 }
 
@@ -159,6 +191,8 @@ pub trait MapStore: Send + Sync + 'static {
     ) -> StoreResult<VocabularyInfo>;
     /// The active vocabulary and its DBoW2 text.
     async fn active_vocabulary(&self, map: MapId) -> StoreResult<Option<(VocabularyInfo, String)>>;
+    /// The active vocabulary's id (without its text).
+    async fn active_vocabulary_id(&self, map: MapId) -> StoreResult<Option<VocabularyId>>;
     /// Make `vocabulary` the active one; the other vocabularies' BoW rows and postings go.
     async fn activate_vocabulary(&self, map: MapId, vocabulary: VocabularyId) -> StoreResult<()>;
     /// Up to `limit` keyframes after `after` (in id order) that have no BoW vector under
@@ -248,6 +282,9 @@ pub trait MapStore: Send + Sync + 'static {
     async fn get_job(&self, map: MapId, job: JobId) -> StoreResult<JobInfo>;
     /// Whether a job of `kind` is queued or running for `map`.
     async fn job_active(&self, map: MapId, kind: &str) -> StoreResult<bool>;
-    /// Mark jobs a previous process left queued or running as failed; returns how many.
-    async fn fail_interrupted_jobs(&self) -> StoreResult<u64>;
+    /// Jobs left queued or running (at start: by a previous process), oldest first.
+    async fn unfinished_jobs(&self) -> StoreResult<Vec<JobInfo>>;
+    /// A committed write that allocates pages: succeeds only when the database can grow (used
+    /// to find out that space has returned after a storage fault).
+    async fn probe_write(&self) -> StoreResult<()>;
 }

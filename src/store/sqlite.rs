@@ -33,6 +33,9 @@ use crate::model::{
     SessionState, StoredKeyframe, StoredPoint, VocabularyId, VocabularyInfo, VocabularySource,
 };
 
+/// Database page size (fewer overflow pages for 32 KB descriptor BLOBs).
+const PAGE_SIZE: u64 = 16384;
+
 /// Rows per multi-row statement: well under SQLite's 32766 bound parameters.
 const ROWS_PER_STATEMENT: usize = 500;
 
@@ -83,16 +86,26 @@ fn is_unique_violation(e: &sqlx::Error) -> bool {
 impl SqliteStore {
     /// Open (creating if missing) and migrate the database at `path`.
     pub async fn open(path: &Path) -> StoreResult<SqliteStore> {
-        let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
+        Self::open_capped(path, None).await
+    }
+
+    /// [`SqliteStore::open`] with the database file capped at about `max_bytes` (SQLite's
+    /// `max_page_count`, never below the current size): a write that would grow it beyond fails
+    /// as [`StoreError::Full`], as on a full disk.
+    pub async fn open_capped(path: &Path, max_bytes: Option<u64>) -> StoreResult<SqliteStore> {
+        let mut options = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true)
             .pragma("cache_size", "-262144")
-            .page_size(16384)
+            .page_size(PAGE_SIZE as u32)
             .pragma("wal_autocheckpoint", "4096")
             .pragma("temp_store", "memory");
+        if let Some(bytes) = max_bytes {
+            options = options.pragma("max_page_count", (bytes / PAGE_SIZE).max(1).to_string());
+        }
         let pool = SqlitePoolOptions::new()
             .max_connections(4)
             .min_connections(1)
@@ -234,6 +247,24 @@ impl JsonRows {
         self.0.push(']');
         self.0
     }
+}
+
+/// A `jobs` row selected as `map_id, job_id, kind, state, progress, report, created_at,
+/// updated_at`.
+fn job_from_row(r: &sqlx::sqlite::SqliteRow) -> StoreResult<JobInfo> {
+    let state: String = r.get(3);
+    let report: Option<String> = r.get(5);
+    Ok(JobInfo {
+        map: MapId(r.get(0)),
+        id: JobId(r.get(1)),
+        kind: r.get(2),
+        state: JobState::parse(&state)
+            .ok_or_else(|| StoreError::Backend(format!("bad job state {state}")))?,
+        progress: r.get(4),
+        report: report.and_then(|t| serde_json::from_str(&t).ok()),
+        created_at: r.get(6),
+        updated_at: r.get(7),
+    })
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -981,6 +1012,16 @@ impl MapStore for SqliteStore {
         }
     }
 
+    async fn active_vocabulary_id(&self, map: MapId) -> StoreResult<Option<VocabularyId>> {
+        let id: Option<i64> = sqlx::query_scalar(
+            "SELECT vocabulary_id FROM vocabularies WHERE map_id = ? AND active = 1",
+        )
+        .bind(map.0)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(id.map(VocabularyId))
+    }
+
     async fn activate_vocabulary(&self, map: MapId, vocabulary: VocabularyId) -> StoreResult<()> {
         let _w = self.writer.lock().await;
         let mut tx = self.begin_write().await?;
@@ -1169,27 +1210,42 @@ impl MapStore for SqliteStore {
 
     async fn get_job(&self, map: MapId, job: JobId) -> StoreResult<JobInfo> {
         let r = sqlx::query(
-            "SELECT kind, state, progress, report, created_at, updated_at FROM jobs \
-             WHERE map_id = ? AND job_id = ?",
+            "SELECT map_id, job_id, kind, state, progress, report, created_at, updated_at \
+             FROM jobs WHERE map_id = ? AND job_id = ?",
         )
         .bind(map.0)
         .bind(job.0)
         .fetch_optional(&self.pool)
         .await?
         .ok_or(StoreError::NotFound { what: "job" })?;
-        let state: String = r.get(1);
-        let report: Option<String> = r.get(3);
-        Ok(JobInfo {
-            map,
-            id: job,
-            kind: r.get(0),
-            state: JobState::parse(&state)
-                .ok_or_else(|| StoreError::Backend(format!("bad job state {state}")))?,
-            progress: r.get(2),
-            report: report.and_then(|t| serde_json::from_str(&t).ok()),
-            created_at: r.get(4),
-            updated_at: r.get(5),
-        })
+        job_from_row(&r)
+    }
+
+    async fn unfinished_jobs(&self) -> StoreResult<Vec<JobInfo>> {
+        let rows = sqlx::query(
+            "SELECT map_id, job_id, kind, state, progress, report, created_at, updated_at \
+             FROM jobs WHERE state IN ('queued', 'running') ORDER BY created_at, map_id, job_id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(job_from_row).collect()
+    }
+
+    async fn probe_write(&self) -> StoreResult<()> {
+        let _w = self.writer.lock().await;
+        let mut tx = self.begin_write().await?;
+        // Four pages' worth of data in a table created and dropped in one transaction: it
+        // commits only when the file (and its WAL) can take new pages; it leaves no trace but
+        // free pages that later writes reuse.
+        for statement in [
+            "CREATE TABLE lifemap_probe (b BLOB)",
+            "INSERT INTO lifemap_probe VALUES (zeroblob(65536))",
+            "DROP TABLE lifemap_probe",
+        ] {
+            sqlx::query(statement).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(())
     }
 
     async fn job_active(&self, map: MapId, kind: &str) -> StoreResult<bool> {
@@ -1202,21 +1258,6 @@ impl MapStore for SqliteStore {
         .fetch_one(&self.pool)
         .await?;
         Ok(n > 0)
-    }
-
-    async fn fail_interrupted_jobs(&self) -> StoreResult<u64> {
-        let _w = self.writer.lock().await;
-        let report =
-            serde_json::json!({"error": "interrupted: the server stopped before the job finished"});
-        let done = sqlx::query(
-            "UPDATE jobs SET state = 'failed', report = ?, updated_at = ? \
-             WHERE state IN ('queued', 'running')",
-        )
-        .bind(report.to_string())
-        .bind(now())
-        .execute(&self.pool)
-        .await?;
-        Ok(done.rows_affected())
     }
 
     async fn map_settings(&self, map: MapId) -> StoreResult<MapSettings> {

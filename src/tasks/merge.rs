@@ -70,7 +70,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
 
     let progress = Arc::new(Mutex::new(0.05));
     let progress_in = progress.clone();
-    let work = tokio::task::spawn_blocking(move || -> Result<_, String> {
+    let work = crate::background::spawn(move || -> Result<_, String> {
         let reloc = RelocConfig::default();
         let camera = loaded
             .iter()

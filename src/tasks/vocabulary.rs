@@ -8,9 +8,10 @@
 
 use std::sync::Arc;
 
-use super::TaskContext;
-use crate::engine::{bow_from_pairs, bow_to_pairs};
-use crate::model::{KeyframeId, VocabularyId, VocabularySource};
+use super::{TaskContext, TaskQueue};
+use crate::engine::{MapEngine, bow_from_pairs, bow_to_pairs};
+use crate::model::{JobId, KeyframeId, MapId, VocabularyId, VocabularySource};
+use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{TrainParams, Vocabulary};
 
 pub const AUTO_TRAIN_MIN_KEYFRAMES: u64 = 50;
@@ -18,6 +19,9 @@ pub const AUTO_TRAIN_MIN_DESCRIPTORS: u64 = 50_000;
 /// Keyframes sampled (evenly over the map) to train on.
 pub const TRAIN_MAX_KEYFRAMES: usize = 2_000;
 const REINDEX_CHUNK: usize = 200;
+/// The job kinds of this module.
+pub const TRAIN_JOB: &str = "vocabulary_train";
+pub const IMPORT_JOB: &str = "vocabulary_import";
 
 /// Depth for a k-ary tree over `descriptors` training descriptors: the deepest `L ≤ 6` with
 /// `k^L ≤ descriptors / 5`, at least 2.
@@ -29,11 +33,27 @@ pub fn auto_levels(k: u32, descriptors: u64) -> u32 {
     levels.max(2)
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrainRequest {
     pub k: u32,
     /// `None` picks [`auto_levels`].
     pub levels: Option<u32>,
+}
+
+impl TrainRequest {
+    pub fn to_json(self) -> serde_json::Value {
+        serde_json::json!({ "k": self.k, "levels": self.levels })
+    }
+
+    /// The request kept by [`TrainRequest::to_json`]; `None` when it is not one.
+    pub fn from_json(v: &serde_json::Value) -> Option<TrainRequest> {
+        let k = u32::try_from(v.get("k")?.as_u64()?).ok()?;
+        let levels = match v.get("levels")? {
+            serde_json::Value::Null => None,
+            l => Some(u32::try_from(l.as_u64()?).ok()?),
+        };
+        Some(TrainRequest { k, levels })
+    }
 }
 
 pub async fn train(ctx: TaskContext, req: TrainRequest) -> Result<serde_json::Value, String> {
@@ -51,7 +71,7 @@ pub async fn train(ctx: TaskContext, req: TrainRequest) -> Result<serde_json::Va
     let levels = req.levels.unwrap_or_else(|| auto_levels(req.k, descriptors));
     let params = TrainParams { branching: req.k, depth: levels, ..TrainParams::default() };
     let started = std::time::Instant::now();
-    let vocabulary = tokio::task::spawn_blocking(move || crate::vocab::train(&docs, &params))
+    let vocabulary = crate::background::spawn(move || crate::vocab::train(&docs, &params))
         .await
         .map_err(|e| e.to_string())?
         .map_err(|e| e.to_string())?;
@@ -99,46 +119,71 @@ pub async fn import(ctx: TaskContext, vocabulary: Vocabulary) -> Result<serde_js
     }))
 }
 
-/// Index every keyframe lacking a BoW vector under `id`; returns how many. With `into_engine`
-/// the vectors also go into the map's in-memory index (for the sweep after the engine reload).
+/// Where a re-index reports progress: its job, and the span `from..0.95` over `total`
+/// keyframes.
+struct Progress<'a> {
+    ctx: &'a TaskContext,
+    from: f64,
+    total: u64,
+}
+
+/// Index every keyframe lacking a BoW vector under `id` in the store; returns how many. With
+/// `engine` the vectors also go into that map engine's inverted index (when `id` is installed
+/// there).
 async fn index_pending(
-    ctx: &TaskContext,
-    id: VocabularyId,
-    vocabulary: &Arc<Vocabulary>,
-    progress: Option<(f64, f64, u64)>,
-    into_engine: bool,
-) -> Result<usize, String> {
+    store: &dyn MapStore,
+    map: MapId,
+    (id, vocabulary): (VocabularyId, &Arc<Vocabulary>),
+    engine: Option<&MapEngine>,
+    progress: Option<&Progress<'_>>,
+) -> StoreResult<usize> {
     let mut after = KeyframeId(0);
     let mut done = 0usize;
     loop {
-        let batch = ctx
-            .store
-            .keyframes_to_index(ctx.map, id, after, REINDEX_CHUNK)
-            .await
-            .map_err(|e| e.to_string())?;
+        let batch = store.keyframes_to_index(map, id, after, REINDEX_CHUNK).await?;
         let Some(last) = batch.last().map(|(k, _)| *k) else { break };
         after = last;
         let vocab = vocabulary.clone();
-        let rows = tokio::task::spawn_blocking(move || {
+        let rows = crate::background::spawn(move || {
             batch
                 .into_iter()
                 .map(|(k, d)| (k, bow_to_pairs(&vocab.transform(&d))))
                 .collect::<Vec<_>>()
         })
         .await
-        .map_err(|e| e.to_string())?;
-        done += ctx.store.write_bows(ctx.map, id, &rows).await.map_err(|e| e.to_string())?;
-        if into_engine {
-            let added: Vec<_> =
-                rows.iter().map(|(k, b)| (*k, Vec::new(), Some(bow_from_pairs(b)))).collect();
-            ctx.engine.map(ctx.map).add_keyframes(Some(id), &added).map_err(|e| e.to_string())?;
+        .map_err(|e| StoreError::Backend(format!("BoW transform failed: {e}")))?;
+        done += store.write_bows(map, id, &rows).await?;
+        if let Some(engine) = engine {
+            let bows: Vec<_> = rows.iter().map(|(k, b)| (*k, bow_from_pairs(b))).collect();
+            engine.index_bows(id, bows.iter().map(|(k, b)| (*k, b)))?;
         }
-        if let Some((from, to, total)) = progress {
-            let f = (done as f64 / total.max(1) as f64).min(1.0);
-            ctx.progress(from + (to - from) * f).await;
+        if let Some(p) = progress {
+            let f = (done as f64 / p.total.max(1) as f64).min(1.0);
+            p.ctx.progress(p.from + (0.95 - p.from) * f).await;
         }
     }
     Ok(done)
+}
+
+/// Index every keyframe of `map` that has no BoW vector under the active vocabulary, in the
+/// store and in the engine's index; returns how many. Safe to call at any time: it waits for a
+/// vocabulary swap in progress, reloads the engine's index if a failed swap left it behind
+/// the store, and skips keyframes already indexed.
+pub async fn index_missing(
+    store: &dyn MapStore,
+    engine: &MapEngine,
+    map: MapId,
+) -> StoreResult<usize> {
+    let _indexing = engine.indexing.lock().await;
+    if engine.vocabulary().map(|(id, _)| id) != store.active_vocabulary_id(map).await? {
+        engine.reload_places(store, map).await?;
+    }
+    let Some((id, vocabulary)) = engine.vocabulary() else { return Ok(0) };
+    let indexed = index_pending(store, map, (id, &vocabulary), Some(engine), None).await?;
+    if indexed > 0 {
+        tracing::info!(%map, indexed, "keyframes missing from the index indexed");
+    }
+    Ok(indexed)
 }
 
 /// Re-index the map under a new vocabulary, activate it, and swap the in-memory index.
@@ -148,15 +193,49 @@ async fn reindex(
     vocabulary: Arc<Vocabulary>,
     from: f64,
 ) -> Result<usize, String> {
-    let total = ctx.store.map_counts(ctx.map).await.map_err(|e| e.to_string())?.keyframes;
-    let mut indexed = index_pending(ctx, id, &vocabulary, Some((from, 0.95, total)), false).await?;
-    ctx.store.activate_vocabulary(ctx.map, id).await.map_err(|e| e.to_string())?;
-    // Keyframes committed while the job ran were indexed under the old vocabulary (or not at
-    // all): sweep them, reload the engine, and sweep once more for the last few.
-    indexed += index_pending(ctx, id, &vocabulary, None, false).await?;
-    ctx.engine.load_map(ctx.store.as_ref(), ctx.map).await.map_err(|e| e.to_string())?;
-    indexed += index_pending(ctx, id, &vocabulary, None, true).await?;
+    let store = ctx.store.as_ref();
+    let total = store.map_counts(ctx.map).await.map_err(|e| e.to_string())?.keyframes;
+    let progress = Progress { ctx, from, total };
+    let new = (id, &vocabulary);
+    let mut indexed = index_pending(store, ctx.map, new, None, Some(&progress))
+        .await
+        .map_err(|e| e.to_string())?;
+    // The swap, under the map's indexing lock: an upload committed under the old vocabulary
+    // after the activation waits for the lock and is then indexed under the new one
+    // (`index_missing`); one committed before is swept here.
+    let engine = ctx.engine.map(ctx.map);
+    let _indexing = engine.indexing.lock().await;
+    store.activate_vocabulary(ctx.map, id).await.map_err(|e| e.to_string())?;
+    indexed += index_pending(store, ctx.map, new, None, None).await.map_err(|e| e.to_string())?;
+    engine.reload_places(store, ctx.map).await.map_err(|e| e.to_string())?;
     Ok(indexed)
+}
+
+/// Start training when a map without a vocabulary has enough descriptors (the rule above) and
+/// no training is queued or running; returns the job started.
+pub async fn auto_train_if_due(tasks: &TaskQueue, map: MapId) -> StoreResult<Option<JobId>> {
+    let store = tasks.store();
+    let counts = store.map_counts(map).await?;
+    if counts.keyframes < AUTO_TRAIN_MIN_KEYFRAMES
+        || counts.descriptors < AUTO_TRAIN_MIN_DESCRIPTORS
+        || tasks.engine().map(map).vocabulary().is_some()
+        || store.job_active(map, TRAIN_JOB).await?
+    {
+        return Ok(None);
+    }
+    let req = TrainRequest { k: 10, levels: None };
+    let job = spawn_training(tasks, map, req).await?;
+    tracing::info!(%map, %job, "automatic vocabulary training started");
+    Ok(Some(job))
+}
+
+/// Queue a training job (its request is kept in the job's report, so a restart can re-queue it).
+pub async fn spawn_training(
+    tasks: &TaskQueue,
+    map: MapId,
+    req: TrainRequest,
+) -> StoreResult<JobId> {
+    tasks.spawn_with_request(map, TRAIN_JOB, req.to_json(), move |ctx| train(ctx, req)).await
 }
 
 #[cfg(test)]

@@ -1,5 +1,5 @@
 //! Upkeep: the lifelong bounds applied to the stored map — the experience novelty gate on
-//! uploads and the cull pass after them (issue 5). It sits between the HTTP handlers and the
+//! uploads and the cull pass after them. It sits between the HTTP handlers and the
 //! store like `engine`: the decisions are `crate::lifelong`'s pure functions, verification is
 //! `crate::reloc`'s pipeline, and the writes are the store's transactions.
 //!

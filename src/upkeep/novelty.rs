@@ -326,7 +326,7 @@ pub async fn gate_batch(
     .await?;
 
     // Phase 2 (CPU): the decisions, in upload order, each seeing the ones before it.
-    tokio::task::spawn_blocking(move || {
+    crate::background::spawn(move || {
         let places_lock = engine.places.read().map_err(|_| poisoned())?;
         let covis = engine.covisibility.read().map_err(|_| poisoned())?;
         let map_wide = match (&*places_lock, &vocabulary) {
@@ -538,26 +538,25 @@ async fn second_chance_candidates(
         .zip(needed)
         .map(|(k, n)| k.bow.as_deref().filter(|_| *n).map(crate::engine::bow_from_pairs))
         .collect();
-    let wanted =
-        tokio::task::spawn_blocking(move || -> Result<Vec<Vec<KeyframeId>>, StoreError> {
-            let places = engine2.places.read().map_err(|_| poisoned())?;
-            let covis = engine2.covisibility.read().map_err(|_| poisoned())?;
-            let Some(p) = places.as_ref().filter(|p| p.vocabulary_id == vocabulary) else {
-                return Ok(Vec::new());
-            };
-            Ok(bows
-                .iter()
-                .map(|bow| match bow {
-                    Some(bow) => candidate_keyframes(&p.index, &covis, bow, &relocalizer2.config)
-                        .into_iter()
-                        .map(|k| KeyframeId(k as i64))
-                        .collect(),
-                    None => Vec::new(),
-                })
-                .collect())
-        })
-        .await
-        .map_err(|e| StoreError::Backend(format!("novelty retrieval failed: {e}")))??;
+    let wanted = crate::background::spawn(move || -> Result<Vec<Vec<KeyframeId>>, StoreError> {
+        let places = engine2.places.read().map_err(|_| poisoned())?;
+        let covis = engine2.covisibility.read().map_err(|_| poisoned())?;
+        let Some(p) = places.as_ref().filter(|p| p.vocabulary_id == vocabulary) else {
+            return Ok(Vec::new());
+        };
+        Ok(bows
+            .iter()
+            .map(|bow| match bow {
+                Some(bow) => candidate_keyframes(&p.index, &covis, bow, &relocalizer2.config)
+                    .into_iter()
+                    .map(|k| KeyframeId(k as i64))
+                    .collect(),
+                None => Vec::new(),
+            })
+            .collect())
+    })
+    .await
+    .map_err(|e| StoreError::Backend(format!("novelty retrieval failed: {e}")))??;
     if wanted.is_empty() {
         return Ok(out);
     }

@@ -29,6 +29,7 @@ impl TestServer {
             db: dir.path().join("lifemap.db"),
             listen: "127.0.0.1:0".parse().expect("addr"),
             api,
+            db_max_bytes: None,
         };
         let server = RunningServer::start(&config).await.expect("server starts");
         TestServer { server: Some(server), dir, config }

@@ -1,0 +1,7 @@
+//! Errors of the simulator.
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("invalid simulation config: {0}")]
+    InvalidConfig(String),
+}

@@ -1,0 +1,187 @@
+//! Recovery: what the server does at start, and when writes commit again after a storage fault,
+//! so that no work is left half-done for good.
+//!
+//! At start (before the listener is bound, so before `/readyz` answers): jobs a previous
+//! process left queued or running are re-queued or failed with a reason ([`resume_decision`]),
+//! every keyframe gets a BoW vector under its map's active vocabulary, and a map without a
+//! vocabulary that is due for automatic training gets one queued. While writes are refused
+//! ([`StorageHealth`]), a probe write runs every [`PROBE_INTERVAL`]; once it commits, the job
+//! ends the store refused are written, and indexing and automatic training catch up.
+
+use std::time::Duration;
+
+use super::TaskQueue;
+use super::vocabulary::{self, IMPORT_JOB, TRAIN_JOB, TrainRequest};
+use crate::model::{JobInfo, JobState};
+use crate::store::StoreResult;
+use crate::store::health::StorageHealth;
+
+/// How often a degraded store is probed for space.
+pub const PROBE_INTERVAL: Duration = Duration::from_secs(1);
+
+/// The default training (what automatic training runs) when a job kept no request.
+const DEFAULT_TRAINING: TrainRequest = TrainRequest { k: 10, levels: None };
+
+/// What becomes of a job a previous process left unfinished.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Resume {
+    /// Queued again under its id, with the request it was started with.
+    Requeue(TrainRequest),
+    /// Failed, with the reason shown in its report.
+    Fail(&'static str),
+}
+
+/// The rule: a map's *first* training (the map has no vocabulary, so it answers 409 to
+/// retrieval until one exists) is re-queued; everything else fails with a reason the operator
+/// can act on. A later training is not re-run behind the operator's back (the map keeps the
+/// vocabulary that was active), an import's upload was never kept, and a merge is the
+/// operator's decision to re-submit.
+pub fn resume_decision(job: &JobInfo, map_has_vocabulary: bool) -> Resume {
+    match job.kind.as_str() {
+        TRAIN_JOB if !map_has_vocabulary => Resume::Requeue(
+            job.report
+                .as_ref()
+                .and_then(|r| r.get("request"))
+                .and_then(TrainRequest::from_json)
+                .unwrap_or(DEFAULT_TRAINING),
+        ),
+        TRAIN_JOB => Resume::Fail(
+            "interrupted by a restart: the map keeps the vocabulary that was active then; \
+             train again to replace it",
+        ),
+        IMPORT_JOB => Resume::Fail(
+            "interrupted by a restart: the uploaded vocabulary is not kept; PUT it again",
+        ),
+        "merge" => Resume::Fail("interrupted by a restart: submit the merge again"),
+        _ => Resume::Fail("interrupted by a restart"),
+    }
+}
+
+/// What [`recover_at_start`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StartRecovery {
+    pub requeued: usize,
+    pub failed: usize,
+    /// Keyframes that had no BoW vector under their map's active vocabulary.
+    pub indexed: usize,
+    pub trainings_started: usize,
+}
+
+/// Resume or fail interrupted jobs, index every map completely and start due trainings. Call
+/// once, after the engine is loaded and before serving.
+pub async fn recover_at_start(tasks: &TaskQueue) -> StoreResult<StartRecovery> {
+    let mut done = StartRecovery::default();
+    for job in tasks.store().unfinished_jobs().await? {
+        let has_vocabulary = tasks.engine().map(job.map).vocabulary().is_some();
+        match resume_decision(&job, has_vocabulary) {
+            Resume::Requeue(req) => {
+                let report = serde_json::json!({
+                    "request": req.to_json(),
+                    "requeued": "interrupted by a restart; queued again",
+                });
+                tasks
+                    .store()
+                    .update_job(job.map, job.id, JobState::Queued, 0.0, Some(&report))
+                    .await?;
+                tasks
+                    .run_queued(job.map, job.id, TRAIN_JOB, move |ctx| vocabulary::train(ctx, req));
+                done.requeued += 1;
+            }
+            Resume::Fail(reason) => {
+                let report = serde_json::json!({ "error": reason });
+                tasks
+                    .store()
+                    .update_job(job.map, job.id, JobState::Failed, 0.0, Some(&report))
+                    .await?;
+                done.failed += 1;
+            }
+        }
+        tracing::warn!(map = %job.map, job = %job.id, kind = job.kind, "job interrupted by a restart");
+    }
+    let caught_up = catch_up(tasks).await?;
+    done.indexed = caught_up.0;
+    done.trainings_started = caught_up.1;
+    Ok(done)
+}
+
+/// Index every map's keyframes missing from its index and start due trainings; returns
+/// `(keyframes indexed, trainings started)`.
+async fn catch_up(tasks: &TaskQueue) -> StoreResult<(usize, usize)> {
+    let (mut indexed, mut started) = (0, 0);
+    for m in tasks.store().list_maps().await? {
+        indexed +=
+            vocabulary::index_missing(tasks.store(), &tasks.engine().map(m.id), m.id).await?;
+        started += usize::from(vocabulary::auto_train_if_due(tasks, m.id).await?.is_some());
+    }
+    Ok((indexed, started))
+}
+
+/// Runs for the server's lifetime: while the store is degraded, probe it every
+/// [`PROBE_INTERVAL`]; once a probe commits, mark it healthy and catch up.
+pub async fn watch_storage(tasks: TaskQueue) {
+    let health: &StorageHealth = tasks.health();
+    loop {
+        health.wait_degraded().await;
+        tokio::time::sleep(PROBE_INTERVAL).await;
+        match tasks.store().probe_write().await {
+            Ok(()) => {
+                if health.clear() {
+                    let unwritten = tasks.record_unrecorded().await;
+                    if let Err(e) = catch_up(&tasks).await {
+                        health.observe(&e);
+                        tracing::warn!(error = %e, "catching up after the storage fault failed");
+                    }
+                    if unwritten > 0 {
+                        tracing::warn!(unwritten, "job ends still unrecorded");
+                    }
+                }
+            }
+            Err(e) if e.fault().is_some() => health.observe(&e),
+            Err(e) => tracing::warn!(error = %e, "storage probe failed"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{JobId, MapId};
+
+    fn job(kind: &str, report: Option<serde_json::Value>) -> JobInfo {
+        JobInfo {
+            map: MapId(1),
+            id: JobId(1),
+            kind: kind.into(),
+            state: JobState::Running,
+            progress: 0.4,
+            report,
+            created_at: 0.0,
+            updated_at: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_first_training_is_requeued_with_its_request_and_the_rest_fail() {
+        let asked = TrainRequest { k: 8, levels: Some(3) };
+        let kept = Some(serde_json::json!({ "request": asked.to_json() }));
+        assert_eq!(resume_decision(&job(TRAIN_JOB, kept.clone()), false), Resume::Requeue(asked));
+        assert_eq!(
+            resume_decision(&job(TRAIN_JOB, None), false),
+            Resume::Requeue(DEFAULT_TRAINING)
+        );
+        for (kind, has_vocabulary) in
+            [(TRAIN_JOB, true), (IMPORT_JOB, false), ("merge", true), ("other", false)]
+        {
+            let decision = resume_decision(&job(kind, kept.clone()), has_vocabulary);
+            assert!(matches!(decision, Resume::Fail(r) if r.starts_with("interrupted")), "{kind}");
+        }
+    }
+
+    #[test]
+    fn train_requests_round_trip_through_json() {
+        for req in [TrainRequest { k: 10, levels: None }, TrainRequest { k: 64, levels: Some(8) }] {
+            assert_eq!(TrainRequest::from_json(&req.to_json()), Some(req));
+        }
+        assert_eq!(TrainRequest::from_json(&serde_json::json!({ "k": -1, "levels": null })), None);
+    }
+}
