@@ -32,6 +32,15 @@ info:
       `415 unsupported_media_type`. Two exceptions: `PUT /v1/maps/{map}/vocabulary` takes
       `text/plain` only (a DBoW2 text vocabulary), and `POST /v1/maps/{map}/vocabulary/train`
       takes an optional JSON body whatever its `Content-Type`.
+    - Access control: every `/v1` request carries `Authorization: Bearer <token>` (scheme
+      `bearer`); `/healthz`, `/readyz` and `/openapi.yaml` need none, `/metrics` a viewer token
+      unless the server runs with `--metrics-public`. Roles: `robot` (create its sessions,
+      upload into them, relocalize and retrieve, read its maps), `operator` (everything on its
+      maps; creating a map needs a token for all maps), `viewer` (read only), `admin` (tokens,
+      the audit log, all maps). A missing, unknown, expired or revoked token is `401
+      unauthorized`; a valid token without the right `403 forbidden` — for a map outside the
+      token's scope whether or not the map exists (`GET /v1/maps` lists only the maps in
+      scope). A token over its rate is answered `429 rate_limited` with `Retry-After`.
     - Long work (vocabulary training and import with the re-indexing they imply) runs as a
       background job: the request is answered `202` with `{"job": "<id>"}` (schema
       `JobAccepted`) and `GET /v1/jobs/{job}` follows it.
@@ -77,7 +86,11 @@ info:
   license:
     name: Apache-2.0
     identifier: Apache-2.0
+security:
+  - bearer: []
 tags:
+  - name: access
+    description: Access tokens and the audit log (admin).
   - name: service
     description: Health, readiness and this description.
   - name: maps
@@ -91,6 +104,7 @@ tags:
 paths:
   /healthz:
     get:
+      security: []
       operationId: healthz
       tags: [service]
       summary: Liveness probe
@@ -105,6 +119,7 @@ paths:
                 const: ok
   /readyz:
     get:
+      security: []
       operationId: readyz
       tags: [service]
       summary: Readiness probe
@@ -127,6 +142,7 @@ paths:
           $ref: '#/components/responses/Internal'
   /openapi.yaml:
     get:
+      security: []
       operationId: openapi
       tags: [service]
       summary: This OpenAPI description
@@ -159,6 +175,12 @@ paths:
                 type: string
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps:
     post:
       operationId: createMap
@@ -226,6 +248,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
     get:
       operationId: listMaps
       tags: [maps]
@@ -239,6 +267,12 @@ paths:
                 $ref: '#/components/schemas/MapList'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -257,6 +291,12 @@ paths:
           $ref: '#/components/responses/MapNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
     delete:
       operationId: deleteMap
       tags: [maps]
@@ -273,6 +313,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/stats:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -291,6 +337,12 @@ paths:
           $ref: '#/components/responses/MapNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/settings:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -312,6 +364,12 @@ paths:
           $ref: '#/components/responses/MapNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
     put:
       operationId: putSettings
       tags: [maps]
@@ -368,6 +426,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/cull:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -428,6 +492,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/merge:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -504,6 +574,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/sessions:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -573,6 +649,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
     get:
       operationId: listSessions
       tags: [maps]
@@ -588,6 +670,12 @@ paths:
           $ref: '#/components/responses/MapNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/sessions/{session}:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -607,6 +695,12 @@ paths:
           $ref: '#/components/responses/MapOrSessionNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/sessions/{session}/close:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -634,6 +728,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/sessions/{session}/keyframes:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -754,6 +854,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/sessions/{session}/trajectory:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -788,6 +894,12 @@ paths:
           $ref: '#/components/responses/MapOrSessionNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/keyframes/{keyframe}:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -811,6 +923,12 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/vocabulary:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -833,6 +951,12 @@ paths:
           $ref: '#/components/responses/MapOrVocabularyNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
     put:
       operationId: importVocabulary
       tags: [vocabulary]
@@ -909,6 +1033,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/vocabulary/train:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -976,6 +1106,12 @@ paths:
           $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/vocabulary/export:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -1000,6 +1136,12 @@ paths:
           $ref: '#/components/responses/MapOrVocabularyNotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/relocalize:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -1085,6 +1227,12 @@ paths:
           $ref: '#/components/responses/Unavailable'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/maps/{map}/retrieve:
     parameters:
       - $ref: '#/components/parameters/Map'
@@ -1163,6 +1311,12 @@ paths:
           $ref: '#/components/responses/Unavailable'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
   /v1/jobs/{job}:
     parameters:
       - $ref: '#/components/parameters/Job'
@@ -1189,8 +1343,191 @@ paths:
                 $ref: '#/components/schemas/Error'
         '500':
           $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/tokens:
+    post:
+      operationId: createToken
+      tags: [access]
+      summary: Create an access token (admin)
+      description: |
+        The secret (`token`) is in this answer only: the server keeps its SHA-256, never the
+        secret. Send it as `Authorization: Bearer <token>`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CreateToken'
+      responses:
+        '201':
+          description: The token, with its secret shown once.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CreatedToken'
+        '400':
+          description: '`malformed_json` (not JSON), `unreadable_body` (the transfer failed).'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '413':
+          description: '`payload_too_large`: the body exceeds the server''s body limit.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '415':
+          description: '`unsupported_media_type`: the body must be `application/json`.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: |
+            `invalid_body` (JSON that does not match `CreateToken`), `invalid_role` (not robot,
+            operator, viewer or admin), `invalid_scope` (`maps` is neither `"*"` nor a non-empty
+            list of map ids; an admin token's must be `"*"`), `invalid_expiry` (`expires_at` is
+            not in the future), `invalid_name`, `invalid_name_character` (see `Name`).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+    get:
+      operationId: listTokens
+      tags: [access]
+      summary: List access tokens (admin)
+      description: Every token ever created, oldest first, without secrets.
+      responses:
+        '200':
+          description: The tokens.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TokenList'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/tokens/{token}:
+    parameters:
+      - $ref: '#/components/parameters/Token'
+    delete:
+      operationId: revokeToken
+      tags: [access]
+      summary: Revoke an access token (admin)
+      description: From now on the token is answered `401`. Revoking a revoked token is a no-op.
+      responses:
+        '204':
+          description: The token is revoked.
+        '404':
+          description: '`token_not_found`: no token has this id.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/StorageReadOnly'
+        '507':
+          $ref: '#/components/responses/StorageFull'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/audit:
+    get:
+      operationId: auditLog
+      tags: [access]
+      summary: The audit log (admin)
+      description: |
+        Every operator and admin request that may change data (everything but reads,
+        relocalization and retrieval), with its outcome, newest first; also the token commands
+        of `lifemap token`. Page with `before` (the `next_before` of the previous page).
+      parameters:
+        - name: limit
+          in: query
+          required: false
+          description: Entries per page (default 100).
+          schema:
+            type: integer
+            minimum: 1
+            maximum: 1000
+        - name: before
+          in: query
+          required: false
+          description: Only entries with an id below this one.
+          schema:
+            type: integer
+      responses:
+        '200':
+          description: A page of the audit log.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/AuditPage'
+        '400':
+          description: '`invalid_query`: `limit` or `before` is not an integer.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '422':
+          description: '`invalid_limit`: `limit` is outside 1–1000.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
 components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: |
+        An access token (`lm_…`, from `POST /v1/tokens` or `lifemap token create`) or the
+        server's `LIFEMAP_ADMIN_TOKEN`, as `Authorization: Bearer <token>`.
   parameters:
+    Token:
+      name: token
+      in: path
+      required: true
+      description: A token id, as returned in `Token.id`. An id that does not exist is `404 token_not_found`.
+      schema:
+        type: string
+        pattern: '^(0|[1-9][0-9]*)$'
+      example: '1'
     Map:
       name: map
       in: path
@@ -1228,6 +1565,37 @@ components:
         pattern: '^(0|[1-9][0-9]*)-(0|[1-9][0-9]*)$'
       example: '1-3'
   responses:
+    Unauthorized:
+      description: '`unauthorized`: no token, or a token that is unknown, expired or revoked.'
+      headers:
+        WWW-Authenticate:
+          description: '`Bearer`.'
+          schema:
+            type: string
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    Forbidden:
+      description: |
+        `forbidden`: a valid token without the right (its role, or a map outside its scope).
+        A token that may not see a map gets this answer for it whether or not the map exists.
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    RateLimited:
+      description: '`rate_limited`: this token sent more than its rate allows; retry after `Retry-After` seconds.'
+      headers:
+        Retry-After:
+          description: Whole seconds to wait (at least 1).
+          schema:
+            type: integer
+            minimum: 1
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
     Unavailable:
       description: |
         `overloaded` (relocalize only: the relocalization queue is full, or no slot freed
@@ -1285,6 +1653,121 @@ components:
           schema:
             $ref: '#/components/schemas/Error'
   schemas:
+    Role:
+      type: string
+      enum: [robot, operator, viewer, admin]
+    Scope:
+      description: '`"*"` (every map) or a list of map ids.'
+      oneOf:
+        - type: string
+          const: '*'
+        - type: array
+          minItems: 1
+          items:
+            type: string
+            pattern: '^(0|[1-9][0-9]*)$'
+    CreateToken:
+      type: object
+      required: [role, maps, name]
+      additionalProperties: false
+      properties:
+        role:
+          $ref: '#/components/schemas/Role'
+        maps:
+          $ref: '#/components/schemas/Scope'
+        name:
+          $ref: '#/components/schemas/Name'
+        expires_at:
+          description: Unix seconds; absent or null for no expiry.
+          type: [number, 'null']
+    CreatedToken:
+      type: object
+      required: [id, token, role, maps, name, expires_at, created_at]
+      properties:
+        id:
+          type: string
+        token:
+          description: The secret, shown only in this answer.
+          type: string
+        role:
+          $ref: '#/components/schemas/Role'
+        maps:
+          $ref: '#/components/schemas/Scope'
+        name:
+          type: string
+        expires_at:
+          type: [number, 'null']
+        created_at:
+          type: number
+    Token:
+      type: object
+      required: [id, name, role, maps, created_at, expires_at, revoked_at, state]
+      properties:
+        id:
+          type: string
+        name:
+          type: string
+        role:
+          $ref: '#/components/schemas/Role'
+        maps:
+          $ref: '#/components/schemas/Scope'
+        created_at:
+          type: number
+        expires_at:
+          type: [number, 'null']
+        revoked_at:
+          type: [number, 'null']
+        state:
+          type: string
+          enum: [active, expired, revoked]
+    TokenList:
+      type: object
+      required: [tokens]
+      properties:
+        tokens:
+          type: array
+          items:
+            $ref: '#/components/schemas/Token'
+    AuditEntry:
+      type: object
+      required: [id, at, token, token_name, role, method, route, map, request_id, status]
+      properties:
+        id:
+          type: string
+        at:
+          description: Unix seconds.
+          type: number
+        token:
+          description: The token's id; null for the server's `LIFEMAP_ADMIN_TOKEN` (and `lifemap token` commands).
+          type: [string, 'null']
+        token_name:
+          type: string
+        role:
+          $ref: '#/components/schemas/Role'
+        method:
+          type: string
+        route:
+          description: The route template, e.g. `/v1/maps/{map}`.
+          type: string
+        map:
+          type: [string, 'null']
+        request_id:
+          description: The request's `x-request-id`.
+          type: [string, 'null']
+        status:
+          description: The HTTP status of the answer.
+          type: integer
+    AuditPage:
+      type: object
+      required: [entries, next_before]
+      properties:
+        entries:
+          type: array
+          items:
+            $ref: '#/components/schemas/AuditEntry'
+        next_before:
+          description: The `before` of the next (older) page; null on the last page.
+          type: [string, 'null']
     Error:
       description: |
         Every 4xx/5xx answer. `code` is stable and machine-readable; `message` is for humans

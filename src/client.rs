@@ -67,9 +67,46 @@ pub struct Client {
     http: reqwest::Client,
 }
 
+/// An HTTP client that sends `Authorization: Bearer <token>` with every request (none without a
+/// token). The header is marked sensitive, so reqwest never shows it in logs or `Debug`.
+pub fn http_with_token(
+    token: Option<&str>,
+    builder: reqwest::ClientBuilder,
+) -> anyhow::Result<reqwest::Client> {
+    let mut headers = reqwest::header::HeaderMap::new();
+    if let Some(token) = token {
+        let mut value = reqwest::header::HeaderValue::from_str(&format!("Bearer {token}"))
+            .map_err(|_| anyhow::anyhow!("the access token is not valid header text"))?;
+        value.set_sensitive(true);
+        headers.insert(reqwest::header::AUTHORIZATION, value);
+    }
+    Ok(builder.default_headers(headers).build()?)
+}
+
 impl Client {
+    /// A client without an access token (for servers run with `--insecure-no-auth`, and the
+    /// endpoints that need none).
     pub fn new(base: &str) -> Client {
         Client { base: base.trim_end_matches('/').to_owned(), http: reqwest::Client::new() }
+    }
+
+    /// A client sending `token` as its bearer token with every request.
+    pub fn with_token(base: &str, token: Option<&str>) -> anyhow::Result<Client> {
+        let http = http_with_token(token, reqwest::Client::builder())?;
+        Ok(Client { base: base.trim_end_matches('/').to_owned(), http })
+    }
+
+    /// `POST /v1/tokens` (admin): a new token; its secret is in `token`, shown only here.
+    pub async fn create_token(
+        &self,
+        role: &str,
+        maps: serde_json::Value,
+        name: &str,
+        expires_at: Option<f64>,
+    ) -> anyhow::Result<crate::api::access::CreatedToken> {
+        let body =
+            serde_json::json!({"role": role, "maps": maps, "name": name, "expires_at": expires_at});
+        Self::parse(self.http.post(self.url("/v1/tokens")).json(&body).send().await?).await
     }
 
     pub fn http(&self) -> &reqwest::Client {

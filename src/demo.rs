@@ -1,12 +1,14 @@
 //! `lifemap demo`: the whole mission end to end on the embedded default, in under a minute.
 //! Starts a server in-process on a temporary database, simulates a small aliased warehouse with two
-//! sessions (day and night), uploads them over HTTP in batches and prints what is stored.
+//! sessions (day and night), uploads them over HTTP in batches and prints what is stored. Access
+//! control is on: the demo's admin secret creates an operator and a robot token, which do the work.
 
 use std::time::Instant;
 
 use anyhow::Context;
 
 use crate::api::ApiConfig;
+use crate::auth::AuthConfig;
 use crate::client::{Client, SessionFile, WireFormat};
 use crate::server::{RunningServer, ServerConfig};
 use crate::sim::{self, Appearance, FileOptions, SimConfig};
@@ -21,14 +23,21 @@ pub fn upload_file(s: &sim::SimSession, seed: u64) -> anyhow::Result<SessionFile
 pub async fn run(seed: u64) -> anyhow::Result<()> {
     let started = Instant::now();
     let dir = tempfile::tempdir()?;
+    // Access control as in production: the server accepts a generated admin secret, which
+    // creates an operator token (maps, vocabulary) and a robot token (uploads, relocalization).
+    let (auth, admin_secret) = AuthConfig::with_generated_admin()?;
     let config = ServerConfig {
         db: dir.path().join("demo.db"),
         listen: "127.0.0.1:0".parse()?,
-        api: ApiConfig::default(),
+        api: ApiConfig { auth, ..ApiConfig::default() },
         db_max_bytes: None,
     };
     let server = RunningServer::start(&config).await?;
     println!("lifemap demo: server on {} with database {}", server.url(), config.db.display());
+    let admin = Client::with_token(&server.url(), Some(admin_secret.expose()))?;
+    let operator_token =
+        admin.create_token("operator", serde_json::json!("*"), "demo-operator", None).await?;
+    let operator = Client::with_token(&server.url(), Some(&operator_token.token))?;
 
     let mut sim_config = SimConfig::small();
     sim_config.seed = seed;
@@ -45,8 +54,14 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
         world.queries.len()
     );
 
-    let client = Client::new(&server.url());
-    let map = client.create_map("demo-warehouse").await?;
+    let map = operator.create_map("demo-warehouse").await?;
+    let robot_token =
+        admin.create_token("robot", serde_json::json!([map.id]), "demo-robot", None).await?;
+    let client = Client::with_token(&server.url(), Some(&robot_token.token))?;
+    println!(
+        "access tokens: operator {} (all maps), robot {} (map {} only)",
+        operator_token.id, robot_token.id, map.id
+    );
     for s in &world.sessions {
         let file = upload_file(s, seed)?;
         let t = Instant::now();
@@ -81,7 +96,20 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
         first.points.len(),
         first.pose.position
     );
-    relocalize_queries(&client, &map.id, &world).await?;
+    relocalize_queries(&operator, &client, &map.id, &world).await?;
+    let audit = admin.get_json("/v1/audit?limit=5").await?;
+    println!("audit log (newest first):");
+    for e in audit["entries"].as_array().into_iter().flatten() {
+        println!(
+            "  {} {} {} by {} ({}) → {}",
+            e["method"].as_str().unwrap_or("?"),
+            e["route"].as_str().unwrap_or("?"),
+            e["map"].as_str().unwrap_or("-"),
+            e["token_name"].as_str().unwrap_or("?"),
+            e["role"].as_str().unwrap_or("?"),
+            e["status"]
+        );
+    }
     server.stop().await?;
     println!("demo finished in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
@@ -90,12 +118,13 @@ pub async fn run(seed: u64) -> anyhow::Result<()> {
 /// Train a vocabulary, then relocalize the simulator's kidnapped queries over HTTP and print the
 /// pose error of each answer (judged at the answering keyframe, since the mapping session drifts).
 async fn relocalize_queries(
+    operator: &Client,
     client: &Client,
     map: &str,
     world: &sim::SimOutput,
 ) -> anyhow::Result<()> {
     use base64::Engine;
-    let report = client.train_vocabulary(map, 10, 4).await?;
+    let report = operator.train_vocabulary(map, 10, 4).await?;
     println!(
         "vocabulary trained: {} words, {} keyframes indexed",
         report["words"], report["keyframes_indexed"]

@@ -5,6 +5,7 @@ pub use lifemap_graph as graph;
 pub use lifemap_vision::{estimation, loop_detection, matching, orb, retrieval, vocab};
 
 pub mod api;
+pub mod auth;
 pub mod background;
 pub mod bench;
 pub mod client;

@@ -3,9 +3,12 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
 use lifemap::api::{ApiConfig, Limits};
+use lifemap::auth::AuthConfig;
+use lifemap::auth::rate::RateLimit;
 use lifemap::client::{Client, SessionFile, WireFormat};
 use lifemap::server::{Server, ServerConfig, shutdown_signal};
 
@@ -41,6 +44,8 @@ enum Command {
         /// Cap on the database file's size in bytes (writes beyond answer 507 storage_full).
         #[arg(long, env = "LIFEMAP_DB_MAX_BYTES")]
         db_max_bytes: Option<u64>,
+        #[command(flatten)]
+        access: AccessArgs,
     },
     /// Upload session files (as `lifemap sim` writes them) to a server, one session per file.
     Upload {
@@ -56,7 +61,14 @@ enum Command {
         /// Wire format of the upload bodies.
         #[arg(long, default_value = "json")]
         format: WireFormat,
+        #[command(flatten)]
+        token: TokenArg,
         files: Vec<PathBuf>,
+    },
+    /// Access tokens, on the server's database directly (bootstrap: the first admin token).
+    Token {
+        #[command(subcommand)]
+        command: TokenCommand,
     },
     /// Simulate an aliased warehouse: session files (upload schema + ground truth) and queries.
     Sim {
@@ -111,6 +123,83 @@ enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+}
+
+/// Access control of `serve`. `LIFEMAP_ADMIN_TOKEN` (environment only, so it is not in the
+/// process list) is accepted as an admin token.
+#[derive(Args)]
+struct AccessArgs {
+    /// Serve without access control (every request is an admin); refused unless --listen is a
+    /// loopback address.
+    #[arg(long)]
+    insecure_no_auth: bool,
+    /// Serve GET /metrics without a token.
+    #[arg(long, env = "LIFEMAP_METRICS_PUBLIC")]
+    metrics_public: bool,
+    /// Requests per second per token (token bucket; 429 rate_limited beyond; 0: no limit).
+    #[arg(long, env = "LIFEMAP_RATE_LIMIT", default_value_t = RateLimit::default().per_second)]
+    rate_limit: u32,
+    /// Requests a token may send at once above its rate (the bucket's size).
+    #[arg(long, env = "LIFEMAP_RATE_BURST", default_value_t = RateLimit::default().burst)]
+    rate_burst: u32,
+}
+
+impl AccessArgs {
+    fn config(&self) -> anyhow::Result<AuthConfig> {
+        let config = AuthConfig {
+            enabled: !self.insecure_no_auth,
+            metrics_public: self.metrics_public,
+            rate: RateLimit { per_second: self.rate_limit, burst: self.rate_burst },
+            ..AuthConfig::default()
+        };
+        match std::env::var("LIFEMAP_ADMIN_TOKEN") {
+            Ok(secret) if !secret.is_empty() => {
+                config.with_admin_token(&secret).map_err(anyhow::Error::msg)
+            }
+            _ => Ok(config),
+        }
+    }
+}
+
+/// The access token a client command sends.
+#[derive(Args)]
+struct TokenArg {
+    /// Access token (sent as `Authorization: Bearer`).
+    #[arg(long = "token", env = "LIFEMAP_TOKEN", hide_env_values = true)]
+    value: Option<String>,
+}
+
+#[derive(Subcommand)]
+enum TokenCommand {
+    /// Create a token and print its secret (shown this once; only its hash is stored).
+    Create {
+        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
+        db: PathBuf,
+        /// robot, operator, viewer or admin.
+        #[arg(long)]
+        role: String,
+        #[arg(long)]
+        name: String,
+        /// `*` (every map) or map ids `1,4`.
+        #[arg(long, default_value = "*")]
+        maps: String,
+        /// Expiry in unix seconds.
+        #[arg(long)]
+        expires_at: Option<f64>,
+    },
+    /// List tokens (never their secrets).
+    List {
+        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
+        db: PathBuf,
+    },
+    /// Revoke a token by id.
+    Revoke {
+        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
+        db: PathBuf,
+        id: String,
+    },
+    /// Print a fresh random secret (e.g. for LIFEMAP_ADMIN_TOKEN); stores nothing.
+    Generate,
 }
 
 /// Time limits and caps of `serve` (`lifemap::api::Limits`; times in seconds).
@@ -346,13 +435,14 @@ async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<Strin
 async fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Serve { db, listen, body_limit, max_batch, limits, db_max_bytes } => {
+        Command::Serve { db, listen, body_limit, max_batch, limits, db_max_bytes, access } => {
             init_tracing();
             let limits = limits.limits()?;
+            let auth = access.config()?;
             let config = ServerConfig {
                 db,
                 listen,
-                api: ApiConfig { body_limit, max_batch, limits, ..ApiConfig::default() },
+                api: ApiConfig { body_limit, max_batch, limits, auth, ..ApiConfig::default() },
                 db_max_bytes,
             };
             let server = Server::bind(&config).await?;
@@ -361,8 +451,8 @@ async fn main() -> anyhow::Result<()> {
             // not hold the process (the runtime would wait for blocking tasks).
             std::process::exit(0);
         }
-        Command::Upload { server, map, batch, format, files } => {
-            let client = Client::new(&server);
+        Command::Upload { server, map, batch, format, token, files } => {
+            let client = Client::with_token(&server, token.value.as_deref())?;
             let map_id = find_or_create_map(&client, &map).await?;
             for path in files {
                 let text = std::fs::read_to_string(&path)?;
@@ -404,6 +494,7 @@ async fn main() -> anyhow::Result<()> {
             println!("{}", lifemap::sim::run(&args)?);
         }
         Command::Demo { seed } => lifemap::demo::run(seed).await?,
+        Command::Token { command } => run_token(command).await?,
         Command::Graph { command: GraphCommand::Optimize { input, out, init, weights } } => {
             use lifemap::graph::{InitMethod, OptimizeOptions, WeightMode};
             let mut opts = OptimizeOptions::new(input);
@@ -427,6 +518,101 @@ async fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// `lifemap token …` on the database file (the same store the server opens).
+async fn run_token(command: TokenCommand) -> anyhow::Result<()> {
+    use lifemap::auth::secret::Secret;
+    use lifemap::store::SqliteStore;
+    use lifemap::store::access::AccessStore;
+    let open = |db: PathBuf| async move {
+        anyhow::Ok(
+            SqliteStore::open(&db).await.with_context(|| format!("opening {}", db.display()))?,
+        )
+    };
+    match command {
+        TokenCommand::Create { db, role, name, maps, expires_at } => {
+            let scope = lifemap::auth::policy::Scope::parse_list(&maps)
+                .map_err(|e| anyhow::anyhow!("--maps: {e}"))?;
+            let maps = match &scope {
+                lifemap::auth::policy::Scope::All => serde_json::json!("*"),
+                lifemap::auth::policy::Scope::Maps(m) => {
+                    m.iter().map(|id| serde_json::Value::from(id.to_string())).collect()
+                }
+            };
+            let request = lifemap::api::access::CreateToken { role, maps, name, expires_at };
+            let (role, scope) =
+                lifemap::api::access::validate_token(&request, lifemap::auth::unix_now())
+                    .map_err(|e| anyhow::anyhow!("{}: {}", e.code, e.message))?;
+            let secret = Secret::generate()?;
+            let store = open(db).await?;
+            let new = lifemap::store::access::NewToken {
+                name: request.name,
+                role,
+                scope,
+                expires_at,
+                hash: secret.hash(),
+            };
+            let token = store.create_token(&new).await?;
+            store.append_audit(&cli_audit("create", &token)).await?;
+            store.close().await;
+            eprintln!(
+                "token {} ({}, {}) created; its secret is shown only now:",
+                token.id, token.role, token.name
+            );
+            println!("{}", secret.expose());
+        }
+        TokenCommand::List { db } => {
+            let store = open(db).await?;
+            let tokens = store.list_tokens().await?;
+            store.close().await;
+            println!(
+                "{:>4}  {:8}  {:8}  {:16}  {:14}  name",
+                "id", "role", "state", "maps", "expires_at"
+            );
+            for t in tokens {
+                let t = lifemap::api::access::token_dto(t);
+                let expires = t.expires_at.map_or_else(|| "-".to_owned(), |e| format!("{e:.0}"));
+                println!(
+                    "{:>4}  {:8}  {:8}  {:16}  {:14}  {}",
+                    t.id,
+                    t.role,
+                    t.state,
+                    t.maps.to_string(),
+                    expires,
+                    t.name
+                );
+            }
+        }
+        TokenCommand::Revoke { db, id } => {
+            let id: i64 = id.parse().map_err(|_| anyhow::anyhow!("{id:?} is not a token id"))?;
+            let store = open(db).await?;
+            let token = store.revoke_token(id, lifemap::auth::unix_now()).await?;
+            store.append_audit(&cli_audit("revoke", &token)).await?;
+            store.close().await;
+            println!("token {} ({}, {}) revoked", token.id, token.role, token.name);
+        }
+        TokenCommand::Generate => println!("{}", Secret::generate()?.expose()),
+    }
+    Ok(())
+}
+
+/// The audit entry of a `lifemap token` command (on the database, not through the API).
+fn cli_audit(
+    action: &str,
+    token: &lifemap::store::access::TokenInfo,
+) -> lifemap::store::access::AuditEntry {
+    lifemap::store::access::AuditEntry {
+        at: lifemap::auth::unix_now(),
+        token_id: None,
+        token_name: "lifemap token (command line)".into(),
+        role: lifemap::auth::policy::Role::Admin,
+        method: "CLI".into(),
+        route: format!("lifemap token {action} {}", token.id),
+        map: None,
+        request_id: None,
+        status: if action == "create" { 201 } else { 204 },
+    }
 }
 
 async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {

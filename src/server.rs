@@ -52,6 +52,14 @@ impl Server {
     /// Open and migrate the database, recover what a previous process left unfinished (see
     /// `tasks::recovery`) and bind the listener (port 0 picks a free port).
     pub async fn bind(config: &ServerConfig) -> anyhow::Result<Server> {
+        if !config.api.auth.enabled && !config.listen.ip().is_loopback() {
+            anyhow::bail!(
+                "refusing to start without access control on {}: --insecure-no-auth is for a \
+                 loopback address only (127.0.0.1 or ::1); drop it and use tokens \
+                 (LIFEMAP_ADMIN_TOKEN or `lifemap token create`)",
+                config.listen
+            );
+        }
         let fd_limit = raise_fd_limit();
         let limits = config.api.limits.clone();
         let max_connections = connection_cap(limits.max_connections, fd_limit);
@@ -69,8 +77,16 @@ impl Server {
         let storage_watch = tokio::spawn(recovery::watch_storage(tasks.clone()));
         let inflight = Arc::new(InFlight::default());
         let reloc = Arc::new(RelocAdmission::from_limits(&limits));
+        let access: Arc<dyn crate::store::access::AccessStore> = store.clone();
+        let auth =
+            Arc::new(crate::auth::Authenticator::new(config.api.auth.clone(), access.clone()));
+        if !config.api.auth.enabled {
+            tracing::warn!("access control is OFF (--insecure-no-auth): every request is an admin");
+        }
         let state = AppState {
             store: shared.clone(),
+            access,
+            auth,
             engine: engine.clone(),
             tasks: tasks.clone(),
             health,

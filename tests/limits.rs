@@ -113,12 +113,12 @@ async fn at_the_connection_cap_a_new_client_is_served_once_idle_ones_time_out() 
 async fn a_stalled_body_is_answered_408_body_timeout() {
     let t = start(Limits { body_timeout: Duration::from_millis(300), ..Limits::default() }).await;
     let mut s = connect(&t).await;
-    s.write_all(
-        b"POST /v1/maps HTTP/1.1\r\nHost: lifemap\r\nContent-Type: application/json\r\n\
-          Content-Length: 100\r\n\r\n{\"name\"",
-    )
-    .await
-    .expect("write");
+    let head = format!(
+        "POST /v1/maps HTTP/1.1\r\nHost: lifemap\r\nAuthorization: Bearer {}\r\n\
+         Content-Type: application/json\r\nContent-Length: 100\r\n\r\n{{\"name\"",
+        t.admin
+    );
+    s.write_all(head.as_bytes()).await.expect("write");
     let mut buf = vec![0u8; 4096];
     let n = tokio::time::timeout(BOUND, s.read(&mut buf)).await.expect("answered").expect("read");
     let text = String::from_utf8_lossy(&buf[..n]);
@@ -138,13 +138,12 @@ async fn shutdown_completes_while_half_open_connections_exist() {
     let mut partial_headers = connect(&t).await;
     partial_headers.write_all(b"GET /healthz HTTP/1.1\r\nHost: li").await.expect("write");
     let mut stalled_body = connect(&t).await;
-    stalled_body
-        .write_all(
-            b"POST /v1/maps HTTP/1.1\r\nHost: lifemap\r\nContent-Type: application/json\r\n\
-              Content-Length: 100\r\n\r\n{\"na",
-        )
-        .await
-        .expect("write");
+    let head = format!(
+        "POST /v1/maps HTTP/1.1\r\nHost: lifemap\r\nAuthorization: Bearer {}\r\n\
+         Content-Type: application/json\r\nContent-Length: 100\r\n\r\n{{\"na",
+        t.admin
+    );
+    stalled_body.write_all(head.as_bytes()).await.expect("write");
     let idle = connect(&t).await;
     assert_eq!(healthz(&t).await, 200, "the server is up and has accepted them");
 
@@ -177,7 +176,7 @@ fn query(keypoints: usize) -> Value {
 
 async fn relocalize(t: &TestServer, map: &str, body: &Value) -> reqwest::Response {
     let url = format!("{}/v1/maps/{map}/relocalize", t.url());
-    tokio::time::timeout(BOUND, reqwest::Client::new().post(url).json(body).send())
+    tokio::time::timeout(BOUND, t.http().post(url).json(body).send())
         .await
         .expect("answered within the bound")
         .expect("relocalize")
@@ -210,7 +209,8 @@ async fn an_overloaded_relocalization_queue_answers_503_with_retry_after() {
     let held = reloc.admit().await.map_err(|e| e.code).expect("the slot");
     let queued = tokio::spawn({
         let (url, body) = (format!("{}/v1/maps/{map}/relocalize", t.url()), query(200));
-        async move { reqwest::Client::new().post(url).json(&body).send().await }
+        let http = t.http();
+        async move { http.post(url).json(&body).send().await }
     });
     let waited = Instant::now();
     while reloc.load() != (1, 1) {
@@ -263,7 +263,7 @@ async fn keypoints_beyond_the_cap_are_422_too_many_keypoints() {
     let client = t.client();
     let (map, session) = common::map_and_session(&client, "caps").await;
     let url = format!("{}/v1/maps/{map}/sessions/{session}/keyframes", t.url());
-    let http = reqwest::Client::new();
+    let http = t.http();
     let res = http.post(&url).json(&common::batch(1, 2, 51)).send().await.expect("upload");
     assert_eq!(error_code(res).await.2, "too_many_keypoints");
     let res = http.post(&url).json(&common::batch(1, 2, 50)).send().await.expect("upload");

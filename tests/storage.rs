@@ -46,14 +46,15 @@ async fn eventually<F: AsyncFnMut() -> bool>(what: &str, mut check: F) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_database_answers_507_keeps_serving_reads_and_recovers_when_space_returns() {
     let dir = tempfile::tempdir().expect("tempdir");
+    let (api, admin) = common::with_admin(ApiConfig::default());
     let config = ServerConfig {
         db: dir.path().join("full.db"),
         listen: "127.0.0.1:0".parse().expect("addr"),
-        api: ApiConfig::default(),
+        api,
         db_max_bytes: Some(6 * 1024 * 1024),
     };
     let server = RunningServer::start(&config).await.expect("server starts");
-    let client = Client::new(&server.url());
+    let client = Client::with_token(&server.url(), Some(&admin)).expect("client");
     // A map whose deletion will give space back, and the map that fills the rest.
     let (spare, spare_session) = map_and_session(&client, "spare").await;
     for seed in 1..=4 {

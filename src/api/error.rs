@@ -88,6 +88,7 @@ impl ApiError {
             "keyframe" => "keyframe_not_found",
             "job" => "job_not_found",
             "vocabulary" => "vocabulary_not_found",
+            "token" => "token_not_found",
             _ => "not_found",
         };
         ApiError::new(StatusCode::NOT_FOUND, code, format!("{what} not found"))

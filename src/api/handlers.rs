@@ -11,6 +11,8 @@ use super::dto::*;
 use super::error::{ApiError, ApiResult};
 use super::extract::{WireBody, parse_id};
 use super::{AppState, OPENAPI_YAML, validate};
+use crate::auth::Caller;
+use crate::auth::policy::Role;
 use crate::engine::{bow_from_pairs, bow_to_pairs};
 use crate::features::Descriptor;
 use crate::geometry::{Pose, se3};
@@ -125,9 +127,12 @@ pub async fn create_map(
     Ok((StatusCode::CREATED, Json(map_dto(map))))
 }
 
-pub async fn list_maps(State(state): State<AppState>) -> ApiResult<Json<MapList>> {
+/// The maps the caller's token may see.
+pub async fn list_maps(State(state): State<AppState>, caller: Caller) -> ApiResult<Json<MapList>> {
     let maps = state.store.list_maps().await?;
-    Ok(Json(MapList { maps: maps.into_iter().map(map_dto).collect() }))
+    let visible =
+        maps.into_iter().filter(|m| caller.role == Role::Admin || caller.scope.sees(m.id));
+    Ok(Json(MapList { maps: visible.map(map_dto).collect() }))
 }
 
 pub async fn get_map(
@@ -149,6 +154,7 @@ pub async fn delete_map(
 
 pub async fn create_session(
     State(state): State<AppState>,
+    caller: Caller,
     Path(map): Path<String>,
     WireBody(body): WireBody<CreateSession>,
 ) -> ApiResult<(StatusCode, Json<SessionDto>)> {
@@ -159,7 +165,13 @@ pub async fn create_session(
     }
     let s = state
         .store
-        .create_session(map, &body.robot, body.label.as_deref(), body.in_map_frame)
+        .create_session_owned(
+            map,
+            &body.robot,
+            body.label.as_deref(),
+            body.in_map_frame,
+            caller.token,
+        )
         .await?;
     Ok((StatusCode::CREATED, Json(session_dto(s))))
 }

@@ -1,6 +1,7 @@
 //! The HTTP adapter: routes of `../shared/API.md`, thin handlers that parse, validate, call the
 //! domain and map errors. State lives in one place, [`AppState`].
 
+pub mod access;
 pub mod dto;
 pub mod error;
 pub mod extract;
@@ -42,6 +43,8 @@ pub struct ApiConfig {
     pub vocabulary_limit: usize,
     /// Time limits, connection cap, relocalization queue, keypoint cap, shutdown grace.
     pub limits: Limits,
+    /// Tokens, `LIFEMAP_ADMIN_TOKEN`, public metrics, rate limits.
+    pub auth: crate::auth::AuthConfig,
 }
 
 impl Default for ApiConfig {
@@ -51,6 +54,7 @@ impl Default for ApiConfig {
             max_batch: 1000,
             vocabulary_limit: 256 * 1024 * 1024,
             limits: Limits::default(),
+            auth: crate::auth::AuthConfig::default(),
         }
     }
 }
@@ -58,6 +62,10 @@ impl Default for ApiConfig {
 #[derive(Clone)]
 pub struct AppState {
     pub store: Arc<dyn MapStore>,
+    /// Tokens, session owners and the audit log (the same database).
+    pub access: Arc<dyn crate::store::access::AccessStore>,
+    /// Resolves bearer tokens to callers; the per-token rate limits.
+    pub auth: Arc<crate::auth::Authenticator>,
     pub engine: Arc<Engine>,
     pub tasks: TaskQueue,
     /// Whether the store refuses writes (disk full, read-only); `/readyz` reports it.
@@ -106,6 +114,10 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/v1/maps/{map}/retrieve"),
     ("get", "/v1/jobs/{job}"),
     ("post", "/v1/maps/{map}/relocalize"),
+    ("post", "/v1/tokens"),
+    ("get", "/v1/tokens"),
+    ("delete", "/v1/tokens/{token}"),
+    ("get", "/v1/audit"),
 ];
 
 const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
@@ -131,7 +143,10 @@ pub fn router(state: AppState) -> Router {
         .route("/maps/{map}/vocabulary/export", get(export_vocabulary))
         .route("/maps/{map}/retrieve", post(retrieve))
         .route("/maps/{map}/relocalize", post(relocalize::relocalize))
-        .route("/jobs/{job}", get(get_job));
+        .route("/jobs/{job}", get(get_job))
+        .route("/tokens", post(access::create_token).get(access::list_tokens))
+        .route("/tokens/{token}", axum::routing::delete(access::revoke_token))
+        .route("/audit", get(access::audit_log));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -140,6 +155,9 @@ pub fn router(state: AppState) -> Router {
         .nest("/v1", api)
         .fallback(route_not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        // Innermost, so the handler time limit covers the token lookup and the audit entry is
+        // written with the handler's real outcome even after a 503 timeout.
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), access::authorize))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), limits::deadline))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::record))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), watch_storage))

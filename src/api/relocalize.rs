@@ -10,6 +10,7 @@ use super::error::{ApiError, ApiResult};
 use super::extract::{WireBody, parse_id};
 use super::handlers::pose_dto;
 use super::{AppState, validate};
+use crate::auth::Caller;
 use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
 use crate::reloc::{Query, RelocStatus};
@@ -18,6 +19,7 @@ use axum::extract::{Path, State};
 
 pub async fn relocalize(
     State(state): State<AppState>,
+    caller: Caller,
     Path(map): Path<String>,
     WireBody(body): WireBody<RelocalizeRequest>,
 ) -> ApiResult<Json<serde_json::Value>> {
@@ -29,6 +31,8 @@ pub async fn relocalize(
         body.session.as_deref().map(|s| parse_id(s, "session")).transpose()?;
     if let Some(s) = session {
         state.store.get_session(map, s).await?;
+        // A fix may anchor only a session the robot's token created.
+        super::access::require_owner(&state, &caller, map, s).await?;
     }
     let validate::RelocalizeQuery { camera, keypoints, descriptors, prior } =
         validate::relocalize_query(&body, state.config.limits.max_keypoints)?;

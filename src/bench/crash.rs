@@ -110,6 +110,8 @@ impl ServerProcess {
             .args(["serve", "--db"])
             .arg(db)
             .args(["--listen", &format!("127.0.0.1:{port}")])
+            // Durability is measured here, not access control (loopback only).
+            .arg("--insecure-no-auth")
             .env("LIFEMAP_LOG", "warn")
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)

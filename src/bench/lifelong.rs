@@ -137,14 +137,15 @@ async fn run_policy(
     queries: &[HeldOut],
 ) -> anyhow::Result<PolicyReport> {
     let dir = tempfile::tempdir()?;
+    let (auth, admin) = crate::auth::AuthConfig::with_generated_admin()?;
     let server_config = ServerConfig {
         db: dir.path().join("lifelong.db"),
         listen: "127.0.0.1:0".parse()?,
-        api: ApiConfig::default(),
+        api: ApiConfig { auth, ..ApiConfig::default() },
         db_max_bytes: None,
     };
     let server = RunningServer::start(&server_config).await?;
-    let client = Client::new(&server.url());
+    let client = Client::with_token(&server.url(), Some(admin.expose()))?;
     let map = client.create_map(policy).await?.id;
     if policy == "unbounded" {
         let res = client

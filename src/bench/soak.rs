@@ -120,6 +120,8 @@ impl Samples {
 struct ServerProcess {
     child: std::process::Child,
     url: String,
+    /// The server's `LIFEMAP_ADMIN_TOKEN` (the load is not rate limited: `LIFEMAP_RATE_LIMIT=0`).
+    admin: crate::auth::secret::Secret,
     _dir: tempfile::TempDir,
 }
 
@@ -139,6 +141,7 @@ impl ServerProcess {
             None => std::env::current_exe()?,
         };
         let log = std::fs::File::create(dir.path().join("server.log"))?;
+        let admin = crate::auth::secret::Secret::generate()?;
         let child = std::process::Command::new(&binary)
             .arg("serve")
             .arg("--db")
@@ -147,11 +150,14 @@ impl ServerProcess {
             .arg(format!("127.0.0.1:{port}"))
             .args(&config.server_args)
             .env("LIFEMAP_LOG", "warn")
+            .env("LIFEMAP_ADMIN_TOKEN", admin.expose())
+            .env("LIFEMAP_RATE_LIMIT", "0")
             .stdout(log.try_clone()?)
             .stderr(log)
             .spawn()
             .with_context(|| format!("starting {}", binary.display()))?;
-        let server = ServerProcess { child, url: format!("http://127.0.0.1:{port}"), _dir: dir };
+        let url = format!("http://127.0.0.1:{port}");
+        let server = ServerProcess { child, url, admin, _dir: dir };
         let http = reqwest::Client::new();
         for _ in 0..600 {
             if let Ok(r) = http.get(format!("{}/readyz", server.url)).send().await
@@ -465,7 +471,7 @@ pub async fn run(config: &SoakConfig) -> anyhow::Result<SoakReport> {
     })
     .await??;
     let mut server = ServerProcess::start(config).await?;
-    let client = Client::new(&server.url);
+    let client = Client::with_token(&server.url, Some(server.admin.expose()))?;
     let (map, merge_session) = setup(&client, &setup_sessions).await?;
     let setup_seconds = started.elapsed().as_secs_f64();
     let samples = Arc::new(Samples::default());

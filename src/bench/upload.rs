@@ -118,14 +118,20 @@ fn synthetic_batches(c: &UploadBenchConfig) -> Vec<KeyframeBatch> {
 
 pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
     let dir = tempfile::tempdir()?;
+    let (auth, admin) = crate::auth::AuthConfig::with_generated_admin()?;
     let config = ServerConfig {
         db: dir.path().join("bench.db"),
         listen: "127.0.0.1:0".parse()?,
-        api: ApiConfig { body_limit: 256 * 1024 * 1024, max_batch: 10_000, ..ApiConfig::default() },
+        api: ApiConfig {
+            body_limit: 256 * 1024 * 1024,
+            max_batch: 10_000,
+            auth,
+            ..ApiConfig::default()
+        },
         db_max_bytes: None,
     };
     let server = RunningServer::start(&config).await?;
-    let client = Client::new(&server.url());
+    let client = Client::with_token(&server.url(), Some(admin.expose()))?;
     let map = client.create_map("bench").await?;
     let session = client.create_session(&map.id, "bench", None).await?;
     let postings_before;

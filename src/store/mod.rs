@@ -6,6 +6,7 @@
 //! - `map_points.observers` equals the number of distinct stored keyframes observing the point;
 //! - ids are allocated per map inside the writing transaction.
 
+pub mod access;
 pub mod health;
 pub mod sqlite;
 
@@ -161,6 +162,18 @@ pub trait MapStore: Send + Sync + 'static {
         robot: &str,
         label: Option<&str>,
         in_map_frame: bool,
+    ) -> StoreResult<SessionInfo> {
+        self.create_session_owned(map, robot, label, in_map_frame, None).await
+    }
+    /// [`MapStore::create_session`], recording the access token that created it (a robot token
+    /// may upload only into its own sessions).
+    async fn create_session_owned(
+        &self,
+        map: MapId,
+        robot: &str,
+        label: Option<&str>,
+        in_map_frame: bool,
+        owner: Option<i64>,
     ) -> StoreResult<SessionInfo>;
     async fn list_sessions(&self, map: MapId) -> StoreResult<Vec<SessionInfo>>;
     async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;

@@ -52,6 +52,7 @@ fn now() -> f64 {
 }
 
 /// `(?,?,…),(?,?,…)` for `rows` rows of `cols` parameters.
+mod access;
 mod lifelong;
 
 /// Integers as a JSON array, for `IN (SELECT value FROM json_each(?))` (one bound value).
@@ -436,12 +437,13 @@ impl MapStore for SqliteStore {
         Ok(())
     }
 
-    async fn create_session(
+    async fn create_session_owned(
         &self,
         map: MapId,
         robot: &str,
         label: Option<&str>,
         in_map_frame: bool,
+        owner: Option<i64>,
     ) -> StoreResult<SessionInfo> {
         let _w = self.writer.lock().await;
         let mut tx = self.begin_write().await?;
@@ -457,7 +459,7 @@ impl MapStore for SqliteStore {
         let created_at = now();
         sqlx::query(
             "INSERT INTO sessions (map_id, session_id, robot, label, state, map_from_session, \
-             created_at) VALUES (?, ?, ?, ?, 'open', ?, ?)",
+             created_at, owner_token) VALUES (?, ?, ?, ?, 'open', ?, ?, ?)",
         )
         .bind(map.0)
         .bind(next_session)
@@ -465,6 +467,7 @@ impl MapStore for SqliteStore {
         .bind(label)
         .bind(map_from_session.as_ref().map(codec::pose_to_blob))
         .bind(created_at)
+        .bind(owner)
         .execute(&mut *tx)
         .await?;
         sqlx::query("UPDATE maps SET next_session = next_session + 1 WHERE map_id = ?")

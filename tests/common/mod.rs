@@ -8,6 +8,7 @@ use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use lifemap::api::ApiConfig;
 use lifemap::api::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PointDto, PoseDto};
+use lifemap::auth::AuthConfig;
 use lifemap::client::Client;
 use lifemap::server::{RunningServer, ServerConfig};
 use sqlx::Row;
@@ -16,6 +17,17 @@ pub struct TestServer {
     pub server: Option<RunningServer>,
     pub dir: tempfile::TempDir,
     pub config: ServerConfig,
+    /// The server's admin secret (its `LIFEMAP_ADMIN_TOKEN`), sent by [`TestServer::client`].
+    pub admin: String,
+}
+
+/// Access control with a fresh admin secret, unless `api` brings its own settings.
+pub fn with_admin(mut api: ApiConfig) -> (ApiConfig, String) {
+    let (auth, secret) = AuthConfig::with_generated_admin().expect("os random");
+    if api.auth.admin_token.is_none() {
+        api.auth.admin_token = auth.admin_token;
+    }
+    (api, secret.expose().to_owned())
 }
 
 impl TestServer {
@@ -24,6 +36,7 @@ impl TestServer {
     }
 
     pub async fn start_with(api: ApiConfig) -> TestServer {
+        let (api, admin) = with_admin(api);
         let dir = tempfile::tempdir().expect("tempdir");
         let config = ServerConfig {
             db: dir.path().join("lifemap.db"),
@@ -32,15 +45,30 @@ impl TestServer {
             db_max_bytes: None,
         };
         let server = RunningServer::start(&config).await.expect("server starts");
-        TestServer { server: Some(server), dir, config }
+        TestServer { server: Some(server), dir, config, admin }
     }
 
     pub fn url(&self) -> String {
         self.server.as_ref().expect("running").url()
     }
 
+    /// A client sending the admin token.
     pub fn client(&self) -> Client {
-        Client::new(&self.url())
+        self.client_with(&self.admin)
+    }
+
+    /// A client sending `token`.
+    pub fn client_with(&self, token: &str) -> Client {
+        Client::with_token(&self.url(), Some(token)).expect("client")
+    }
+
+    /// A plain HTTP client sending the admin token with every request.
+    pub fn http(&self) -> reqwest::Client {
+        self.http_builder(reqwest::Client::builder())
+    }
+
+    pub fn http_builder(&self, builder: reqwest::ClientBuilder) -> reqwest::Client {
+        lifemap::client::http_with_token(Some(&self.admin), builder).expect("client")
     }
 
     pub fn db_path(&self) -> PathBuf {
@@ -55,14 +83,15 @@ impl TestServer {
         self.server = Some(RunningServer::start(&self.config).await.expect("server restarts"));
     }
 
-    /// Row counts of every table, read straight from the SQLite file.
+    /// Row counts of every table, read straight from the SQLite file. The audit log is left out:
+    /// it records refused requests too.
     pub async fn row_counts(&self) -> Vec<(String, i64)> {
         let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", self.db_path().display()))
             .await
             .expect("open db");
         let tables: Vec<String> = sqlx::query_scalar(
             "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' \
-             AND name NOT LIKE '_sqlx%' ORDER BY name",
+             AND name NOT LIKE '_sqlx%' AND name != 'audit_log' ORDER BY name",
         )
         .fetch_all(&pool)
         .await
