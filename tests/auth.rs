@@ -213,9 +213,7 @@ async fn each_role_gets_exactly_its_routes_and_refusals_change_nothing() {
         for (role, http) in &roles {
             let (status, body) = send(http, &url, method, &concrete).await;
             let admin_route = path.starts_with("/v1/tokens") || path.starts_with("/v1/audit");
-            let may = allowed(method, path).contains(role)
-                || *role == "admin"
-                || (*path == "/v1/maps" && *method == "post" && *role == "admin");
+            let may = allowed(method, path).contains(role) || *role == "admin";
             if may {
                 assert!(
                     !matches!(status, 401 | 403 | 429) && status < 500,
@@ -280,8 +278,9 @@ async fn a_robot_uploads_only_into_its_own_sessions() {
     assert_eq!(done.accepted.len(), 2);
 
     let before = f.t.row_counts().await;
-    let refused = other.upload(&f.a, &f.session, &common::batch(2, 2, 40), WireFormat::Bincode);
-    let e = refused.await.expect_err("another robot's session");
+    let theirs = common::batch(2, 2, 40);
+    let refused = other.upload(&f.a, &f.session, &theirs, WireFormat::Bincode).await;
+    let e = refused.expect_err("another robot's session");
     assert!(e.to_string().contains("403") && e.to_string().contains("forbidden"), "{e}");
     assert_eq!(f.t.row_counts().await, before, "a refused upload stored something");
     // A session created by the admin (no owner robot) is not the robot's either.
