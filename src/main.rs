@@ -293,7 +293,12 @@ enum BenchCommand {
     },
     /// Merge time for two simulated ~2000-keyframe drifting sessions (closure search,
     /// consensus, graph solve) and the ATE before / after.
-    Merge,
+    Merge {
+        /// The same sessions uploaded to a server, merged through `POST /merge` while another
+        /// map takes uploads: merge wall time and those uploads' latency.
+        #[arg(long)]
+        http: bool,
+    },
     /// The server under a fleet's load on loopback: robots relocalizing alone, then with
     /// uploaders, a training and a merge job; latency per route, status counts, RSS, shutdown.
     Soak {
@@ -605,7 +610,13 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
             );
             println!("{}", serde_json::to_string(&r)?);
         }
-        BenchCommand::Merge => {
+        BenchCommand::Merge { http: true } => {
+            let config = lifemap::bench::merge::HttpMergeConfig::default();
+            let report = lifemap::bench::merge::run(&config).await?;
+            println!("{report}");
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        BenchCommand::Merge { http: false } => {
             let config = lifemap::merge::BenchMergeConfig::default();
             let report = tokio::task::spawn_blocking(move || lifemap::merge::bench_merge(&config))
                 .await?

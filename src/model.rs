@@ -185,6 +185,28 @@ pub struct PlaceAssignment {
     pub experience: ExperienceSlot,
 }
 
+/// Why an acknowledged keyframe is not (or no longer) in the map. Its client id is remembered,
+/// so a retry of its batch is a duplicate, not a new keyframe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Retirement {
+    /// Removed by a cull pass.
+    Culled,
+    /// Dropped by the novelty gate: a stored experience verified it.
+    Revisit,
+    /// Dropped by the novelty gate: its place holds as many experiences as allowed.
+    Saturated,
+}
+
+impl Retirement {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Retirement::Culled => "culled",
+            Retirement::Revisit => "revisit",
+            Retirement::Saturated => "saturated",
+        }
+    }
+}
+
 /// A validated upload batch: stored in one transaction or not at all.
 #[derive(Debug, Clone, Default)]
 pub struct NewBatch {
@@ -207,6 +229,8 @@ pub struct NewBatch {
     /// The novelty gate's hysteresis state after this batch, written with it (not by a pure
     /// retry, which stores nothing and drives nowhere).
     pub gate_lineage: LineageUpdate,
+    /// Keyframes the client sent that the novelty gate dropped, remembered with the batch.
+    pub dropped: Vec<(String, Retirement)>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -132,6 +132,90 @@ async fn textbook_six_keyframes_cull_to_five() {
 
 /// Random uploads (landmark sets drawn from a small pool, so counts overlap), culls with random
 /// thresholds, map deletes: after each step the stored observer counts equal a recount.
+/// A retry of an acknowledged batch stores nothing, whatever happened since: here a cull removed
+/// one of its keyframes (which a retry used to store again).
+#[tokio::test]
+async fn a_retry_after_a_cull_stores_nothing() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, session) = common::map_and_session(&client, "retry-cull").await;
+    put_settings(
+        &t,
+        &map,
+        json!({"novelty_gate": false, "cull_on_upload": false, "cull": {"cull_unplaced": true}}),
+    )
+    .await;
+    let sets: [&[u64]; 6] = [
+        &[1, 2, 3, 4, 5],
+        &[2, 3, 4, 5, 6],
+        &[3, 4, 5, 6],
+        &[3, 4, 5, 6, 7],
+        &[4, 5, 6, 7, 8],
+        &[20, 21, 22, 23, 24],
+    ];
+    let mut rng = Rng::new(9);
+    let batch = KeyframeBatch {
+        keyframes: sets
+            .iter()
+            .enumerate()
+            .map(|(i, s)| keyframe_seeing(&mut rng, &format!("KF{i}"), s))
+            .collect(),
+        points: points((1..=8).chain(20..=24)),
+    };
+    let ids = client.upload(&map, &session, &batch, WireFormat::Json).await.unwrap().accepted;
+    let done = post_cull(&t, &map, json!({"keyframes": ids})).await;
+    assert_eq!(done["culled"], json!([ids[2]]), "{done}");
+    let before = t.row_counts().await;
+    for format in [WireFormat::Json, WireFormat::Bincode] {
+        let retry = client.upload(&map, &session, &batch, format).await.unwrap();
+        assert!(retry.accepted.is_empty(), "{retry:?}");
+        assert_eq!(retry.duplicates, ["KF0", "KF1", "KF2", "KF3", "KF4", "KF5"]);
+    }
+    assert_eq!(t.row_counts().await, before, "a retry changes nothing");
+    let stats: Value = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    assert_eq!(stats["keyframes"], 5);
+    assert!(audit(&t, &map).await.is_empty());
+}
+
+/// Keyframes the novelty gate dropped as revisits are remembered too: re-sending their batches
+/// stores nothing, records no second visit and drives no further distance.
+#[tokio::test]
+async fn a_retry_of_gated_batches_stores_nothing() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let config = patrol_config(vec![Appearance::Day, Appearance::Day]);
+    let world = sim::simulate(&config).unwrap();
+    let map = client.create_map("retry-gate").await.unwrap().id;
+    let map_from_world = world.sessions[0].world_from_session.inverse();
+    let (mut second, mut dropped) = (Vec::new(), 0);
+    for (i, s) in world.sessions.iter().enumerate() {
+        let mut file = lifemap::demo::upload_file(s, config.seed).unwrap();
+        in_map_frame(&mut file, &(map_from_world * s.world_from_session));
+        let session = client.create_session_in(&map, "amr", Some(&s.name), true).await.unwrap().id;
+        for batch in file.batches(40) {
+            let res = client.upload(&map, &session, &batch, WireFormat::Bincode).await.unwrap();
+            if i == 1 {
+                dropped += res.revisits.len() + res.saturated.len();
+                second.push((session.clone(), batch));
+            }
+        }
+        if i == 0 {
+            client.train_vocabulary(&map, 10, 4).await.unwrap();
+        }
+    }
+    let stats: Value = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    let before = t.row_counts().await;
+    assert!(dropped > 0, "the second day session revisits the first one's places");
+    for (session, batch) in &second {
+        let retry = client.upload(&map, session, batch, WireFormat::Bincode).await.unwrap();
+        assert!(retry.accepted.is_empty() && retry.revisits.is_empty(), "{retry:?}");
+        assert_eq!(retry.duplicates.len(), batch.keyframes.len());
+    }
+    assert_eq!(t.row_counts().await, before, "a retry changes nothing");
+    let again: Value = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    assert_eq!(again, stats, "stats (visits, distance, sizes) are unchanged");
+}
+
 #[tokio::test]
 async fn observer_counts_equal_a_recount_after_any_sequence() {
     let t = TestServer::start().await;

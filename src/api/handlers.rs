@@ -213,10 +213,22 @@ pub async fn upload_keyframes(
     .await
     .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
     let vocabulary = batch.vocabulary;
+    // A retry: keyframes the session already sent (stored, culled or dropped since) are
+    // duplicates before anything looks at them, so the gate neither re-decides nor re-counts them.
+    let sent: Vec<&str> = batch.keyframes.iter().map(|k| k.client_id.as_str()).collect();
+    let known = state.store.known_client_ids(map, session, &sent).await?;
+    let mut batch = batch;
+    let mut duplicates: Vec<String> = Vec::new();
+    batch.keyframes.retain(|k| {
+        let fresh = !known.contains(&k.client_id);
+        if !fresh {
+            duplicates.push(k.client_id.clone());
+        }
+        fresh
+    });
     // The novelty gate (sessions in the map frame): places, experiences, dropped revisits.
     let settings = state.store.map_settings(map).await?;
     let session_info = state.store.get_session(map, session).await?;
-    let mut batch = batch;
     batch.travelled = batch
         .keyframes
         .iter()
@@ -309,7 +321,7 @@ pub async fn upload_keyframes(
     }
     Ok(Json(BatchResult {
         accepted: outcome.accepted.iter().map(KeyframeId::to_string).collect(),
-        duplicates: outcome.duplicates,
+        duplicates: duplicates.into_iter().chain(outcome.duplicates).collect(),
         culled: outcome.culled.iter().map(KeyframeId::to_string).collect(),
         novel_experiences: outcome.novel_experiences,
         revisits: gate.revisits,

@@ -4,6 +4,7 @@
 pub mod bow;
 pub mod crash;
 pub mod lifelong;
+pub mod merge;
 pub mod orb;
 pub mod plot;
 pub mod pnp;

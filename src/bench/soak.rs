@@ -247,7 +247,10 @@ fn simulate(uploaders: usize) -> anyhow::Result<(Vec<SessionFile>, Workload)> {
 
 /// Upload the setup sessions and wait until the map has its vocabulary (the automatic training
 /// and its re-indexing); returns the map id and the second session's id.
-async fn setup(client: &Client, sessions: &[SessionFile]) -> anyhow::Result<(String, String)> {
+pub(super) async fn setup(
+    client: &Client,
+    sessions: &[SessionFile],
+) -> anyhow::Result<(String, String)> {
     let map = client.create_map("soak").await?.id;
     let mut ids = Vec::new();
     for file in sessions {

@@ -58,7 +58,7 @@ pub struct UploadBenchReport {
     pub disk_bytes_per_keyframe: f64,
 }
 
-fn synthetic_batches(c: &UploadBenchConfig) -> Vec<KeyframeBatch> {
+pub(super) fn synthetic_batches(c: &UploadBenchConfig) -> Vec<KeyframeBatch> {
     let mut rng = SimRng::new(c.seed);
     let mut uniform = || rng.uniform();
     let camera = CameraDto {

@@ -166,14 +166,23 @@ pub trait MapStore: Send + Sync + 'static {
     async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
     async fn close_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
 
-    /// Store a batch in one transaction. Keyframes whose `client_id` the session already has are
-    /// reported as duplicates and not stored again (idempotent retry).
+    /// Store a batch in one transaction. Keyframes whose `client_id` the session already used
+    /// (see [`MapStore::known_client_ids`]) are reported as duplicates and not stored again
+    /// (idempotent retry); the gate's dropped client ids are remembered with the batch.
     async fn insert_keyframes(
         &self,
         map: MapId,
         session: SessionId,
         batch: NewBatch,
     ) -> StoreResult<BatchOutcome>;
+    /// The client ids among `client_ids` that `session` already used: its stored keyframes and
+    /// the retired ones (culled, or dropped by the novelty gate). Sending them again is a retry.
+    async fn known_client_ids(
+        &self,
+        map: MapId,
+        session: SessionId,
+        client_ids: &[&str],
+    ) -> StoreResult<std::collections::HashSet<String>>;
     async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe>;
     async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>>;
     async fn map_counts(&self, map: MapId) -> StoreResult<MapCounts>;

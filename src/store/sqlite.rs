@@ -29,8 +29,9 @@ use crate::geometry::Pose;
 use crate::lifelong::{CullPlan, CullPolicy, MapSettings, PlaceKey};
 use crate::model::{
     BatchOutcome, GateLineage, JobId, JobInfo, JobState, KeyframeId, LineageUpdate, MapCounts,
-    MapId, MapInfo, NewBatch, PointId, PointSource, RelocAttempt, SessionId, SessionInfo,
-    SessionState, StoredKeyframe, StoredPoint, VocabularyId, VocabularyInfo, VocabularySource,
+    MapId, MapInfo, NewBatch, PointId, PointSource, RelocAttempt, Retirement, SessionId,
+    SessionInfo, SessionState, StoredKeyframe, StoredPoint, VocabularyId, VocabularyInfo,
+    VocabularySource,
 };
 
 /// Database page size (fewer overflow pages for 32 KB descriptor BLOBs).
@@ -145,14 +146,14 @@ impl SqliteStore {
     }
 
     async fn require_map(
-        tx: &mut Transaction<'static, Sqlite>,
+        tx: &mut sqlx::SqliteConnection,
         map: MapId,
     ) -> StoreResult<(i64, i64, i64)> {
         let row = sqlx::query(
             "SELECT next_session, next_keyframe, next_point FROM maps WHERE map_id = ?",
         )
         .bind(map.0)
-        .fetch_optional(&mut **tx)
+        .fetch_optional(&mut *tx)
         .await?
         .ok_or(StoreError::NotFound { what: "map" })?;
         Ok((row.get(0), row.get(1), row.get(2)))
@@ -223,6 +224,56 @@ impl SqliteStore {
         }
         Ok(found)
     }
+}
+
+/// The client ids among `client_ids` that `session` already used: stored keyframes and retired
+/// ones (culled, or dropped by the novelty gate).
+async fn select_known_client_ids(
+    conn: &mut sqlx::SqliteConnection,
+    map: MapId,
+    session: SessionId,
+    client_ids: &[&str],
+) -> StoreResult<HashSet<String>> {
+    let mut known = HashSet::new();
+    for chunk in client_ids.chunks(ROWS_PER_STATEMENT) {
+        let list = vec!["?"; chunk.len()].join(",");
+        for table in ["keyframes", "retired_client_ids"] {
+            let sql = format!(
+                "SELECT client_id FROM {table} WHERE map_id = ? AND session_id = ? \
+                 AND client_id IN ({list})"
+            );
+            let mut q =
+                sqlx::query_scalar::<_, String>(AssertSqlSafe(sql)).bind(map.0).bind(session.0);
+            for c in chunk {
+                q = q.bind(*c);
+            }
+            known.extend(q.fetch_all(&mut *conn).await?);
+        }
+    }
+    Ok(known)
+}
+
+/// Remember client ids whose keyframes the map does not hold (see [`Retirement`]).
+async fn retire_client_ids<'a>(
+    conn: &mut sqlx::SqliteConnection,
+    map: MapId,
+    session: SessionId,
+    ids: impl Iterator<Item = &'a (String, Retirement)>,
+) -> StoreResult<()> {
+    let rows: Vec<&(String, Retirement)> = ids.collect();
+    for chunk in rows.chunks(ROWS_PER_STATEMENT) {
+        let sql = format!(
+            "INSERT OR IGNORE INTO retired_client_ids (map_id, session_id, client_id, reason) \
+             VALUES {}",
+            placeholders(chunk.len(), 4)
+        );
+        let mut q = sqlx::query(AssertSqlSafe(sql));
+        for (client_id, why) in chunk {
+            q = q.bind(map.0).bind(session.0).bind(client_id.as_str()).bind(why.as_str());
+        }
+        q.execute(&mut *conn).await?;
+    }
+    Ok(())
 }
 
 /// Rows of numbers (or SQL NULL / hex strings) as one JSON array, bound as a single parameter and
@@ -425,6 +476,7 @@ impl MapStore for SqliteStore {
         for sql in [
             "DELETE FROM postings WHERE map_id = ?",
             "DELETE FROM bow_vectors WHERE map_id = ?",
+            "DELETE FROM retired_client_ids WHERE map_id = ?",
             "DELETE FROM experiences WHERE map_id = ?",
             "DELETE FROM map_points WHERE map_id = ?",
             "DELETE FROM keyframes WHERE map_id = ?",
@@ -556,22 +608,12 @@ impl MapStore for SqliteStore {
             }
         }
 
-        // Idempotency: client ids this session already stored are duplicates, not errors.
-        let mut stored_ids = HashSet::new();
-        let client_ids: Vec<&str> = batch.keyframes.iter().map(|k| k.client_id.as_str()).collect();
-        for chunk in client_ids.chunks(ROWS_PER_STATEMENT) {
-            let sql = format!(
-                "SELECT client_id FROM keyframes WHERE map_id = ? AND session_id = ? \
-                 AND client_id IN ({})",
-                vec!["?"; chunk.len()].join(",")
-            );
-            let mut q =
-                sqlx::query_scalar::<_, String>(AssertSqlSafe(sql)).bind(map.0).bind(session.0);
-            for c in chunk {
-                q = q.bind(*c);
-            }
-            stored_ids.extend(q.fetch_all(&mut *tx).await?);
-        }
+        // Idempotency: client ids this session already stored, or had dropped or culled since,
+        // are duplicates, not errors.
+        let client_ids: Vec<&str> = (batch.keyframes.iter().map(|k| k.client_id.as_str()))
+            .chain(batch.dropped.iter().map(|(c, _)| c.as_str()))
+            .collect();
+        let stored_ids = select_known_client_ids(&mut tx, map, session, &client_ids).await?;
         let mut outcome = BatchOutcome::default();
         let mut fresh = Vec::with_capacity(batch.keyframes.len());
         for kf in batch.keyframes {
@@ -685,7 +727,14 @@ impl MapStore for SqliteStore {
             .await?;
         }
         // Positions of existing points.
-        update_point_positions(&mut tx, map, &existing_updates, ROWS_PER_STATEMENT).await?;
+        let positions: Vec<_> = existing_updates
+            .iter()
+            .map(|(id, p)| (i64::from(*id), codec::position_to_blob(p)))
+            .collect();
+        if !positions.is_empty() {
+            stage_by_key(&mut tx, KeyedColumn::PointPosition, &positions).await?;
+            apply_staged(&mut tx, map, KeyedColumn::PointPosition).await?;
+        }
         // Observer increments, one statement per distinct increment (at most the batch size).
         let mut by_increment: HashMap<i64, Vec<PointId>> = HashMap::new();
         for (id, n) in observer_delta {
@@ -774,6 +823,13 @@ impl MapStore for SqliteStore {
             insert_bows(&mut tx, map, vocabulary, &rows).await?;
             outcome.indexed = rows.len() == fresh.len();
         }
+        retire_client_ids(
+            &mut tx,
+            map,
+            session,
+            batch.dropped.iter().filter(|(c, _)| !stored_ids.contains(c)),
+        )
+        .await?;
         let travelled: Vec<[f64; 3]> = batch
             .travelled
             .iter()
@@ -795,6 +851,16 @@ impl MapStore for SqliteStore {
             .await?;
         tx.commit().await?;
         Ok(outcome)
+    }
+
+    async fn known_client_ids(
+        &self,
+        map: MapId,
+        session: SessionId,
+        client_ids: &[&str],
+    ) -> StoreResult<HashSet<String>> {
+        let mut conn = self.pool.acquire().await?;
+        select_known_client_ids(&mut conn, map, session, client_ids).await
     }
 
     async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe> {
@@ -1331,8 +1397,18 @@ impl MapStore for SqliteStore {
     }
 
     async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()> {
+        // New poses and positions are staged on this connection before the writer lock: under
+        // it, one keyed UPDATE per column applies them, so other maps' writes wait only for that.
+        let poses: Vec<_> =
+            write.keyframes.iter().map(|(id, pose)| (id.0, codec::pose_to_blob(pose))).collect();
+        let positions: Vec<_> = (write.points.iter())
+            .map(|(id, p)| (i64::from(*id), codec::position_to_blob(p)))
+            .collect();
+        let mut conn = self.pool.acquire().await?;
+        stage_by_key(&mut conn, KeyedColumn::KeyframePose, &poses).await?;
+        stage_by_key(&mut conn, KeyedColumn::PointPosition, &positions).await?;
         let _w = self.writer.lock().await;
-        let mut tx = self.begin_write().await?;
+        let mut tx = sqlx::Connection::begin_with(&mut *conn, "BEGIN IMMEDIATE").await?;
         Self::require_map(&mut tx, map).await?;
         for (session, frame) in &write.frames {
             let done = sqlx::query(
@@ -1354,22 +1430,8 @@ impl MapStore for SqliteStore {
                 .execute(&mut *tx)
                 .await?;
         }
-        for chunk in write.keyframes.chunks(JSON_ROWS_PER_STATEMENT) {
-            let mut json = JsonRows::new();
-            for (id, pose) in chunk {
-                json.row(format_args!("{},\"{}\"", id.0, hex(&codec::pose_to_blob(pose))));
-            }
-            sqlx::query(
-                "UPDATE keyframes SET pose = (SELECT unhex(j.value ->> 1) FROM json_each(?1) AS j \
-                 WHERE j.value ->> 0 = keyframes.keyframe_id) WHERE map_id = ?2 \
-                 AND keyframe_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
-            )
-            .bind(json.finish())
-            .bind(map.0)
-            .execute(&mut *tx)
-            .await?;
-        }
-        update_point_positions(&mut tx, map, &write.points, JSON_ROWS_PER_STATEMENT).await?;
+        apply_staged(&mut tx, map, KeyedColumn::KeyframePose).await?;
+        apply_staged(&mut tx, map, KeyedColumn::PointPosition).await?;
         let at = now();
         let mut place_ids = lifelong::PlaceIds::default();
         let mut experiences: HashMap<(i64, SessionId), i64> = HashMap::new();
@@ -1446,28 +1508,78 @@ impl MapStore for SqliteStore {
     }
 }
 
-/// New positions of existing map points, `rows` per statement: the `IN (…)` list drives the
-/// primary-key lookups (an `UPDATE … FROM json_each` lets the planner scan every map point).
-async fn update_point_positions<Id: std::fmt::Display>(
-    tx: &mut Transaction<'static, Sqlite>,
-    map: MapId,
-    updates: &[(Id, [f64; 3])],
-    rows: usize,
-) -> StoreResult<()> {
-    for chunk in updates.chunks(rows) {
-        let mut json = JsonRows::new();
-        for (id, pos) in chunk {
-            json.row(format_args!("{},\"{}\"", id, hex(&codec::position_to_blob(pos))));
+/// A column that [`stage_by_key`] and [`apply_staged`] rewrite in bulk, with the table and key it
+/// lives under.
+#[derive(Debug, Clone, Copy)]
+enum KeyedColumn {
+    KeyframePose,
+    PointPosition,
+}
+
+impl KeyedColumn {
+    fn staging_table(self) -> &'static str {
+        match self {
+            KeyedColumn::KeyframePose => "staged_keyframe_poses",
+            KeyedColumn::PointPosition => "staged_point_positions",
         }
-        sqlx::query(
-            "UPDATE map_points SET position = (SELECT unhex(j.value ->> 1) \
-             FROM json_each(?1) AS j WHERE j.value ->> 0 = map_points.point_id) \
-             WHERE map_id = ?2 AND point_id IN (SELECT j.value ->> 0 FROM json_each(?1) AS j)",
-        )
-        .bind(json.finish())
-        .bind(map.0)
-        .execute(&mut **tx)
-        .await?;
     }
+
+    /// `UPDATE` reading the new values from the staging table: the `IN (…)` drives one
+    /// primary-key lookup per row and the correlated subquery is a primary-key lookup too, so
+    /// the statement is linear in the rows (a correlated scan of `json_each` is quadratic).
+    fn update_sql(self) -> &'static str {
+        match self {
+            KeyedColumn::KeyframePose => {
+                "UPDATE keyframes SET pose = (SELECT v.value FROM temp.staged_keyframe_poses AS v \
+                 WHERE v.id = keyframes.keyframe_id) WHERE map_id = ? \
+                 AND keyframe_id IN (SELECT id FROM temp.staged_keyframe_poses)"
+            }
+            KeyedColumn::PointPosition => {
+                "UPDATE map_points SET position = (SELECT v.value \
+                 FROM temp.staged_point_positions AS v WHERE v.id = map_points.point_id) \
+                 WHERE map_id = ? AND point_id IN (SELECT id FROM temp.staged_point_positions)"
+            }
+        }
+    }
+}
+
+/// Put `(id, blob)` rows into `column`'s staging table on `conn`, replacing what it held. The
+/// table is temporary (connection-local, in memory): filling it takes no lock on the database,
+/// so a bulk update can stage its rows before the writer lock and only apply them under it.
+async fn stage_by_key(
+    conn: &mut sqlx::SqliteConnection,
+    column: KeyedColumn,
+    rows: &[(i64, Vec<u8>)],
+) -> StoreResult<()> {
+    let table = column.staging_table();
+    let create = format!(
+        "CREATE TEMP TABLE IF NOT EXISTS {table} (id INTEGER PRIMARY KEY, value BLOB NOT NULL)"
+    );
+    sqlx::query(AssertSqlSafe(create)).execute(&mut *conn).await?;
+    sqlx::query(AssertSqlSafe(format!("DELETE FROM temp.{table}"))).execute(&mut *conn).await?;
+    for chunk in rows.chunks(JSON_ROWS_PER_STATEMENT) {
+        let mut json = JsonRows::new();
+        for (id, blob) in chunk {
+            json.row(format_args!("{id},\"{}\"", hex(blob)));
+        }
+        let insert = format!(
+            "INSERT OR REPLACE INTO temp.{table} (id, value) \
+             SELECT j.value ->> 0, unhex(j.value ->> 1) FROM json_each(?) AS j"
+        );
+        sqlx::query(AssertSqlSafe(insert)).bind(json.finish()).execute(&mut *conn).await?;
+    }
+    Ok(())
+}
+
+/// Apply the rows [`stage_by_key`] staged for `column` to `map` (inside the caller's write
+/// transaction on the same connection), then empty the staging table. Unknown ids are ignored.
+async fn apply_staged(
+    conn: &mut sqlx::SqliteConnection,
+    map: MapId,
+    column: KeyedColumn,
+) -> StoreResult<()> {
+    sqlx::query(column.update_sql()).bind(map.0).execute(&mut *conn).await?;
+    let table = column.staging_table();
+    sqlx::query(AssertSqlSafe(format!("DELETE FROM temp.{table}"))).execute(&mut *conn).await?;
     Ok(())
 }

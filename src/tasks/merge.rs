@@ -181,7 +181,15 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
             }
         }
     };
+    let writing = std::time::Instant::now();
     ctx.store.apply_merge(map, &write).await.map_err(err)?;
+    let write_back_seconds = writing.elapsed().as_secs_f64();
+    tracing::info!(
+        keyframes = write.keyframes.len(),
+        points = write.points.len(),
+        write_back_seconds,
+        "merge written back"
+    );
     for (session, _) in &write.frames {
         engine.keyframes.invalidate_session(*session);
     }
@@ -189,6 +197,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
         "merged_sessions": write.merged.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
         "keyframes_moved": write.keyframes.len(),
         "points_moved": write.points.len(),
+        "write_back_seconds": write_back_seconds,
         "merge": report,
     }))
 }

@@ -54,7 +54,7 @@ use crate::lifelong::{
 };
 use crate::model::{
     ExperienceSlot, GateLineage, KeyframeId, LineageUpdate, MapId, NewBatch, PlaceAssignment,
-    SessionId, StoredKeyframe, VocabularyId,
+    Retirement, SessionId, StoredKeyframe, VocabularyId,
 };
 use crate::reloc::{Query, RelocStatus, Relocalizer};
 use crate::retrieval::{
@@ -500,6 +500,9 @@ pub async fn gate_batch(
         batch.keyframes = kept;
         report.tried = verifier.tried.get();
         batch.gate_lineage = LineageUpdate::Set(lineage);
+        batch.dropped = (report.revisits.iter().map(|c| (c.clone(), Retirement::Revisit)))
+            .chain(report.saturated.iter().map(|c| (c.clone(), Retirement::Saturated)))
+            .collect();
         Ok((batch, report))
     })
     .await

@@ -5,7 +5,7 @@
 use std::borrow::Cow;
 use std::collections::HashMap;
 
-use sqlx::{Row, Sqlite, Transaction};
+use sqlx::Row;
 
 use super::{JsonRows, json_ids};
 use crate::codec;
@@ -16,7 +16,8 @@ use crate::lifelong::{
 use crate::model::{GateLineage, KeyframeId, MapId, PointId, SessionId};
 use crate::store::{LifelongCounts, RegionAttempts, StoreError, StoreResult, StoredExperience};
 
-type Tx = Transaction<'static, Sqlite>;
+/// A connection inside a write transaction (a `Transaction` derefs to it).
+type Tx = sqlx::SqliteConnection;
 
 /// The place id of `key`, creating the place row if the map has none yet.
 pub(super) async fn resolve_place(tx: &mut Tx, map: MapId, key: &PlaceKey) -> StoreResult<i64> {
@@ -28,7 +29,7 @@ pub(super) async fn resolve_place(tx: &mut Tx, map: MapId, key: &PlaceKey) -> St
     .bind(key.cell_x)
     .bind(key.cell_y)
     .bind(key.heading_bin as i64)
-    .fetch_optional(&mut **tx)
+    .fetch_optional(&mut *tx)
     .await?;
     if let Some(id) = existing {
         return Ok(id);
@@ -36,7 +37,7 @@ pub(super) async fn resolve_place(tx: &mut Tx, map: MapId, key: &PlaceKey) -> St
     let id: i64 =
         sqlx::query_scalar("SELECT COALESCE(MAX(place_id), 0) + 1 FROM places WHERE map_id = ?")
             .bind(map.0)
-            .fetch_one(&mut **tx)
+            .fetch_one(&mut *tx)
             .await?;
     sqlx::query(
         "INSERT INTO places (map_id, place_id, cell_x, cell_y, heading_bin) VALUES (?, ?, ?, ?, ?)",
@@ -46,7 +47,7 @@ pub(super) async fn resolve_place(tx: &mut Tx, map: MapId, key: &PlaceKey) -> St
     .bind(key.cell_x)
     .bind(key.cell_y)
     .bind(key.heading_bin as i64)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     Ok(id)
 }
@@ -84,7 +85,7 @@ pub(super) async fn create_experience(
         "SELECT COALESCE(MAX(experience_id), 0) + 1 FROM experiences WHERE map_id = ?",
     )
     .bind(map.0)
-    .fetch_one(&mut **tx)
+    .fetch_one(&mut *tx)
     .await?;
     sqlx::query(
         "INSERT INTO experiences (map_id, experience_id, place_id, keyframe_id, session_id, \
@@ -96,7 +97,7 @@ pub(super) async fn create_experience(
     .bind(keyframe)
     .bind(session.0)
     .bind(at)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     Ok(ExperienceId(id as u64))
 }
@@ -113,7 +114,7 @@ pub(super) async fn record_visits(
         )
         .bind(map.0)
         .bind(e.0 as i64)
-        .execute(&mut **tx)
+        .execute(&mut *tx)
         .await?;
         sqlx::query(
             "UPDATE places SET visits = visits + 1 WHERE map_id = ? AND place_id = \
@@ -122,7 +123,7 @@ pub(super) async fn record_visits(
         .bind(map.0)
         .bind(map.0)
         .bind(e.0 as i64)
-        .execute(&mut **tx)
+        .execute(&mut *tx)
         .await?;
     }
     Ok(())
@@ -222,7 +223,7 @@ pub(super) async fn cull(
             "SELECT keyframe_id FROM keyframes WHERE map_id = ? ORDER BY keyframe_id",
         )
         .bind(map.0)
-        .fetch_all(&mut **tx)
+        .fetch_all(&mut *tx)
         .await?
         .into_iter()
         .map(KeyframeId)
@@ -244,7 +245,7 @@ pub(super) async fn cull(
         )
         .bind(map.0)
         .bind(json_ids(chunk.iter().map(|k| k.0)))
-        .fetch_all(&mut **tx)
+        .fetch_all(&mut *tx)
         .await?;
         for r in rows {
             let kf = KeyframeId(r.get(0));
@@ -278,7 +279,7 @@ pub(super) async fn cull(
         )
         .bind(map.0)
         .bind(json_ids(chunk.iter().map(|&p| p as i64)))
-        .fetch_all(&mut **tx)
+        .fetch_all(&mut *tx)
         .await?;
         for r in rows {
             view.observers.insert(r.get::<i64, _>(0) as PointId, r.get::<i64, _>(1).max(0) as u32);
@@ -297,7 +298,7 @@ pub(super) async fn cull(
         )
         .bind(map.0)
         .bind(json_ids(chunk.iter().copied()))
-        .fetch_all(&mut **tx)
+        .fetch_all(&mut *tx)
         .await?;
         for r in rows {
             per_experience.insert(r.get::<i64, _>(0) as u64, r.get::<i64, _>(1) as u32);
@@ -336,7 +337,7 @@ async fn apply(tx: &mut Tx, map: MapId, plan: &CullPlan) -> StoreResult<()> {
     )
     .bind(map.0)
     .bind(&removed)
-    .fetch_all(&mut **tx)
+    .fetch_all(&mut *tx)
     .await?;
     for r in bows {
         let (kf, vocabulary): (i64, i64) = (r.get(0), r.get(1));
@@ -353,14 +354,18 @@ async fn apply(tx: &mut Tx, map: MapId, plan: &CullPlan) -> StoreResult<()> {
         .bind(vocabulary)
         .bind(kf)
         .bind(json.finish())
-        .execute(&mut **tx)
+        .execute(&mut *tx)
         .await?;
     }
     for sql in [
+        // Remembered first, so a retry of the batch that brought them is a duplicate.
+        "INSERT OR IGNORE INTO retired_client_ids (map_id, session_id, client_id, reason) \
+         SELECT map_id, session_id, client_id, 'culled' FROM keyframes WHERE map_id = ? \
+         AND keyframe_id IN (SELECT value FROM json_each(?))",
         "DELETE FROM bow_vectors WHERE map_id = ? AND keyframe_id IN (SELECT value FROM json_each(?))",
         "DELETE FROM keyframes WHERE map_id = ? AND keyframe_id IN (SELECT value FROM json_each(?))",
     ] {
-        sqlx::query(sql).bind(map.0).bind(&removed).execute(&mut **tx).await?;
+        sqlx::query(sql).bind(map.0).bind(&removed).execute(&mut *tx).await?;
     }
     let mut by_amount: HashMap<u32, Vec<i64>> = HashMap::new();
     for (p, n) in &plan.decrements {
@@ -374,7 +379,7 @@ async fn apply(tx: &mut Tx, map: MapId, plan: &CullPlan) -> StoreResult<()> {
         .bind(n as i64)
         .bind(map.0)
         .bind(json_ids(ids.into_iter()))
-        .execute(&mut **tx)
+        .execute(&mut *tx)
         .await?;
     }
     if !plan.delete_points.is_empty() {
@@ -383,7 +388,7 @@ async fn apply(tx: &mut Tx, map: MapId, plan: &CullPlan) -> StoreResult<()> {
         )
         .bind(map.0)
         .bind(json_ids(plan.delete_points.iter().map(|&p| p as i64)))
-        .execute(&mut **tx)
+        .execute(&mut *tx)
         .await?;
     }
     // The latest growth sample counts what the map holds after this pass.
@@ -394,7 +399,7 @@ async fn apply(tx: &mut Tx, map: MapId, plan: &CullPlan) -> StoreResult<()> {
     .bind(plan.remove.len() as i64)
     .bind(map.0)
     .bind(map.0)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     // An experience keeps a representative that still exists (the guard left it one witness).
     sqlx::query(
@@ -404,7 +409,7 @@ async fn apply(tx: &mut Tx, map: MapId, plan: &CullPlan) -> StoreResult<()> {
     )
     .bind(map.0)
     .bind(&removed)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     Ok(())
 }
@@ -423,7 +428,7 @@ pub(super) async fn record_travel(
     )
     .bind(map.0)
     .bind(session.0)
-    .fetch_optional(&mut **tx)
+    .fetch_optional(&mut *tx)
     .await?
     .flatten();
     let mut previous = last.as_deref().map(codec::position_from_blob).transpose()?;
@@ -443,7 +448,7 @@ pub(super) async fn record_travel(
     .bind(previous.map(|p| codec::position_to_blob(&p).to_vec()))
     .bind(map.0)
     .bind(session.0)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     sqlx::query(
         "INSERT INTO map_growth (map_id, sample_id, at, distance_m, keyframes) \
@@ -453,14 +458,14 @@ pub(super) async fn record_travel(
     )
     .bind(map.0)
     .bind(at)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     Ok(())
 }
 
 /// Stores the novelty gate's hysteresis state of `session` after a batch.
 pub(super) async fn record_lineage(
-    tx: &mut Transaction<'static, Sqlite>,
+    tx: &mut Tx,
     map: MapId,
     session: SessionId,
     lineage: Option<GateLineage>,
@@ -472,7 +477,7 @@ pub(super) async fn record_lineage(
     .bind(lineage.map_or(0, |l| l.misses as i64))
     .bind(map.0)
     .bind(session.0)
-    .execute(&mut **tx)
+    .execute(&mut *tx)
     .await?;
     Ok(())
 }
