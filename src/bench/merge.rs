@@ -138,7 +138,7 @@ pub async fn run(config: &HttpMergeConfig) -> anyhow::Result<HttpMergeReport> {
     let client = Client::new(&server.url());
     let (map, second) = super::soak::setup(&client, &files).await?;
     let sessions = client.get_json(&format!("/v1/maps/{map}/sessions")).await?;
-    let keyframes_per_session: Vec<usize> = (sessions.as_array().into_iter().flatten())
+    let keyframes_per_session: Vec<usize> = (sessions["sessions"].as_array().into_iter().flatten())
         .map(|s| s["keyframes"].as_u64().unwrap_or(0) as usize)
         .collect();
     let probe_map = client.create_map("probe").await?.id;
