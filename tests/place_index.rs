@@ -167,6 +167,23 @@ async fn vocabulary_training_indexing_retrieval_and_restart() {
     assert_eq!(res.status(), 422);
     let body: Value = res.json().await.unwrap();
     assert_eq!(body["error"]["code"], "invalid_vocabulary");
+    // A well-formed vocabulary whose TF-IDF weights are all 0 (trained on one image) cannot
+    // rank anything: refused, and the active vocabulary stays.
+    let zero_word = |b: u8| format!("0 1 {} 0\n", vec![b.to_string(); 32].join(" "));
+    let degenerate = format!("2 1  0 0\n{}{}", zero_word(3), zero_word(252));
+    let res = client
+        .http()
+        .put(client.url(&format!("/v1/maps/{}/vocabulary", map.id)))
+        .header("content-type", "text/plain")
+        .body(degenerate)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 422);
+    let body: Value = res.json().await.unwrap();
+    assert_eq!(body["error"]["code"], "degenerate_vocabulary", "{body}");
+    let counts = t.row_counts().await;
+    assert_eq!(counts.iter().find(|(n, _)| n == "vocabularies").unwrap().1, 1);
     client.http().delete(client.url(&format!("/v1/maps/{}", map.id))).send().await.unwrap();
     let counts = t.row_counts().await;
     assert!(counts.iter().all(|(_, n)| *n == 0), "{counts:?}");

@@ -454,9 +454,17 @@ pub async fn import_vocabulary(
         let text = std::str::from_utf8(&bytes).map_err(|_| {
             ApiError::bad_request("invalid_utf8", "the vocabulary is not UTF-8 text")
         })?;
-        Vocabulary::from_dbow2_text(text).map_err(|e| {
+        let vocabulary = Vocabulary::from_dbow2_text(text).map_err(|e| {
             ApiError::invalid("invalid_vocabulary", format!("DBoW2 text vocabulary: {e}"))
-        })
+        })?;
+        if !vocabulary.has_discriminative_weights() {
+            return Err(ApiError::invalid(
+                "degenerate_vocabulary",
+                "every word's weight is 0 under TF-IDF / IDF weighting (a vocabulary trained on \
+                 one image): it cannot rank keyframes",
+            ));
+        }
+        Ok(vocabulary)
     })
     .await
     .map_err(|e| ApiError::internal(format!("vocabulary parsing failed: {e}")))??;

@@ -21,6 +21,6 @@ mod tests;
 
 pub use bow::{BowVector, FeatureVector, NodeId, WordId};
 pub use text::{TextErrorKind, TextFormatError};
-pub use train::{TrainError, TrainParams, train};
+pub use train::{MIN_TRAINING_DOCUMENTS, TrainError, TrainParams, train};
 pub use tree::{DEFAULT_LEVELS_UP, DbowScoring, DbowWeighting, TreeError, Vocabulary};
 pub use weighting::Idf;

@@ -40,11 +40,84 @@ fn a_leaf_centroid_maps_to_its_own_leaf() {
 fn small_node_sets_become_one_leaf_per_distinct_descriptor() {
     let a = Descriptor([1; 32]);
     let b = Descriptor([2; 32]);
-    let v = train(&[vec![a, b, a]], &TrainParams::default()).expect("train");
+    let v = train(&[vec![a, b, a], vec![b]], &TrainParams::default()).expect("train");
     assert_eq!(v.num_words(), 2);
     assert_ne!(v.word_of(&a), v.word_of(&b));
-    // One document: every word has idf ln(1/1) = 0, so the BoW vector is empty ("stopped").
-    assert!(v.transform(&[a, b]).is_empty());
+    // `b` is in both documents (idf 0, "stopped"), `a` in one (ln 2).
+    assert_eq!(v.transform(&[a, b]).entries(), &[(v.word_of(&a), 1.0)]);
+}
+
+#[test]
+fn too_few_images_and_all_zero_weights_are_refused() {
+    let a = Descriptor([1; 32]);
+    let b = Descriptor([2; 32]);
+    // One image: idf = ln(1/1) = 0 for every word.
+    assert_eq!(
+        train(&[vec![a, b, a]], &TrainParams::default()),
+        Err(TrainError::TooFewDocuments { documents: 1, min: MIN_TRAINING_DOCUMENTS })
+    );
+    // Empty documents do not count as images.
+    assert_eq!(
+        train(&[vec![a, b], vec![]], &TrainParams::default()),
+        Err(TrainError::TooFewDocuments { documents: 1, min: 2 })
+    );
+    // Two images with the same words: every word occurs in every image.
+    assert_eq!(
+        train(&[vec![a, b], vec![b, a, a]], &TrainParams::default()),
+        Err(TrainError::DegenerateWeights)
+    );
+    let err = TrainError::TooFewDocuments { documents: 1, min: 2 }.to_string();
+    assert!(err.contains("at least 2"), "{err}");
+}
+
+#[test]
+fn all_zero_idf_falls_back_to_term_counts_and_still_ranks() {
+    use crate::retrieval::{InvertedIndex, QueryParams, Scoring};
+    let d = docs();
+    let mut v = train(&d, &small_params(2, 8)).expect("train");
+    assert!(v.has_discriminative_weights());
+    // What a one-image vocabulary is: the same tree with every weight 0.
+    v.set_word_weights(&vec![0.0; v.num_words()]);
+    assert!(!v.has_discriminative_weights());
+    let img = &d[2];
+    let bow = v.transform(img);
+    assert!(!bow.is_empty(), "a degenerate idf must not erase the image");
+    assert!((bow.l1_norm() - 1.0).abs() < 1e-12);
+    let mut counts = vec![0.0; v.num_words()];
+    for x in img {
+        counts[v.word_of(x) as usize] += 1.0;
+    }
+    for &(w, value) in bow.entries() {
+        assert!((value - counts[w as usize] / img.len() as f64).abs() < 1e-12, "tf of {w}");
+    }
+    // The direct index keeps every keypoint too.
+    let (with_fv, fv) = v.transform_with_features(img, 1);
+    assert_eq!(with_fv, bow);
+    assert_eq!(fv.entries().iter().map(|(_, k)| k.len()).sum::<usize>(), img.len());
+    // Retrieval still ranks: each image finds itself first, with a positive score.
+    let index = InvertedIndex::rebuild(
+        Scoring::L1,
+        d.iter().enumerate().map(|(i, doc)| (i as u64, v.transform(doc))),
+    )
+    .expect("index");
+    let params = QueryParams { top_k: 3, ..QueryParams::default() };
+    for (i, doc) in d.iter().enumerate().step_by(7) {
+        let top = index.query_once(&v.transform(doc), &params);
+        assert_eq!(top.candidates.first().map(|c| c.keyframe), Some(i as u64), "image {i}");
+        assert!(top.candidates[0].score > 0.99);
+        assert!(top.candidates.get(1).is_some_and(|c| c.score < top.candidates[0].score));
+    }
+}
+
+#[test]
+fn a_vector_with_some_weighted_word_keeps_the_stopped_ones_out() {
+    let a = Descriptor([0; 32]);
+    let b = Descriptor([0xff; 32]);
+    let v = train(&[vec![a, b], vec![a], vec![a]], &TrainParams::default()).expect("train");
+    // `a` is stopped (in all 3), `b` is not: the fallback does not apply.
+    assert_eq!(v.transform(&[a, a, b]).entries(), &[(v.word_of(&b), 1.0)]);
+    // Only stopped words: term counts.
+    assert_eq!(v.transform(&[a, a]).entries(), &[(v.word_of(&a), 1.0)]);
 }
 
 #[test]

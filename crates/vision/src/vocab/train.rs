@@ -54,10 +54,26 @@ impl Default for TrainParams {
     }
 }
 
+/// Fewest training images (documents with at least one descriptor) [`train`] accepts. idf is
+/// ln(N / n_i): with N = 1 it is 0 for every word, so the vocabulary could rank nothing. From
+/// N = 2 on, a word missing from some image gets a positive weight; whether any does is checked
+/// on the trained weights ([`TrainError::DegenerateWeights`], e.g. two identical images).
+pub const MIN_TRAINING_DOCUMENTS: usize = 2;
+
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum TrainError {
     #[error("no training descriptors")]
     NoDescriptors,
+    #[error(
+        "{documents} training image(s) with descriptors: idf = ln(N / n) needs at least {min} \
+         (with one image every word's weight is 0)"
+    )]
+    TooFewDocuments { documents: usize, min: usize },
+    #[error(
+        "every word's idf weight is 0 (each word occurs in every training image): the \
+         vocabulary cannot rank images; train on more varied images"
+    )]
+    DegenerateWeights,
     #[error("max_iterations must be at least 1")]
     NoIterations,
     #[error("invalid tree shape: {0}")]
@@ -86,6 +102,13 @@ pub fn train<D: AsRef<[Descriptor]> + Sync>(
     if data.is_empty() {
         return Err(TrainError::NoDescriptors);
     }
+    let documents_with_descriptors = documents.iter().filter(|d| !d.as_ref().is_empty()).count();
+    if documents_with_descriptors < MIN_TRAINING_DOCUMENTS {
+        return Err(TrainError::TooFewDocuments {
+            documents: documents_with_descriptors,
+            min: MIN_TRAINING_DOCUMENTS,
+        });
+    }
     let nodes = build_root(&mut data, params);
     let mut vocab = Vocabulary::from_raw(
         params.branching,
@@ -96,6 +119,9 @@ pub fn train<D: AsRef<[Descriptor]> + Sync>(
     )?;
     let idf = idf_weights(&vocab, documents, params.threads.max(1));
     vocab.set_word_weights(&idf);
+    if !vocab.has_discriminative_weights() {
+        return Err(TrainError::DegenerateWeights);
+    }
     Ok(vocab)
 }
 

@@ -355,17 +355,30 @@ impl Vocabulary {
 
     /// BoW vector of an image: per word the value given by the vocabulary's weighting
     /// (tf·idf for trained vocabularies), L1-normalised, sorted by word. Words of weight 0 are
-    /// skipped (DBoW2's "stopped" words).
+    /// skipped (DBoW2's "stopped" words) — unless *every* word of the image has weight 0: then
+    /// the vector is the words' term counts (tf), so an image a degenerate idf would erase
+    /// (a vocabulary trained on one image, or words common to every training image) still
+    /// scores against images described the same way instead of scoring 0 against all.
     pub fn transform(&self, ds: &[Descriptor]) -> BowVector {
         let mut words = self.words_of(ds);
-        words.retain(|&w| self.contributes(w));
         words.sort_unstable();
         self.bow_from_sorted_words(&words)
     }
 
+    /// Whether the weights can rank anything: `false` when the weighting reads idf (tf·idf or
+    /// idf) and every word's weight is 0, as training on a single image gives. Such a
+    /// vocabulary scores every image by term counts alone ([`Vocabulary::transform`]); the
+    /// server refuses to train or import one.
+    pub fn has_discriminative_weights(&self) -> bool {
+        match self.weighting {
+            DbowWeighting::TfIdf | DbowWeighting::Idf => self.word_weights.iter().any(|&w| w > 0.0),
+            DbowWeighting::Tf | DbowWeighting::Binary => true,
+        }
+    }
+
     /// BoW vector plus the direct index at `levels_up` levels above the leaves (node at depth
     /// `L − levels_up`; the root when `levels_up ≥ L`). Keypoints of stopped words are left out
-    /// of both, as in DBoW2.
+    /// of both, as in DBoW2 (unless every word is stopped: see [`Vocabulary::transform`]).
     pub fn transform_with_features(
         &self,
         ds: &[Descriptor],
@@ -373,11 +386,13 @@ impl Vocabulary {
     ) -> (BowVector, FeatureVector) {
         let stop_depth = self.depth.saturating_sub(levels_up);
         let (leaves, at) = self.descend_all(ds, stop_depth);
+        // The same fallback as `transform`: when no word contributes, every keypoint does.
+        let any = leaves.iter().any(|&l| self.contributes(self.nodes[l as usize].word));
         let mut words = Vec::with_capacity(ds.len());
         let mut feats = Vec::with_capacity(ds.len());
         for (i, (&leaf, &at_level)) in leaves.iter().zip(&at).enumerate() {
             let w = self.nodes[leaf as usize].word;
-            if self.contributes(w) {
+            if self.contributes(w) || !any {
                 words.push(w);
                 feats.push((at_level, i as u32));
             }
@@ -413,6 +428,10 @@ impl Vocabulary {
                 pairs.push((w, value));
             }
             i = j;
+        }
+        if pairs.is_empty() && !words.is_empty() {
+            // Every word has weight 0: rank by term counts (see `transform`).
+            pairs = words.chunk_by(|a, b| a == b).map(|c| (c[0], c.len() as f64)).collect();
         }
         let mut v = BowVector::from_pairs(pairs);
         v.normalize_l1();
