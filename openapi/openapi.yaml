@@ -898,7 +898,9 @@ paths:
             `invalid_vocabulary`: not a valid DBoW2 text vocabulary (a missing, extra or invalid
             token, a header out of range, a parent that is a leaf or comes after its child,
             non-consecutive children, more than k children, a tree deeper than L, an inner node
-            without children, no words); the message names the line.
+            without children, no words); the message names the line. `degenerate_vocabulary`:
+            the weighting is TF-IDF or IDF and every word's weight is 0 (what training on one
+            image gives), so the vocabulary cannot rank keyframes.
           content:
             application/json:
               schema:
@@ -922,7 +924,8 @@ paths:
         the job then stores the vocabulary, re-indexes every stored keyframe under it, and
         only then swaps it in (the bag-of-words vectors and postings of the previous vocabulary
         are dropped). The job fails (`state: failed`, `report.error`) when the map has fewer
-        than 10 · k descriptors.
+        than 10 · k descriptors, descriptors in fewer than 2 keyframes (with one training image
+        every word's idf ln(N / n) is 0), or when every trained word's idf is 0.
 
         Without `levels`, the depth is automatic: the deepest L ≤ 6 with k^L ≤ descriptors / 5
         (about five training descriptors per word), and at least 2.
@@ -1019,6 +1022,12 @@ paths:
         (status, region = 5 m grid cell, inliers, latency). Status is one of `localized`,
         `not_localized`, `ambiguous`, `rejected_by_prior`; `pose` and `covariance` are present
         only when `localized`.
+
+        New maps: a map without a vocabulary and with at most `--verify-all-max-keyframes`
+        keyframes (150 by default) skips retrieval: every keyframe in the map frame is a place,
+        matched by brute force and verified under the same gates (`retrieval.exhaustive` is
+        `true`). A map with a vocabulary always uses retrieval (cheaper at every size measured,
+        docs/BENCHMARKS.md).
       requestBody:
         required: true
         description: |
@@ -1053,7 +1062,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/Error'
         '409':
-          description: '`vocabulary_missing`: the map has no vocabulary yet.'
+          description: '`vocabulary_missing`: the map has no vocabulary yet and more keyframes than `--verify-all-max-keyframes`.'
           content:
             application/json:
               schema:
@@ -2098,7 +2107,15 @@ components:
             margin:
               type: number
             candidates:
+              description: Places verified geometrically.
               type: integer
+            exhaustive:
+              description: |
+                `true` when the map had no vocabulary and at most the server's
+                `--verify-all-max-keyframes` keyframes (150 by default), so every keyframe in the
+                map frame was verified instead of retrieving candidates; `score` and `margin`
+                are then 0.
+              type: boolean
         ransac:
           type: object
           properties:

@@ -41,6 +41,10 @@ enum Command {
         /// Cap on the database file's size in bytes (writes beyond answer 507 storage_full).
         #[arg(long, env = "LIFEMAP_DB_MAX_BYTES")]
         db_max_bytes: Option<u64>,
+        /// Maps without a vocabulary and with at most this many keyframes are relocalized by
+        /// verifying every keyframe (no retrieval).
+        #[arg(long, env = "LIFEMAP_VERIFY_ALL_MAX_KEYFRAMES", default_value_t = lifemap::api::DEFAULT_VERIFY_ALL_MAX_KEYFRAMES)]
+        verify_all_max_keyframes: usize,
     },
     /// Upload session files (as `lifemap sim` writes them) to a server, one session per file.
     Upload {
@@ -255,6 +259,17 @@ enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "1000,10000")]
         sizes: Vec<usize>,
     },
+    /// Relocalization time against map size, retrieval vs verifying every keyframe (the
+    /// break-even behind `--verify-all-max-keyframes`), with both paths' precision.
+    SmallMaps {
+        #[arg(long, value_delimiter = ',', default_value = "1,10,25,50,75,100,150,200,300,400")]
+        sizes: Vec<usize>,
+        #[arg(long, default_value_t = 300)]
+        queries: usize,
+        /// Simulator preset: `default` (1000 features per keyframe) or `small` (300).
+        #[arg(long, default_value = "default")]
+        preset: String,
+    },
     /// Start-up rebuild of the in-memory index from SQLite (time per 100 k keyframes).
     Rebuild {
         #[arg(long, default_value_t = 10_000)]
@@ -346,13 +361,27 @@ async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<Strin
 async fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Serve { db, listen, body_limit, max_batch, limits, db_max_bytes } => {
+        Command::Serve {
+            db,
+            listen,
+            body_limit,
+            max_batch,
+            limits,
+            db_max_bytes,
+            verify_all_max_keyframes,
+        } => {
             init_tracing();
             let limits = limits.limits()?;
             let config = ServerConfig {
                 db,
                 listen,
-                api: ApiConfig { body_limit, max_batch, limits, ..ApiConfig::default() },
+                api: ApiConfig {
+                    body_limit,
+                    max_batch,
+                    limits,
+                    verify_all_max_keyframes,
+                    ..ApiConfig::default()
+                },
                 db_max_bytes,
             };
             let server = Server::bind(&config).await?;
@@ -511,6 +540,21 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 lifemap::reloc::bench::RelocBenchConfig { map_sizes: sizes, ..Default::default() };
             let report =
                 tokio::task::spawn_blocking(move || lifemap::reloc::bench::bench_reloc(&config))
+                    .await?
+                    .map_err(anyhow::Error::msg)?;
+            println!("{report}");
+        }
+        BenchCommand::SmallMaps { sizes, queries, preset } => {
+            let mut config =
+                lifemap::reloc::SmallMapsConfig { map_sizes: sizes, queries, ..Default::default() };
+            match preset.as_str() {
+                "default" => {}
+                "small" => config.sim = lifemap::sim::SimConfig::small(),
+                other => anyhow::bail!("unknown preset {other:?} (default, small)"),
+            }
+            config.sim.queries.count = config.sim.queries.count.max(queries);
+            let report =
+                tokio::task::spawn_blocking(move || lifemap::reloc::bench_small_maps(&config))
                     .await?
                     .map_err(anyhow::Error::msg)?;
             println!("{report}");

@@ -14,6 +14,8 @@
 //!
 //! Data: `LIFEMAP_DATA` or `$CARGO_MANIFEST_DIR/../shared/data`; the tests fail if it is missing.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use lifemap::features::{Descriptor, Keypoint};
@@ -244,4 +246,89 @@ fn slambook2_frame_4_relocalizes_against_frames_3_and_5() {
         - slambook_frame(5, false).truth.translation.vector)
         .norm();
     assert!(d > 0.15, "{d}");
+}
+
+/// The smallest map there is: one RGB-D keyframe (TUM fr1/xyz frame 0 with depth) uploaded to a
+/// server, and no vocabulary — training one on a single image is refused (every idf would be
+/// 0) — relocalizes frame 1 to ≤ 5 cm / 2° by verifying its one keyframe.
+#[tokio::test]
+async fn a_one_keyframe_map_without_vocabulary_relocalizes_the_next_frame() {
+    use base64::Engine;
+    use base64::engine::general_purpose::STANDARD as BASE64;
+    use lifemap::api::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PoseDto};
+    use lifemap::client::WireFormat;
+    use serde_json::{Value, json};
+
+    let frame0 = tum_frame("1305031102.175304", "1305031102.160407");
+    let frame1 = tum_frame("1305031102.275326", "1305031102.262886");
+    let cam = tum_camera();
+    let camera = CameraDto {
+        fx: cam.fx,
+        fy: cam.fy,
+        cx: cam.cx,
+        cy: cam.cy,
+        width: cam.width,
+        height: cam.height,
+        distortion: cam.distortion,
+    };
+    let keypoints = |kps: &[Keypoint]| -> Vec<[f64; 4]> {
+        kps.iter().map(|k| [k.x as f64, k.y as f64, k.octave as f64, k.angle as f64]).collect()
+    };
+    let (kps, ds) = features(&frame0.rgb);
+    let depth = frame0.depth.as_ref().expect("frame 0 has depth");
+    let z: Vec<Option<f64>> = kps.iter().map(|k| depth.at(k).map(f64::from)).collect();
+    assert!(z.iter().flatten().count() > 300, "too little depth");
+    let t = frame0.truth;
+    let q = t.rotation.into_inner().coords;
+    let upload = KeyframeUpload {
+        client_id: "frame-0".into(),
+        timestamp: 1305031102.175304,
+        pose: PoseDto {
+            position: [t.translation.x, t.translation.y, t.translation.z],
+            orientation: [q.x, q.y, q.z, q.w],
+        },
+        camera,
+        keypoints: keypoints(&kps),
+        descriptors: BASE64.encode(Descriptor::slice_to_bytes(&ds)),
+        landmarks: None,
+        depth: Some(z),
+    };
+
+    let server = common::TestServer::start().await;
+    let client = server.client();
+    let map = client.create_map("one-keyframe").await.unwrap();
+    let session = client.create_session_in(&map.id, "rgbd", None, true).await.unwrap();
+    let batch = KeyframeBatch { keyframes: vec![upload], points: vec![] };
+    client.upload(&map.id, &session.id, &batch, WireFormat::Json).await.unwrap();
+    let trained = client.train_vocabulary(&map.id, 10, 4).await;
+    let err = trained.expect_err("a one-image vocabulary is refused").to_string();
+    assert!(err.contains("at least 2"), "{err}");
+
+    let (kps1, ds1) = features(&frame1.rgb);
+    let res = client
+        .http()
+        .post(client.url(&format!("/v1/maps/{}/relocalize", map.id)))
+        .json(&json!({
+            "camera": camera,
+            "keypoints": keypoints(&kps1),
+            "descriptors": BASE64.encode(Descriptor::slice_to_bytes(&ds1)),
+        }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 200);
+    let r: Value = res.json().await.unwrap();
+    assert_eq!(r["status"], "localized", "{r}");
+    assert_eq!(r["retrieval"]["exhaustive"], true, "{r}");
+    assert_eq!(r["retrieval"]["candidates"], 1, "{r}");
+    let pose: PoseDto = serde_json::from_value(r["pose"].clone()).unwrap();
+    let est = se3::from_position_quaternion(pose.position, pose.orientation);
+    let (rot, dist) = se3::pose_error(&est, &frame1.truth);
+    eprintln!(
+        "one-keyframe map: {} inliers, {:.2} cm, {:.3}°",
+        r["inliers"],
+        dist * 100.0,
+        rot.to_degrees()
+    );
+    assert!(rot.to_degrees() < 2.0 && dist < 0.05, "{}° {} m", rot.to_degrees(), dist);
 }

@@ -131,3 +131,119 @@ async fn kidnapped_queries_are_answered_precision_first() {
     let err: Value = res.json().await.unwrap();
     assert_eq!(err["error"]["code"], "invalid_covariance");
 }
+
+/// Day queries against a map over HTTP: (in-map queries, localized, wrong answers). A wrong
+/// answer is > 0.5 m or > 5° from the truth at the answering keyframe, or any localized
+/// out-of-map query.
+async fn score_queries(
+    client: &lifemap::client::Client,
+    map: &str,
+    world: &lifemap::sim::SimOutput,
+    exhaustive: bool,
+) -> (usize, usize, usize) {
+    let session = &world.sessions[0];
+    let truth_of: std::collections::HashMap<&str, &lifemap::sim::SimKeyframe> =
+        session.keyframes.iter().map(|k| (k.client_id.as_str(), k)).collect();
+    let (mut in_map, mut localized, mut wrong) = (0, 0, 0);
+    for q in world.queries.iter().filter(|q| q.appearance == Appearance::Day) {
+        let body = json!({
+            "camera": q.camera,
+            "keypoints": q.keypoints.iter().map(|k| [k.x as f64, k.y as f64, k.octave as f64, k.angle as f64]).collect::<Vec<_>>(),
+            "descriptors": BASE64.encode(Descriptor::slice_to_bytes(&q.descriptors)),
+        });
+        let res = client
+            .http()
+            .post(client.url(&format!("/v1/maps/{map}/relocalize")))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(res.status(), 200);
+        let r: Value = res.json().await.unwrap();
+        assert_eq!(r["retrieval"]["exhaustive"], exhaustive, "{r}");
+        in_map += usize::from(q.in_map);
+        if r["status"] != "localized" {
+            continue;
+        }
+        localized += 1;
+        if !q.in_map {
+            wrong += 1;
+            continue;
+        }
+        let kf = client.get_keyframe(map, r["keyframe"].as_str().unwrap()).await.unwrap();
+        let map_kf = kf.map_pose.unwrap();
+        let t_map_kf = se3::from_position_quaternion(map_kf.position, map_kf.orientation);
+        let pose: lifemap::api::dto::PoseDto = serde_json::from_value(r["pose"].clone()).unwrap();
+        let t_map_cam = se3::from_position_quaternion(pose.position, pose.orientation);
+        let truth = truth_of[kf.client_id.as_str()];
+        let (dr, dt) = se3::pose_error(
+            &(t_map_kf.inverse() * t_map_cam),
+            &(truth.ground_truth.inverse() * q.ground_truth),
+        );
+        if dt > 0.5 || dr.to_degrees() > 5.0 {
+            wrong += 1;
+        }
+    }
+    (in_map, localized, wrong)
+}
+
+/// A freshly mapped building: the small preset's day session (59 keyframes of ≤ 300 features,
+/// too few descriptors for automatic training) answers without any vocabulary by verifying every
+/// keyframe — no wrong answer, and recall comparable to retrieval under a trained vocabulary
+/// (a second server whose cap is 0, so its map needs the vocabulary).
+#[tokio::test]
+async fn a_small_map_without_vocabulary_relocalizes_by_verifying_every_keyframe() {
+    let mut config = SimConfig::small();
+    config.sessions = vec![Appearance::Day];
+    config.queries.count = 60;
+    let world = sim::simulate(&config).unwrap();
+    let file = lifemap::demo::upload_file(&world.sessions[0], config.seed).unwrap();
+    assert_eq!(file.keyframes.len(), 59, "the small preset's day session");
+
+    let t = TestServer::start().await;
+    let client = t.client();
+    let map = client.create_map("fresh").await.unwrap();
+    client.upload_session(&map.id, &file, 30, WireFormat::Bincode).await.unwrap();
+    let vocab = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await;
+    assert!(vocab.is_err(), "no vocabulary expected: {vocab:?}");
+    let (in_map, exhaustive_hits, exhaustive_wrong) =
+        score_queries(&client, &map.id, &world, true).await;
+
+    let retrieval_only = lifemap::api::ApiConfig {
+        verify_all_max_keyframes: 0,
+        ..lifemap::api::ApiConfig::default()
+    };
+    let t2 = TestServer::start_with(retrieval_only).await;
+    let client2 = t2.client();
+    let map2 = client2.create_map("trained").await.unwrap();
+    client2.upload_session(&map2.id, &file, 30, WireFormat::Bincode).await.unwrap();
+    // Without a vocabulary a map above the threshold still needs one.
+    let res = client2
+        .http()
+        .post(client2.url(&format!("/v1/maps/{}/relocalize", map2.id)))
+        .json(&json!({
+            "camera": world.queries[0].camera,
+            "keypoints": [[1.0, 1.0, 0.0, 0.0]],
+            "descriptors": BASE64.encode([0u8; 32]),
+        }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 409);
+    client2.train_vocabulary(&map2.id, 10, 4).await.unwrap();
+    let (in_map2, retrieval_hits, retrieval_wrong) =
+        score_queries(&client2, &map2.id, &world, false).await;
+    assert_eq!(in_map, in_map2);
+    eprintln!(
+        "{in_map} in-map day queries: exhaustive {exhaustive_hits} localized ({exhaustive_wrong} \
+         wrong), retrieval {retrieval_hits} ({retrieval_wrong} wrong)"
+    );
+    assert_eq!(exhaustive_wrong, 0, "the exhaustive search gave a wrong answer");
+    assert_eq!(retrieval_wrong, 0, "retrieval gave a wrong answer");
+    assert!(in_map >= 10, "too few in-map queries to compare ({in_map})");
+    assert!(
+        exhaustive_hits * 10 >= retrieval_hits * 9,
+        "exhaustive recall {exhaustive_hits}/{in_map} well below retrieval's {retrieval_hits}"
+    );
+    assert!(exhaustive_hits * 2 >= in_map, "recall {exhaustive_hits}/{in_map} below one half");
+}

@@ -42,7 +42,16 @@ pub struct ApiConfig {
     pub vocabulary_limit: usize,
     /// Time limits, connection cap, relocalization queue, keypoint cap, shutdown grace.
     pub limits: Limits,
+    /// Maps without a vocabulary and with at most this many keyframes are relocalized by
+    /// verifying every keyframe in the map frame (no retrieval); larger ones answer 409
+    /// `vocabulary_missing`. Maps with a vocabulary always use retrieval, which
+    /// `lifemap bench small-maps` measured cheaper at every size.
+    pub verify_all_max_keyframes: usize,
 }
+
+/// Default of [`ApiConfig::verify_all_max_keyframes`]: the latency cap of the exhaustive
+/// search (≈ 58 ms CPU p50 at 150 keyframes of 1000 features, docs/BENCHMARKS.md).
+pub const DEFAULT_VERIFY_ALL_MAX_KEYFRAMES: usize = 150;
 
 impl Default for ApiConfig {
     fn default() -> Self {
@@ -51,6 +60,7 @@ impl Default for ApiConfig {
             max_batch: 1000,
             vocabulary_limit: 256 * 1024 * 1024,
             limits: Limits::default(),
+            verify_all_max_keyframes: DEFAULT_VERIFY_ALL_MAX_KEYFRAMES,
         }
     }
 }

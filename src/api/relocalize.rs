@@ -1,7 +1,8 @@
 //! `POST /v1/maps/{map}/relocalize`: one frame's features in, `T_map←camera` out — or an honest
 //! "not here". The pipeline itself is `crate::reloc`; this handler validates, asks the in-memory
-//! index which keyframes the pipeline will read, loads them, runs the pipeline on the bounded
-//! CPU pool and logs the attempt.
+//! index which keyframes the pipeline will read (every keyframe when the map has no vocabulary
+//! and at most `ApiConfig::verify_all_max_keyframes` keyframes), loads them, runs the
+//! pipeline on the bounded CPU pool and logs the attempt.
 
 use std::time::Instant;
 
@@ -12,7 +13,7 @@ use super::handlers::pose_dto;
 use super::{AppState, validate};
 use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
-use crate::reloc::{Query, RelocStatus};
+use crate::reloc::{Query, RelocScratch, RelocStatus};
 use axum::Json;
 use axum::extract::{Path, State};
 
@@ -34,25 +35,44 @@ pub async fn relocalize(
         validate::relocalize_query(&body, state.config.limits.max_keypoints)?;
     let prior_pose = prior.as_ref().map(|p| p.t_map_camera);
     let engine = state.engine.map(map);
-    let Some((_, vocabulary)) = engine.vocabulary() else {
-        return Err(super::handlers::vocabulary_missing());
-    };
-
-    // 1. Which keyframes will the pipeline read? (Cheap: BoW + index lookup.)
-    let _slot = state.reloc.admit().await?;
-    let relocalizer = state.relocalizer.clone();
-    let (engine1, vocab1, descriptors1) = (engine.clone(), vocabulary.clone(), descriptors.clone());
-    let wanted = tokio::task::spawn_blocking(move || -> ApiResult<Vec<u64>> {
-        let bow = vocab1.transform(&descriptors1);
-        let places =
-            engine1.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
-        let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
+    let vocabulary = engine.vocabulary();
+    // A map without a vocabulary is verified whole up to the size cap; with a vocabulary,
+    // retrieval is cheaper at every measured size (`lifemap bench small-maps`).
+    let exhaustive = {
         let covis =
-            engine1.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
-        Ok(candidate_keyframes(&place.index, &covis, &bow, &relocalizer.config))
-    })
-    .await
-    .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??;
+            engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
+        (vocabulary.is_none() && covis.len() <= state.config.verify_all_max_keyframes)
+            .then(|| covis.keyframes().collect::<Vec<u64>>())
+    };
+    if exhaustive.is_none() && vocabulary.is_none() {
+        return Err(super::handlers::vocabulary_missing());
+    }
+
+    // 1. Which keyframes will the pipeline read? All of a small map's, else the retrieved ones
+    //    (cheap: BoW + index lookup).
+    let _slot = state.reloc.admit().await?;
+    let wanted = match (&exhaustive, &vocabulary) {
+        (Some(all), _) => all.clone(),
+        (None, Some((_, vocabulary))) => {
+            let relocalizer = state.relocalizer.clone();
+            let (engine1, vocab1, descriptors1) =
+                (engine.clone(), vocabulary.clone(), descriptors.clone());
+            tokio::task::spawn_blocking(move || -> ApiResult<Vec<u64>> {
+                let bow = vocab1.transform(&descriptors1);
+                let places =
+                    engine1.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
+                let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
+                let covis = engine1
+                    .covisibility
+                    .read()
+                    .map_err(|_| ApiError::internal("covisibility lock"))?;
+                Ok(candidate_keyframes(&place.index, &covis, &bow, &relocalizer.config))
+            })
+            .await
+            .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??
+        }
+        (None, None) => return Err(super::handlers::vocabulary_missing()),
+    };
 
     // 2. Load them: decoded keyframes come from the engine's cache, the rest from the store in
     //    one read (culled meanwhile: simply absent).
@@ -66,11 +86,24 @@ pub async fn relocalize(
     // 3. The pipeline, off the reactor.
     let relocalizer = state.relocalizer.clone();
     let outcome = tokio::task::spawn_blocking(move || {
-        let places = engine.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
-        let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
-        let map_keyframes = place.index.len() as u64;
         let covis =
             engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock"))?;
+        let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
+        let invalid =
+            |e: crate::reloc::RelocError| ApiError::invalid("invalid_query", e.to_string());
+        if let Some(all) = exhaustive {
+            // Brute-force matching: no feature vectors needed.
+            let view = StoreMapView::new(loaded.into_iter().map(|k| (k, None)).collect(), &*covis);
+            let mut scratch = RelocScratch::default();
+            return relocalizer
+                .relocalize_exhaustive(&view, &all, &query, &mut scratch)
+                .map(|o| (o, all.len() as u64))
+                .map_err(invalid);
+        }
+        let places = engine.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
+        let place = places.as_ref().ok_or_else(super::handlers::vocabulary_missing)?;
+        let vocabulary = place.vocabulary.clone();
+        let map_keyframes = place.index.len() as u64;
         // Feature vectors under the active vocabulary, computed once per cached keyframe.
         let levels_up = relocalizer.config.levels_up;
         let with_fv = loaded
@@ -87,11 +120,10 @@ pub async fn relocalize(
             })
             .collect();
         let view = StoreMapView::new(with_fv, &*covis);
-        let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
         relocalizer
             .relocalize(&view, &place.index, &vocabulary, &query)
             .map(|o| (o, map_keyframes))
-            .map_err(|e| ApiError::invalid("invalid_query", e.to_string()))
+            .map_err(invalid)
     })
     .await
     .map_err(|e| ApiError::internal(format!("relocalization failed: {e}")))??;

@@ -377,3 +377,243 @@ impl fmt::Display for RelocBenchReport {
         Ok(())
     }
 }
+
+/// `lifemap bench small-maps`: relocalization cost against map size for the two ways of
+/// choosing what to verify — retrieval (BoW top-K places) and the exhaustive search of every
+/// keyframe ([`Relocalizer::relocalize_exhaustive`]) — with their precision on the same
+/// kidnapped queries. The break-even is the largest size at which the exhaustive search's
+/// median CPU time is no more than retrieval's.
+///
+/// Maps: the first `n` keyframes of session 0 (replicas with bit flips, as in
+/// [`bench_reloc`], beyond its length); the vocabulary is trained on all of session 0.
+#[derive(Debug, Clone)]
+pub struct SmallMapsConfig {
+    pub sim: SimConfig,
+    pub map_sizes: Vec<usize>,
+    /// Queries per size (the simulator's first ones: every appearance, in and out of map).
+    pub queries: usize,
+    pub vocab: TrainParams,
+    pub reloc: RelocConfig,
+}
+
+impl Default for SmallMapsConfig {
+    fn default() -> Self {
+        let mut sim = SimConfig::default();
+        sim.route.laps = 1;
+        sim.queries.count = 300;
+        SmallMapsConfig {
+            sim,
+            map_sizes: vec![1, 10, 25, 50, 75, 100, 150, 200, 300, 400],
+            queries: 300,
+            vocab: TrainParams::default(),
+            reloc: RelocConfig::default(),
+        }
+    }
+}
+
+/// One path at one size.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PathReport {
+    /// Thread CPU time per query (µs; wall time where thread CPU time is unavailable).
+    pub p50_us: u64,
+    pub p99_us: u64,
+    pub mean_us: u64,
+    pub localized: usize,
+    /// Localized within 10 cm and 2° of the truth (local error at the answering keyframe).
+    pub correct: usize,
+    /// Localized > 0.5 m or > 5° off, or localized out of the map.
+    pub wrong: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmallMapSize {
+    pub keyframes: usize,
+    pub queries: usize,
+    pub retrieval: PathReport,
+    pub exhaustive: PathReport,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SmallMapsReport {
+    pub features_per_keyframe: usize,
+    pub session0_keyframes: usize,
+    pub sizes: Vec<SmallMapSize>,
+}
+
+impl SmallMapsReport {
+    /// Largest measured size at which the exhaustive search's median is ≤ retrieval's (every
+    /// smaller size too); `None` when it is dearer already at the smallest.
+    pub fn break_even(&self) -> Option<usize> {
+        self.sizes
+            .iter()
+            .take_while(|s| s.exhaustive.p50_us <= s.retrieval.p50_us)
+            .last()
+            .map(|s| s.keyframes)
+    }
+}
+
+/// The map of session 0's first `n` keyframes (replicas beyond), with each keyframe's
+/// (reported, true) pose.
+fn map_of_size(
+    s0: &crate::sim::SimSession,
+    n: usize,
+    vocab: &Vocabulary,
+    levels_up: u32,
+) -> Result<(InMemoryMap, HashMap<KeyframeId, (Pose, Pose)>), String> {
+    let mut map = InMemoryMap::new(levels_up);
+    let mut frames = HashMap::new();
+    let mut rng = SplitMix64::new(0x5A11);
+    let mut replica = 0usize;
+    while map.num_keyframes() < n {
+        let s = map.add_session(Some(Pose::identity()));
+        for p in &s0.points {
+            map.add_point(s, point_id(replica, p.id), p.position).map_err(|e| e.to_string())?;
+        }
+        for (i, k) in s0.keyframes.iter().enumerate() {
+            if map.num_keyframes() >= n {
+                break;
+            }
+            let id = keyframe_id(replica, i);
+            let descriptors = if replica == 0 {
+                k.descriptors.clone()
+            } else {
+                k.descriptors.iter().map(|d| flip_randomly(d, 1.0 / 8.0, &mut rng)).collect()
+            };
+            let input = KeyframeInput {
+                id,
+                t_session_keyframe: k.pose,
+                keypoints: k.keypoints.clone(),
+                descriptors,
+                points: k.landmarks.iter().map(|l| l.map(|p| point_id(replica, p))).collect(),
+            };
+            map.add_keyframe(s, input, vocab).map_err(|e| e.to_string())?;
+            frames.insert(id, (k.pose, k.ground_truth));
+        }
+        replica += 1;
+    }
+    Ok((map, frames))
+}
+
+/// Run `lifemap bench small-maps` (release build).
+pub fn bench_small_maps(config: &SmallMapsConfig) -> Result<SmallMapsReport, String> {
+    let sim = simulate(&config.sim).map_err(|e| e.to_string())?;
+    let s0 = sim.sessions.first().ok_or("no session")?;
+    let docs: Vec<&[Descriptor]> = s0.keyframes.iter().map(|k| k.descriptors.as_slice()).collect();
+    let vocab = train(&docs, &config.vocab).map_err(|e| e.to_string())?;
+    let reloc = Relocalizer::new(config.reloc.clone()).map_err(|e| e.to_string())?;
+    let queries = &sim.queries[..config.queries.min(sim.queries.len())];
+    let mut sizes = Vec::new();
+    for &n in &config.map_sizes {
+        let (map, frames) = map_of_size(s0, n, &vocab, config.reloc.levels_up)?;
+        let index = map.build_index(Scoring::L1).map_err(|e| e.to_string())?;
+        let all: Vec<KeyframeId> = frames.keys().copied().collect();
+        let mut scratch = RelocScratch::default();
+        let mut run = |exhaustive: bool| -> PathReport {
+            let mut report = PathReport::default();
+            let mut times = Vec::with_capacity(queries.len());
+            for q in queries {
+                let query = Query {
+                    camera: q.camera,
+                    keypoints: &q.keypoints,
+                    descriptors: &q.descriptors,
+                    prior: None,
+                };
+                let (cpu, wall) = (thread_cpu_ns(), Instant::now());
+                let result = if exhaustive {
+                    reloc.relocalize_exhaustive(&map, &all, &query, &mut scratch)
+                } else {
+                    reloc.relocalize_with_scratch(&map, &index, &vocab, &query, &mut scratch)
+                };
+                let us = match (cpu, thread_cpu_ns()) {
+                    (Some(a), Some(b)) => b.saturating_sub(a) / 1000,
+                    _ => wall.elapsed().as_micros() as u64,
+                };
+                times.push(us);
+                let Ok(o) = result else { continue };
+                if o.status != RelocStatus::Localized {
+                    continue;
+                }
+                report.localized += 1;
+                let (Some(pose), Some(kf)) = (o.pose, o.keyframe) else { continue };
+                let Some((reported, truth_kf)) = frames.get(&kf) else {
+                    report.wrong += 1;
+                    continue;
+                };
+                let (rot, dist) = se3::pose_error(
+                    &(reported.inverse() * pose),
+                    &(truth_kf.inverse() * q.ground_truth),
+                );
+                let deg = rot.to_degrees();
+                if !q.in_map || dist > 0.5 || deg > 5.0 {
+                    report.wrong += 1;
+                } else if dist < 0.1 && deg < 2.0 {
+                    report.correct += 1;
+                }
+            }
+            times.sort_unstable();
+            report.p50_us = percentile(&times, 0.5);
+            report.p99_us = percentile(&times, 0.99);
+            report.mean_us = times.iter().sum::<u64>() / times.len().max(1) as u64;
+            report
+        };
+        let retrieval = run(false);
+        let exhaustive = run(true);
+        sizes.push(SmallMapSize {
+            keyframes: map.num_keyframes(),
+            queries: queries.len(),
+            retrieval,
+            exhaustive,
+        });
+    }
+    Ok(SmallMapsReport {
+        features_per_keyframe: config.sim.observation.max_features,
+        session0_keyframes: s0.keyframes.len(),
+        sizes,
+    })
+}
+
+impl fmt::Display for SmallMapsReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "small-maps bench: ≤ {} features per keyframe, session 0 = {} keyframes; CPU ms per query",
+            self.features_per_keyframe, self.session0_keyframes
+        )?;
+        writeln!(
+            f,
+            "{:>9} {:>7} | {:>26} | {:>26}",
+            "keyframes",
+            "queries",
+            "retrieval p50/p99/mean  loc/ok/wrong",
+            "exhaustive p50/p99/mean  loc/ok/wrong"
+        )?;
+        let ms = |us: u64| us as f64 / 1e3;
+        for s in &self.sizes {
+            let (r, e) = (&s.retrieval, &s.exhaustive);
+            writeln!(
+                f,
+                "{:>9} {:>7} | {:>6.2} {:>6.2} {:>6.2}  {:>4} {:>4} {:>3} | {:>6.2} {:>6.2} {:>6.2}  {:>4} {:>4} {:>3}",
+                s.keyframes,
+                s.queries,
+                ms(r.p50_us),
+                ms(r.p99_us),
+                ms(r.mean_us),
+                r.localized,
+                r.correct,
+                r.wrong,
+                ms(e.p50_us),
+                ms(e.p99_us),
+                ms(e.mean_us),
+                e.localized,
+                e.correct,
+                e.wrong
+            )?;
+        }
+        match self.break_even() {
+            Some(n) => {
+                writeln!(f, "break-even: exhaustive median ≤ retrieval median up to {n} keyframes")
+            }
+            None => writeln!(f, "break-even: exhaustive is dearer at every measured size"),
+        }
+    }
+}

@@ -20,7 +20,9 @@ use crate::matching::{Match, MatchOptions, rotation_consistent};
 use crate::retrieval::{KeyframeId, MapPointId};
 use crate::vocab::{FeatureVector, Vocabulary};
 
-/// Maximum number of places per search (one bit each in [`PlaceUnion::places_of`]).
+/// Maximum number of retrieved places per search (`RelocConfig::top_k`). The exhaustive search
+/// of a small map ([`super::Relocalizer::relocalize_exhaustive`]) has one place per keyframe:
+/// [`PlaceUnion::places_of`] holds as many bits per point as there are places.
 pub const MAX_PLACES: usize = 64;
 
 /// The unique map points of all places, each with one representative observation: the first
@@ -40,8 +42,11 @@ pub(crate) struct PlaceUnion {
     /// Keypoint angles of the representative observations; filled for matched points only
     /// (the rotation histogram reads nothing else).
     pub angles: Vec<f32>,
-    /// Bit `p` set iff place `p` observes the point.
+    /// Bit `p` of point `i`'s `stride` words (`places_of[i * stride + p / 64]`) set iff place
+    /// `p` observes the point.
     pub places_of: Vec<u64>,
+    /// Words of `places_of` per point: ⌈places / 64⌉.
+    stride: usize,
     /// Per entry of the query's feature vector (same order), the union points under that
     /// vocabulary node: the candidates of node-restricted matching.
     by_query_node: Vec<Vec<u32>>,
@@ -83,7 +88,8 @@ impl PlaceUnion {
         self.ids.len()
     }
 
-    fn clear(&mut self, query_fv: &FeatureVector) {
+    fn clear(&mut self, query_fv: &FeatureVector, places: usize) {
+        self.stride = places.div_ceil(64).max(1);
         self.ids.clear();
         self.observed_at.clear();
         self.positions.clear();
@@ -103,28 +109,29 @@ impl PlaceUnion {
     }
 
     /// Gather the points of every place (`places[p]` = its member keyframes) into this
-    /// (reused) union. Only keyframes in the map frame contribute; at most [`MAX_PLACES`]
-    /// places are used. Points are bucketed by the entries of `query_fv` they share a node with.
+    /// (reused) union. Only keyframes in the map frame contribute. Points are bucketed by the
+    /// entries of `query_fv` they share a node with; without a vocabulary (or an empty
+    /// `query_fv`) nothing is bucketed and only the brute-force search can match.
     pub fn gather<'m, M: MapView>(
         &mut self,
         map: &'m M,
         places: &[Vec<KeyframeId>],
-        vocab: &Vocabulary,
+        vocab: Option<&Vocabulary>,
         levels_up: u32,
         query_fv: &FeatureVector,
     ) -> Sources<'m, M> {
-        self.clear(query_fv);
+        self.clear(query_fv, places.len());
         let mut sources = Sources { map, keyframes: Vec::with_capacity(places.len() * 8) };
         let query_nodes = query_fv.entries();
-        for (p, members) in places.iter().enumerate().take(MAX_PLACES) {
-            let bit = 1u64 << p;
+        for (p, members) in places.iter().enumerate() {
+            let (word, bit) = (p / 64, 1u64 << (p % 64));
             for &kf in members {
                 let next_slot = self.keyframe_ranges.len() as u32;
                 let (slot, fresh) = self.keyframe_slot.get_or_insert(kf, || next_slot);
                 if !fresh {
                     let (a, b) = self.keyframe_ranges[slot as usize];
                     for &i in &self.keyframe_points[a as usize..b as usize] {
-                        self.places_of[i as usize] |= bit;
+                        self.places_of[i as usize * self.stride + word] |= bit;
                     }
                     continue;
                 }
@@ -133,13 +140,23 @@ impl PlaceUnion {
                     let positions = map.positions_in_map(kf);
                     let source = sources.keyframes.len() as u32;
                     sources.keyframes.push(Source { view, positions });
+                    let vocab = vocab.filter(|_| !query_nodes.is_empty());
                     let recomputed: FeatureVector;
-                    let fv = match view.feature_vector {
-                        Some(fv) => fv,
-                        None => {
+                    let fv = match (view.feature_vector, vocab) {
+                        (Some(fv), Some(_)) => fv,
+                        (None, Some(vocab)) => {
                             recomputed =
                                 vocab.transform_with_features(view.descriptors, levels_up).1;
                             &recomputed
+                        }
+                        (_, None) => {
+                            // Nothing to bucket by: every keypoint, in order.
+                            for kp in 0..view.keypoints.len() as u32 {
+                                self.add_observation(&view, positions, source, kp, word, bit, None);
+                            }
+                            let end = self.keyframe_points.len() as u32;
+                            self.keyframe_ranges.push((start, end));
+                            continue;
                         }
                     };
                     let mut q = 0usize;
@@ -151,7 +168,7 @@ impl PlaceUnion {
                         let bucket =
                             (q < query_nodes.len() && query_nodes[q].0 == *node).then_some(q);
                         for &kp in kps {
-                            self.add_observation(&view, positions, source, kp, bit, bucket);
+                            self.add_observation(&view, positions, source, kp, word, bit, bucket);
                         }
                     }
                 }
@@ -162,14 +179,17 @@ impl PlaceUnion {
         sources
     }
 
-    /// Add keypoint `k` of `view` (if it observes a usable point) for the place `bit`.
+    /// Add keypoint `k` of `view` (if it observes a usable point) for the place whose bit is
+    /// `bit` in word `word` of the point's place set.
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn add_observation(
         &mut self,
         view: &KeyframeView<'_>,
         positions: Option<&[Option<Point3<f64>>]>,
         source: u32,
         kp: u32,
+        word: usize,
         bit: u64,
         bucket: Option<usize>,
     ) {
@@ -189,7 +209,7 @@ impl PlaceUnion {
         let (i, fresh) = self.index_of.get_or_insert(*pid, || next);
         self.keyframe_points.push(i);
         if !fresh {
-            self.places_of[i as usize] |= bit;
+            self.places_of[i as usize * self.stride + word] |= bit;
             return;
         }
         self.ids.push(*pid);
@@ -198,7 +218,9 @@ impl PlaceUnion {
         self.fetched.push(false);
         self.words.push(d.words());
         self.angles.push(0.0);
-        self.places_of.push(bit);
+        let first = self.places_of.len();
+        self.places_of.resize(first + self.stride, 0);
+        self.places_of[first + word] = bit;
         if let Some(b) = bucket {
             self.by_query_node[b].push(i);
         }
@@ -329,9 +351,12 @@ impl PlaceUnion {
         query_angles: &[f32],
         check_orientation: bool,
     ) -> Vec<Match> {
-        let bit = 1u64 << p;
-        let own: Vec<Match> =
-            matches.iter().filter(|m| self.places_of[m.map as usize] & bit != 0).copied().collect();
+        let (word, bit) = (p / 64, 1u64 << (p % 64));
+        let own: Vec<Match> = matches
+            .iter()
+            .filter(|m| self.places_of[m.map as usize * self.stride + word] & bit != 0)
+            .copied()
+            .collect();
         if !check_orientation {
             return own;
         }

@@ -12,6 +12,13 @@
 //!    but ≥ min_inliers features were vetoed by copies) ─► optional PriorGate ─► RelocOutcome
 //! ```
 //!
+//! Small maps ([`Relocalizer::relocalize_exhaustive`]): no BoW and no retrieval — every
+//! keyframe in the map frame is a place (with its covisible neighbours), the query is matched by
+//! brute force against the union of all their points (the same spatially aware ratio test), and
+//! every place goes through the same RANSAC, gates and accounting. The server uses it for maps
+//! that have no vocabulary yet (up to a size cap); `lifemap bench small-maps` measured it
+//! dearer than retrieval at every size, so a map with a vocabulary uses retrieval.
+//!
 //! Gate accounting: the inlier gate's Bonferroni factor is `4 × Σ RANSAC iterations over every
 //! place tried` (Lambda Twist gives ≤ 4 poses per sample), with the 3 sample points discounted,
 //! so verifying 16 places does not inflate the false-accept probability.
@@ -53,7 +60,10 @@ pub mod sim_map;
 #[cfg(test)]
 mod tests;
 
-pub use bench::{ClassCounts, RelocBenchConfig, RelocBenchReport, SizeReport, bench_reloc};
+pub use bench::{
+    ClassCounts, PathReport, RelocBenchConfig, RelocBenchReport, SizeReport, SmallMapSize,
+    SmallMapsConfig, SmallMapsReport, bench_reloc, bench_small_maps,
+};
 pub use config::{RelocConfig, RelocError};
 pub use map::{
     COVISIBILITY_MIN_SHARED, InMemoryMap, KeyframeInput, KeyframeView, MapError, MapView,

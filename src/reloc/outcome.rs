@@ -38,6 +38,9 @@ pub struct RetrievalSummary {
     pub margin: f32,
     /// Places (candidate groups) verified geometrically.
     pub candidates: usize,
+    /// `true` when the map was small enough to verify every keyframe in the map frame instead
+    /// of retrieving candidates (`score` and `margin` are then 0).
+    pub exhaustive: bool,
 }
 
 /// RANSAC of the reported hypothesis: iterations run and the adaptive budget reached.

@@ -15,7 +15,15 @@ use crate::estimation::{
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
 use crate::retrieval::{InvertedIndex, KeyframeId, PlaceCandidate, QueryScratch};
-use crate::vocab::Vocabulary;
+use crate::vocab::{FeatureVector, Vocabulary};
+
+/// How the correspondence search finds candidates: within the query's vocabulary nodes (brute
+/// force below `RelocConfig::brute_force_below` matches), or by brute force over every point.
+#[derive(Clone, Copy)]
+enum Matching<'a> {
+    Nodes { vocab: &'a Vocabulary, query_fv: &'a FeatureVector },
+    BruteForce,
+}
 
 /// Lambda Twist returns at most 4 poses per minimal sample; each is a hypothesis the gate must
 /// account for.
@@ -107,37 +115,12 @@ impl Relocalizer {
     ) -> Result<RelocOutcome, RelocError> {
         let start = Instant::now();
         let c = &self.config;
-        c.validate()?;
-        validate_query(query)?;
-        let prior_gate = query
-            .prior
-            .as_ref()
-            .map(|p| {
-                PriorGate::new(p.t_map_camera, p.covariance)
-                    .and_then(|g| g.with_confidence(c.prior_confidence))
-                    .map_err(RelocError::InvalidPrior)
-            })
-            .transpose()?;
+        let (prior_gate, mut outcome) = self.begin(query)?;
         let mut timings = StageTimings::default();
-        let mut outcome = RelocOutcome {
-            status: RelocStatus::NotLocalized,
-            reason: String::new(),
-            pose: None,
-            covariance: None,
-            keyframe: None,
-            inliers: 0,
-            correspondences: 0,
-            inlier_threshold: c.threshold_px,
-            false_accept_probability: 1.0,
-            retrieval: RetrievalSummary::default(),
-            ransac: RansacSummary::default(),
-            timings_us: timings,
-        };
 
         // 1. Bag of words and direct index of the query.
         let t = Instant::now();
         let (bow, query_fv) = vocab.transform_with_features(query.descriptors, c.levels_up);
-        let angles: Vec<f32> = query.keypoints.iter().map(|k| k.angle).collect();
         timings.bow = micros(t);
 
         // 2. Grouped retrieval; only places in the map frame may answer.
@@ -159,12 +142,114 @@ impl Relocalizer {
                 [a, b, ..] => a.score - b.score,
             },
             candidates: places.len(),
+            exhaustive: false,
         };
         if places.is_empty() {
             outcome.reason =
                 "no keyframe in the map frame shares enough words with the query".into();
             return Ok(finish(outcome, timings, start));
         }
+        let places: Vec<KeyframeId> = places.iter().map(|p| p.keyframe).collect();
+        let matching = Matching::Nodes { vocab, query_fv: &query_fv };
+        self.verify(map, &places, matching, query, prior_gate, outcome, timings, start, scratch)
+    }
+
+    /// Localize `query` in a small map without retrieval: every keyframe of `keyframes` that is
+    /// in the map frame is a place (with its covisible neighbours), matched by brute force over
+    /// the union of all their points and verified, under the same gates as
+    /// [`Relocalizer::relocalize_with_scratch`] (the Bonferroni factor counts every place's
+    /// RANSAC samples, and the spatially aware ratio test sees every point of the map).
+    /// Needs no vocabulary: for maps too new to have one (`lifemap bench small-maps` measured
+    /// it dearer than retrieval at every size, so it is not a speed-up).
+    pub fn relocalize_exhaustive(
+        &self,
+        map: &impl MapView,
+        keyframes: &[KeyframeId],
+        query: &Query,
+        scratch: &mut RelocScratch,
+    ) -> Result<RelocOutcome, RelocError> {
+        let start = Instant::now();
+        let (prior_gate, mut outcome) = self.begin(query)?;
+        let timings = StageTimings::default();
+        let mut places: Vec<KeyframeId> = keyframes
+            .iter()
+            .copied()
+            .filter(|&k| map.keyframe(k).is_some_and(|v| v.in_map_frame()))
+            .collect();
+        places.sort_unstable();
+        places.dedup();
+        outcome.retrieval =
+            RetrievalSummary { candidates: places.len(), exhaustive: true, ..Default::default() };
+        if places.is_empty() {
+            outcome.reason = "the map has no keyframe in the map frame".into();
+            return Ok(finish(outcome, timings, start));
+        }
+        self.verify(
+            map,
+            &places,
+            Matching::BruteForce,
+            query,
+            prior_gate,
+            outcome,
+            timings,
+            start,
+            scratch,
+        )
+    }
+
+    /// Validation, the prior gate and an empty outcome.
+    fn begin(&self, query: &Query) -> Result<(Option<PriorGate>, RelocOutcome), RelocError> {
+        let c = &self.config;
+        c.validate()?;
+        validate_query(query)?;
+        let prior_gate = query
+            .prior
+            .as_ref()
+            .map(|p| {
+                PriorGate::new(p.t_map_camera, p.covariance)
+                    .and_then(|g| g.with_confidence(c.prior_confidence))
+                    .map_err(RelocError::InvalidPrior)
+            })
+            .transpose()?;
+        let outcome = RelocOutcome {
+            status: RelocStatus::NotLocalized,
+            reason: String::new(),
+            pose: None,
+            covariance: None,
+            keyframe: None,
+            inliers: 0,
+            correspondences: 0,
+            inlier_threshold: c.threshold_px,
+            false_accept_probability: 1.0,
+            retrieval: RetrievalSummary::default(),
+            ransac: RansacSummary::default(),
+            timings_us: StageTimings::default(),
+        };
+        Ok((prior_gate, outcome))
+    }
+
+    /// Stages 3–7 over `places` (each with its covisible neighbours): correspondences, per-place
+    /// LO-RANSAC and refinement, the inlier gate, the ambiguity test and the prior gate.
+    #[allow(clippy::too_many_arguments)]
+    fn verify(
+        &self,
+        map: &impl MapView,
+        places: &[KeyframeId],
+        matching: Matching<'_>,
+        query: &Query,
+        prior_gate: Option<PriorGate>,
+        mut outcome: RelocOutcome,
+        mut timings: StageTimings,
+        start: Instant,
+        scratch: &mut RelocScratch,
+    ) -> Result<RelocOutcome, RelocError> {
+        let c = &self.config;
+        let angles: Vec<f32> = query.keypoints.iter().map(|k| k.angle).collect();
+        let empty_fv = FeatureVector::default();
+        let (vocab, query_fv) = match matching {
+            Matching::Nodes { vocab, query_fv } => (Some(vocab), query_fv),
+            Matching::BruteForce => (None, &empty_fv),
+        };
 
         // 3. Correspondences: one spatially aware search over the union of all places' points.
         let tau2 = c.threshold_px * c.threshold_px;
@@ -172,20 +257,25 @@ impl Relocalizer {
         if scratch.members.len() < places.len() {
             scratch.members.resize_with(places.len(), Vec::new);
         }
-        for (place, m) in places.iter().zip(scratch.members.iter_mut()) {
+        for (&place, m) in places.iter().zip(scratch.members.iter_mut()) {
             m.clear();
-            m.push(place.keyframe);
-            map.best_covisible(place.keyframe, c.group_neighbours, m);
+            m.push(place);
+            map.best_covisible(place, c.group_neighbours, m);
         }
         let union = &mut scratch.union;
         let sources =
-            union.gather(map, &scratch.members[..places.len()], vocab, c.levels_up, &query_fv);
-        let brute_force_below =
-            if union.len() <= c.brute_force_max_points { c.brute_force_below } else { 0 };
+            union.gather(map, &scratch.members[..places.len()], vocab, c.levels_up, query_fv);
+        let brute_force_below = match matching {
+            Matching::BruteForce => usize::MAX,
+            Matching::Nodes { .. } if union.len() <= c.brute_force_max_points => {
+                c.brute_force_below
+            }
+            Matching::Nodes { .. } => 0,
+        };
         let UnionMatches { matches: all_matches, vetoed_by_copies } = union.match_query(
             &sources,
             query.descriptors,
-            &query_fv,
+            query_fv,
             &c.matching,
             c.separation_m,
             brute_force_below,
@@ -195,7 +285,7 @@ impl Relocalizer {
         // 4. Verify every place: LO-RANSAC, refinement, covariance.
         let mut hypotheses: Vec<Hypothesis> = Vec::with_capacity(places.len());
         let mut samples_drawn = 0usize;
-        for (i, place) in places.iter().enumerate() {
+        for (i, &place) in places.iter().enumerate() {
             let t = Instant::now();
             let matches =
                 union.matches_of_place(&all_matches, i, &angles, c.matching.check_orientation);
@@ -236,7 +326,7 @@ impl Relocalizer {
             let covariance = pose_covariance(&estimator, &inliers, &t_cam_map).map(|(cov, _)| cov);
             timings.refine += micros(t);
             hypotheses.push(Hypothesis {
-                keyframe: place.keyframe,
+                keyframe: place,
                 t_map_camera: t_cam_map.inverse(),
                 inliers: inliers.len(),
                 correspondences: xyz.len(),

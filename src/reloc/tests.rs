@@ -349,6 +349,78 @@ fn simulated_warehouse_is_precise_and_rejects_out_of_map_queries() {
     assert!(day_in_map > 0 && day_ok * 2 >= day_in_map, "{day_ok}/{day_in_map}");
 }
 
+/// Verifying every keyframe (more than 64 places: more than one word of place bits) answers
+/// the same kidnapped queries without retrieval: never out of the map, never an unanchored
+/// session, never wrong, and with at least half of retrieval's day recall.
+#[test]
+fn exhaustive_search_of_a_small_map_is_as_precise_as_retrieval() {
+    let f = sim_fixture();
+    let reloc = Relocalizer::new(RelocConfig::default()).unwrap();
+    let s0 = &f.sim.sessions[0];
+    let all: Vec<u64> = f
+        .sim
+        .sessions
+        .iter()
+        .enumerate()
+        .flat_map(|(s, session)| (0..session.keyframes.len()).map(move |i| keyframe_id(s, i)))
+        .collect();
+    let mut scratch = RelocScratch::default();
+    let (mut day_in_map, mut exhaustive_ok, mut retrieval_ok) = (0, 0, 0);
+    for q in &f.sim.queries {
+        let query = Query {
+            camera: q.camera,
+            keypoints: &q.keypoints,
+            descriptors: &q.descriptors,
+            prior: None,
+        };
+        let out = reloc.relocalize_exhaustive(&f.map, &all, &query, &mut scratch).unwrap();
+        assert!(out.retrieval.exhaustive);
+        assert_eq!(out.retrieval.candidates, s0.keyframes.len(), "session 1 is not a place");
+        let retrieved = reloc.relocalize(&f.map, &f.index, &f.vocab, &query).unwrap();
+        let is_day = q.in_map && q.appearance == Appearance::Day;
+        day_in_map += usize::from(is_day);
+        let good = |o: &RelocOutcome| {
+            o.status == RelocStatus::Localized && {
+                let kf = o.keyframe.unwrap();
+                let k = &s0.keyframes[(kf & 0xFFFF_FFFF) as usize];
+                let (deg, m) =
+                    local_error(&k.pose, &k.ground_truth, &o.pose.unwrap(), &q.ground_truth);
+                deg < 2.0 && m < 0.1
+            }
+        };
+        retrieval_ok += usize::from(is_day && good(&retrieved));
+        if out.status != RelocStatus::Localized {
+            continue;
+        }
+        assert!(q.in_map, "{}: out-of-map query localized: {}", q.id, out.reason);
+        let kf = out.keyframe.unwrap();
+        assert_eq!(kf >> 32, 0, "only session 0 is in the map frame");
+        let k = &s0.keyframes[(kf & 0xFFFF_FFFF) as usize];
+        let (deg, m) = local_error(&k.pose, &k.ground_truth, &out.pose.unwrap(), &q.ground_truth);
+        assert!(deg < 5.0 && m < 0.5, "{}: {m:.3} m {deg:.2}° ({})", q.id, out.reason);
+        exhaustive_ok += usize::from(is_day && good(&out));
+    }
+    eprintln!(
+        "day in-map {day_in_map}: exhaustive {exhaustive_ok} correct, retrieval {retrieval_ok}"
+    );
+    assert!(day_in_map > 0 && exhaustive_ok * 2 >= day_in_map, "{exhaustive_ok}/{day_in_map}");
+    // Recall is lower than retrieval's (16 vs 24 of 24 day queries): the ratio test over
+    // every point of the map vetoes more, and the Bonferroni factor counts every place.
+    assert!(exhaustive_ok * 2 >= retrieval_ok, "{exhaustive_ok} vs {retrieval_ok}");
+    // A map with nothing in the map frame has no place to verify.
+    let unanchored: Vec<u64> =
+        (0..f.sim.sessions[1].keyframes.len()).map(|i| keyframe_id(1, i)).collect();
+    let q = &f.sim.queries[0];
+    let query = Query {
+        camera: q.camera,
+        keypoints: &q.keypoints,
+        descriptors: &q.descriptors,
+        prior: None,
+    };
+    let out = reloc.relocalize_exhaustive(&f.map, &unanchored, &query, &mut scratch).unwrap();
+    assert_eq!((out.status, out.retrieval.candidates), (RelocStatus::NotLocalized, 0));
+}
+
 // ---------------------------------------------------------------- batch reads vs fallback
 
 /// The same map seen only through the required `MapView` methods (no `positions_in_map`):

@@ -234,6 +234,11 @@ impl CovisibilityGraph {
         self.points_of.is_empty()
     }
 
+    /// Every keyframe of the graph, in no particular order.
+    pub fn keyframes(&self) -> impl Iterator<Item = KeyframeId> + '_ {
+        self.points_of.keys().copied()
+    }
+
     pub fn contains(&self, keyframe: KeyframeId) -> bool {
         self.points_of.contains_key(&keyframe)
     }
