@@ -452,6 +452,9 @@ impl SmallMapsReport {
     }
 }
 
+/// Keyframe id → (reported `T_map←kf`, true `T_world←kf`).
+type KeyframeFrames = HashMap<KeyframeId, (Pose, Pose)>;
+
 /// The map of session 0's first `n` keyframes (replicas beyond), with each keyframe's
 /// (reported, true) pose.
 fn map_of_size(
@@ -459,7 +462,7 @@ fn map_of_size(
     n: usize,
     vocab: &Vocabulary,
     levels_up: u32,
-) -> Result<(InMemoryMap, HashMap<KeyframeId, (Pose, Pose)>), String> {
+) -> Result<(InMemoryMap, KeyframeFrames), String> {
     let mut map = InMemoryMap::new(levels_up);
     let mut frames = HashMap::new();
     let mut rng = SplitMix64::new(0x5A11);
