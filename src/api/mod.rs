@@ -45,7 +45,18 @@ pub struct ApiConfig {
     pub limits: Limits,
     /// Tokens, `LIFEMAP_ADMIN_TOKEN`, public metrics, rate limits.
     pub auth: crate::auth::AuthConfig,
+    /// Maps without a vocabulary and with at most this many keyframes are relocalized by
+    /// verifying every keyframe in the map frame (no retrieval); larger ones answer 409
+    /// `vocabulary_missing`. Maps with a vocabulary always use retrieval, which
+    /// `lifemap bench small-maps` measured cheaper at every size. 0 (the default): off.
+    pub verify_all_max_keyframes: usize,
 }
+
+/// Default of [`ApiConfig::verify_all_max_keyframes`]: off, because the exhaustive search is not
+/// yet precise enough (2 wrong of 38 localized on the small preset's aliased warehouse, where
+/// retrieval gives none: docs/BENCHMARKS.md). 150 keyframes is its latency cap (≈ 58 ms CPU p50
+/// at 1000 features) for those who enable it.
+pub const DEFAULT_VERIFY_ALL_MAX_KEYFRAMES: usize = 0;
 
 impl Default for ApiConfig {
     fn default() -> Self {
@@ -55,6 +66,7 @@ impl Default for ApiConfig {
             vocabulary_limit: 256 * 1024 * 1024,
             limits: Limits::default(),
             auth: crate::auth::AuthConfig::default(),
+            verify_all_max_keyframes: DEFAULT_VERIFY_ALL_MAX_KEYFRAMES,
         }
     }
 }
