@@ -66,14 +66,18 @@ async fn audit(t: &TestServer, map: &str) -> Vec<(u32, u32, u32)> {
     out
 }
 
-#[tokio::test]
-async fn textbook_six_keyframes_cull_to_five() {
-    let t = TestServer::start().await;
+/// The textbook's six keyframes (KF2 is redundant: each of its points is seen by three others)
+/// uploaded as one batch to a new map whose gate and upload culling are off, so a pass may cull
+/// the unplaced keyframes. Returns the map, session, batch and accepted ids.
+async fn upload_textbook(
+    t: &TestServer,
+    name: &str,
+    seed: u64,
+) -> (String, String, KeyframeBatch, Vec<String>) {
     let client = t.client();
-    let (map, session) = common::map_and_session(&client, "textbook").await;
-    // Unplaced keyframes (the gate is off), so the pass may cull them.
+    let (map, session) = common::map_and_session(&client, name).await;
     put_settings(
-        &t,
+        t,
         &map,
         json!({"novelty_gate": false, "cull_on_upload": false, "cull": {"cull_unplaced": true}}),
     )
@@ -86,7 +90,7 @@ async fn textbook_six_keyframes_cull_to_five() {
         &[4, 5, 6, 7, 8],
         &[20, 21, 22, 23, 24],
     ];
-    let mut rng = Rng::new(5);
+    let mut rng = Rng::new(seed);
     let batch = KeyframeBatch {
         keyframes: sets
             .iter()
@@ -96,6 +100,14 @@ async fn textbook_six_keyframes_cull_to_five() {
         points: points((1..=8).chain(20..=24)),
     };
     let ids = client.upload(&map, &session, &batch, WireFormat::Json).await.unwrap().accepted;
+    (map, session, batch, ids)
+}
+
+#[tokio::test]
+async fn textbook_six_keyframes_cull_to_five() {
+    let t = TestServer::start().await;
+    let client = t.client();
+    let (map, _, _, ids) = upload_textbook(&t, "textbook", 5).await;
     assert_eq!(ids.len(), 6);
 
     let before = t.row_counts().await;
@@ -138,31 +150,7 @@ async fn textbook_six_keyframes_cull_to_five() {
 async fn a_retry_after_a_cull_stores_nothing() {
     let t = TestServer::start().await;
     let client = t.client();
-    let (map, session) = common::map_and_session(&client, "retry-cull").await;
-    put_settings(
-        &t,
-        &map,
-        json!({"novelty_gate": false, "cull_on_upload": false, "cull": {"cull_unplaced": true}}),
-    )
-    .await;
-    let sets: [&[u64]; 6] = [
-        &[1, 2, 3, 4, 5],
-        &[2, 3, 4, 5, 6],
-        &[3, 4, 5, 6],
-        &[3, 4, 5, 6, 7],
-        &[4, 5, 6, 7, 8],
-        &[20, 21, 22, 23, 24],
-    ];
-    let mut rng = Rng::new(9);
-    let batch = KeyframeBatch {
-        keyframes: sets
-            .iter()
-            .enumerate()
-            .map(|(i, s)| keyframe_seeing(&mut rng, &format!("KF{i}"), s))
-            .collect(),
-        points: points((1..=8).chain(20..=24)),
-    };
-    let ids = client.upload(&map, &session, &batch, WireFormat::Json).await.unwrap().accepted;
+    let (map, session, batch, ids) = upload_textbook(&t, "retry-cull", 9).await;
     let done = post_cull(&t, &map, json!({"keyframes": ids})).await;
     assert_eq!(done["culled"], json!([ids[2]]), "{done}");
     let before = t.row_counts().await;

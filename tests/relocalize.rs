@@ -215,11 +215,8 @@ async fn a_small_map_without_vocabulary_relocalizes_by_verifying_every_keyframe(
     let (in_map, exhaustive_hits, exhaustive_wrong) =
         score_queries(&client, &map.id, &world, true).await;
 
-    let retrieval_only = lifemap::api::ApiConfig {
-        verify_all_max_keyframes: 0,
-        ..lifemap::api::ApiConfig::default()
-    };
-    let t2 = TestServer::start_with(retrieval_only).await;
+    // The default server: the exhaustive search is off, so this map needs a vocabulary.
+    let t2 = TestServer::start().await;
     let client2 = t2.client();
     let map2 = client2.create_map("trained").await.unwrap();
     client2.upload_session(&map2.id, &file, 30, WireFormat::Bincode).await.unwrap();
