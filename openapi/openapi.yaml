@@ -101,6 +101,8 @@ tags:
     description: The map's visual vocabulary (bag of words) and place retrieval.
   - name: jobs
     description: Background jobs (vocabulary training and import).
+  - name: dashboard
+    description: The browser dashboard (`/dashboard`) and the read model its pages call.
 paths:
   /healthz:
     get:
@@ -1519,6 +1521,146 @@ paths:
           $ref: '#/components/responses/Forbidden'
         '429':
           $ref: '#/components/responses/RateLimited'
+  /v1/dashboard:
+    get:
+      operationId: fleetDashboard
+      tags: [dashboard]
+      summary: The fleet's maps for the dashboard
+      description: |
+        Every map the token may see (viewer and above), with its sizes and its relocalization
+        success over the last hour and day. Read by the `/dashboard` page.
+      responses:
+        '200':
+          description: The maps.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Fleet'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/maps/{map}/dashboard:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: mapDashboard
+      tags: [dashboard]
+      summary: What a map's dashboard page draws
+      description: |
+        The floor plan (map-frame keyframe positions, at most 5 000 points: beyond, every
+        `stride`-th keyframe of each session), keyframes against distance per session, the last
+        24 h of relocalization attempts in 48 bins (outcomes and latency percentiles) and the
+        newest 20 jobs. Sizes and per-region success are `GET /v1/maps/{map}/stats`.
+      responses:
+        '200':
+          description: The page's series.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapDashboard'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /dashboard:
+    get:
+      security: []
+      operationId: dashboardPage
+      tags: [dashboard]
+      summary: The dashboard (HTML)
+      description: |
+        The fleet page. Every dashboard page is the same static shell (embedded in the binary);
+        its script reads the API with a viewer token given once as `#token=…` in the URL
+        fragment (never sent to the server) or typed into the page, kept in the tab's
+        sessionStorage. The shell itself holds no data, so it needs no token.
+      responses:
+        '200':
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
+  /dashboard/app.js:
+    get:
+      security: []
+      operationId: dashboardScript
+      tags: [dashboard]
+      summary: The dashboard's script
+      responses:
+        '200':
+          description: The script.
+          content:
+            text/javascript:
+              schema:
+                type: string
+  /dashboard/app.css:
+    get:
+      security: []
+      operationId: dashboardStyle
+      tags: [dashboard]
+      summary: The dashboard's style sheet
+      responses:
+        '200':
+          description: The style sheet.
+          content:
+            text/css:
+              schema:
+                type: string
+  /dashboard/maps/{map}:
+    parameters:
+      - name: map
+        in: path
+        required: true
+        schema:
+          type: string
+    get:
+      security: []
+      operationId: mapDashboardPage
+      tags: [dashboard]
+      summary: One map's dashboard page (HTML)
+      description: The page shell; an unknown map is shown as such by the page (the shell is 200).
+      responses:
+        '200':
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
+  /dashboard/maps/{map}/jobs/{job}:
+    parameters:
+      - name: map
+        in: path
+        required: true
+        schema:
+          type: string
+      - name: job
+        in: path
+        required: true
+        schema:
+          type: string
+    get:
+      security: []
+      operationId: jobDashboardPage
+      tags: [dashboard]
+      summary: A job's page, e.g. a merge report (HTML)
+      responses:
+        '200':
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
 components:
   securitySchemes:
     bearer:
@@ -1662,6 +1804,164 @@ components:
           schema:
             $ref: '#/components/schemas/Error'
   schemas:
+    Rate:
+      type: object
+      required: [attempts, localized, success_rate]
+      properties:
+        attempts:
+          type: integer
+          minimum: 0
+        localized:
+          type: integer
+          minimum: 0
+        success_rate:
+          description: '`localized / attempts`; null without attempts.'
+          type: [number, 'null']
+    Fleet:
+      type: object
+      required: [at, maps]
+      properties:
+        at:
+          description: Unix seconds the figures were read at.
+          type: number
+        maps:
+          type: array
+          items:
+            type: object
+            required: [map, name, sessions, keyframes, places, experiences, keyframe_bytes, last_upload, relocalization_hour, relocalization_day]
+            properties:
+              map:
+                type: string
+              name:
+                type: string
+              sessions:
+                type: integer
+              keyframes:
+                type: integer
+              places:
+                type: integer
+              experiences:
+                type: integer
+              keyframe_bytes:
+                type: integer
+              last_upload:
+                description: Unix seconds of the last upload batch; null before the first.
+                type: [number, 'null']
+              relocalization_hour:
+                $ref: '#/components/schemas/Rate'
+              relocalization_day:
+                $ref: '#/components/schemas/Rate'
+    MapDashboard:
+      type: object
+      required: [map, at, floor_plan, growth, relocalization, jobs]
+      properties:
+        map:
+          type: string
+        at:
+          type: number
+        floor_plan:
+          type: object
+          required: [keyframes, in_map_frame, shown, stride, bounds, sessions]
+          properties:
+            keyframes:
+              type: integer
+            in_map_frame:
+              description: Keyframes of sessions in the map frame (the others have no map position yet).
+              type: integer
+            shown:
+              type: integer
+            stride:
+              type: integer
+              minimum: 1
+            bounds:
+              description: '`[x_min, y_min, x_max, y_max]` of the drawn points, metres; null when none.'
+              type: [array, 'null']
+              items:
+                type: number
+            sessions:
+              type: array
+              items:
+                type: object
+                required: [session, robot, label, state, in_map_frame, keyframes, distance_m, points, experiences]
+                properties:
+                  session:
+                    type: string
+                  robot:
+                    type: string
+                  label:
+                    type: [string, 'null']
+                  state:
+                    type: string
+                  in_map_frame:
+                    type: boolean
+                  keyframes:
+                    type: integer
+                  distance_m:
+                    type: number
+                  points:
+                    type: array
+                    items:
+                      type: array
+                      items:
+                        type: number
+                  experiences:
+                    type: array
+                    items:
+                      type: [integer, 'null']
+        growth:
+          type: array
+          items:
+            type: object
+            required: [session, samples]
+            properties:
+              session:
+                type: string
+              samples:
+                description: '`[distance_m, keyframes]` after upload batches (at most 200, the last kept).'
+                type: array
+                items:
+                  type: array
+                  items:
+                    type: number
+        relocalization:
+          type: array
+          items:
+            type: object
+            required: [start, attempts, by_status, p50_ms, p95_ms, p99_ms]
+            properties:
+              start:
+                type: number
+              attempts:
+                type: integer
+              by_status:
+                type: object
+                additionalProperties:
+                  type: integer
+              p50_ms:
+                type: [number, 'null']
+              p95_ms:
+                type: [number, 'null']
+              p99_ms:
+                type: [number, 'null']
+        jobs:
+          type: array
+          items:
+            type: object
+            required: [job, kind, state, progress, created_at, updated_at]
+            properties:
+              job:
+                type: string
+              kind:
+                type: string
+              state:
+                type: string
+                enum: [queued, running, done, failed]
+              progress:
+                type: number
+              created_at:
+                type: number
+              updated_at:
+                type: number
     Role:
       type: string
       enum: [robot, operator, viewer, admin]

@@ -10,6 +10,7 @@ pub mod background;
 pub mod bench;
 pub mod client;
 pub mod codec;
+pub mod dashboard;
 pub mod demo;
 pub mod engine;
 pub mod lifelong;

@@ -86,6 +86,7 @@ impl Server {
         let state = AppState {
             store: shared.clone(),
             access,
+            dashboard: store.clone(),
             auth,
             engine: engine.clone(),
             tasks: tasks.clone(),

@@ -2,6 +2,7 @@
 //! domain and map errors. State lives in one place, [`AppState`].
 
 pub mod access;
+mod dashboard;
 pub mod dto;
 pub mod error;
 pub mod extract;
@@ -76,6 +77,8 @@ pub struct AppState {
     pub store: Arc<dyn MapStore>,
     /// Tokens, session owners and the audit log (the same database).
     pub access: Arc<dyn crate::store::access::AccessStore>,
+    /// The dashboard's read side (the same database).
+    pub dashboard: Arc<dyn crate::store::dashboard::DashboardStore>,
     /// Resolves bearer tokens to callers; the per-token rate limits.
     pub auth: Arc<crate::auth::Authenticator>,
     pub engine: Arc<Engine>,
@@ -130,6 +133,13 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/tokens"),
     ("delete", "/v1/tokens/{token}"),
     ("get", "/v1/audit"),
+    ("get", "/v1/dashboard"),
+    ("get", "/v1/maps/{map}/dashboard"),
+    ("get", "/dashboard"),
+    ("get", "/dashboard/app.js"),
+    ("get", "/dashboard/app.css"),
+    ("get", "/dashboard/maps/{map}"),
+    ("get", "/dashboard/maps/{map}/jobs/{job}"),
 ];
 
 const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
@@ -158,12 +168,19 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{job}", get(get_job))
         .route("/tokens", post(access::create_token).get(access::list_tokens))
         .route("/tokens/{token}", axum::routing::delete(access::revoke_token))
-        .route("/audit", get(access::audit_log));
+        .route("/audit", get(access::audit_log))
+        .route("/dashboard", get(dashboard::fleet))
+        .route("/maps/{map}/dashboard", get(dashboard::map_page));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/openapi.yaml", get(openapi))
         .route("/metrics", get(upkeep::metrics))
+        .route("/dashboard", get(dashboard::page))
+        .route("/dashboard/app.js", get(dashboard::script))
+        .route("/dashboard/app.css", get(dashboard::style))
+        .route("/dashboard/maps/{map}", get(dashboard::page))
+        .route("/dashboard/maps/{map}/jobs/{job}", get(dashboard::page))
         .nest("/v1", api)
         .fallback(route_not_found)
         .method_not_allowed_fallback(method_not_allowed)

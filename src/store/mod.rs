@@ -7,6 +7,7 @@
 //! - ids are allocated per map inside the writing transaction.
 
 pub mod access;
+pub mod dashboard;
 pub mod health;
 pub mod sqlite;
 

@@ -54,6 +54,7 @@ fn now() -> f64 {
 
 /// `(?,?,…),(?,?,…)` for `rows` rows of `cols` parameters.
 mod access;
+mod dashboard;
 mod lifelong;
 
 /// Integers as a JSON array, for `IN (SELECT value FROM json_each(?))` (one bound value).

@@ -167,7 +167,11 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
                 write.places.push((*stored, u.session, key));
             }
         }
-        let report = serde_json::to_value(&outcome.report).map_err(|e| e.to_string())?;
+        let mut report = serde_json::to_value(&outcome.report).map_err(|e| e.to_string())?;
+        name_stored_keyframes(&mut report, &to_store);
+        if let Some(r) = report.as_object_mut() {
+            r.insert("trajectories".into(), floor_tracks(&outcome.keyframes));
+        }
         Ok((write, report))
     });
     // Follow the blocking search's progress while it runs.
@@ -193,11 +197,72 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
     for (session, _) in &write.frames {
         engine.keyframes.invalidate_session(*session);
     }
+    let mut report = report;
+    let trajectories = report.as_object_mut().and_then(|r| r.remove("trajectories"));
     Ok(serde_json::json!({
         "merged_sessions": write.merged.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        "trajectories": trajectories,
         "keyframes_moved": write.keyframes.len(),
         "points_moved": write.points.len(),
         "write_back_seconds": write_back_seconds,
         "merge": report,
     }))
+}
+
+/// Floor positions `[x, y]` of each session in the graph before (given frames and consensus
+/// alignments) and after the solve, at most `TRACK_POINTS` per session, for the report page.
+fn floor_tracks(keyframes: &[crate::merge::KeyframeUpdate]) -> serde_json::Value {
+    const TRACK_POINTS: usize = 1000;
+    let mut by: std::collections::BTreeMap<SessionId, Vec<&crate::merge::KeyframeUpdate>> =
+        std::collections::BTreeMap::new();
+    for k in keyframes {
+        by.entry(k.session).or_default().push(k);
+    }
+    let xy = |p: &Pose| {
+        let t = p.translation.vector;
+        [(t.x * 1000.0).round() / 1000.0, (t.y * 1000.0).round() / 1000.0]
+    };
+    by.into_iter()
+        .map(|(session, ks)| {
+            let stride = ks.len().div_ceil(TRACK_POINTS).max(1);
+            let kept: Vec<_> = ks.iter().step_by(stride).collect();
+            serde_json::json!({
+                "session": session.to_string(),
+                "before": kept.iter().map(|k| xy(&k.t_map_camera_before)).collect::<Vec<_>>(),
+                "after": kept.iter().map(|k| xy(&k.t_map_camera)).collect::<Vec<_>>(),
+            })
+        })
+        .collect()
+}
+
+/// The report names keyframes by the merge's internal ids; clients know the stored ids (as
+/// strings, like every id on the wire): down-weighted loops' ends and seam closures.
+fn name_stored_keyframes(report: &mut serde_json::Value, to_store: &HashMap<u64, KeyframeId>) {
+    let rename = |v: &mut serde_json::Value| {
+        if let Some(stored) = v.as_u64().and_then(|id| to_store.get(&id)) {
+            *v = serde_json::Value::String(stored.to_string());
+        }
+    };
+    if let Some(loops) =
+        report.pointer_mut("/graph/loops_down_weighted").and_then(|l| l.as_array_mut())
+    {
+        for l in loops {
+            for end in ["from", "to"] {
+                if let Some(v) = l.get_mut(end) {
+                    rename(v);
+                }
+            }
+        }
+    }
+    if let Some(sessions) = report.get_mut("sessions").and_then(|s| s.as_array_mut()) {
+        for s in sessions {
+            if let Some(seam) = s.get_mut("seam").filter(|v| v.is_object()) {
+                for end in ["query", "matched"] {
+                    if let Some(v) = seam.get_mut(end) {
+                        rename(v);
+                    }
+                }
+            }
+        }
+    }
 }

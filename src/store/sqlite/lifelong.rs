@@ -451,13 +451,17 @@ pub(super) async fn record_travel(
     .execute(&mut *tx)
     .await?;
     sqlx::query(
-        "INSERT INTO map_growth (map_id, sample_id, at, distance_m, keyframes) \
+        "INSERT INTO map_growth (map_id, sample_id, at, distance_m, keyframes, session_id, \
+         session_distance_m, session_keyframes) \
          SELECT ?1, COALESCE((SELECT MAX(sample_id) FROM map_growth WHERE map_id = ?1), 0) + 1, ?2, \
          (SELECT COALESCE(SUM(distance_m), 0) FROM sessions WHERE map_id = ?1), \
-         (SELECT COUNT(*) FROM keyframes WHERE map_id = ?1)",
+         (SELECT COUNT(*) FROM keyframes WHERE map_id = ?1), ?3, \
+         (SELECT distance_m FROM sessions WHERE map_id = ?1 AND session_id = ?3), \
+         (SELECT COUNT(*) FROM keyframes WHERE map_id = ?1 AND session_id = ?3)",
     )
     .bind(map.0)
     .bind(at)
+    .bind(session.0)
     .execute(&mut *tx)
     .await?;
     Ok(())
