@@ -302,6 +302,17 @@ enum GraphWeights {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// What a map's dashboard page costs at a size: its API calls and a headless page load.
+    Dashboard {
+        #[arg(long, default_value_t = 100_000)]
+        keyframes: usize,
+        /// Relocalization attempts in the log (spread over the last day).
+        #[arg(long, default_value_t = 100_000)]
+        attempts: usize,
+        /// Chromium for the page load (skipped when not found).
+        #[arg(long, env = "LIFEMAP_CHROMIUM", default_value = "/usr/bin/chromium")]
+        chromium: PathBuf,
+    },
     /// Keyframe upload throughput over HTTP and on-disk bytes per keyframe.
     Upload {
         #[arg(long, default_value_t = 1000)]
@@ -432,9 +443,20 @@ enum BenchCommand {
 }
 
 fn init_tracing() {
+    init_tracing_at("info");
+}
+
+/// Logs to stderr at `LIFEMAP_LOG` (else `default`); one JSON object per line when
+/// `LIFEMAP_LOG_FORMAT=json` (for log shippers), human-readable otherwise.
+fn init_tracing_at(default: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("LIFEMAP_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let logs = tracing_subscriber::fmt().with_env_filter(filter).with_target(false);
+    if std::env::var("LIFEMAP_LOG_FORMAT").is_ok_and(|f| f.eq_ignore_ascii_case("json")) {
+        logs.json().init();
+    } else {
+        logs.init();
+    }
 }
 
 async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<String> {
@@ -547,9 +569,7 @@ async fn main() -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&summary)?);
         }
         Command::Bench { command } => {
-            let filter = tracing_subscriber::EnvFilter::try_from_env("LIFEMAP_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-            tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
+            init_tracing_at("warn");
             run_bench(command).await?
         }
     }
@@ -653,6 +673,27 @@ fn cli_audit(
 
 async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
     match command {
+        BenchCommand::Dashboard { keyframes, attempts, chromium } => {
+            use lifemap::bench::dashboard::{DashboardBenchConfig, run};
+            let chromium = chromium.exists().then_some(chromium);
+            let r = run(&DashboardBenchConfig { keyframes, attempts, chromium }).await?;
+            println!(
+                "dashboard at {} keyframes, {} attempts (uploaded in {:.1} s): GET map {:.1} ms, \
+                 stats {:.1} ms, dashboard {:.1} ms ({} bytes, {} points drawn); headless \
+                 Chromium: blank page {}, map page until drawn {}",
+                r.keyframes,
+                r.attempts,
+                r.upload_seconds,
+                r.map_ms,
+                r.stats_ms,
+                r.dashboard_ms,
+                r.dashboard_bytes,
+                r.points_drawn,
+                r.browser_blank_ms.map_or("-".into(), |ms| format!("{ms:.0} ms")),
+                r.browser_page_ms.map_or("-".into(), |ms| format!("{ms:.0} ms")),
+            );
+            println!("{}", serde_json::to_string(&r)?);
+        }
         BenchCommand::Upload { keyframes, batch, features, format, points, no_vocabulary } => {
             use lifemap::bench::upload::UploadBenchConfig;
             let config = UploadBenchConfig {

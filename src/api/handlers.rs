@@ -331,6 +331,12 @@ pub async fn upload_keyframes(
     {
         tracing::warn!(error = %e, "could not start automatic training");
     }
+    state.metrics.observe_upload(
+        &map.to_string(),
+        outcome.accepted.len() as u64,
+        (duplicates.len() + outcome.duplicates.len()) as u64,
+        (gate.revisits.len() + gate.saturated.len()) as u64,
+    );
     Ok(Json(BatchResult {
         accepted: outcome.accepted.iter().map(KeyframeId::to_string).collect(),
         duplicates: duplicates.into_iter().chain(outcome.duplicates).collect(),

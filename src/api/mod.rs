@@ -175,7 +175,7 @@ pub fn router(state: AppState) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/openapi.yaml", get(openapi))
-        .route("/metrics", get(upkeep::metrics))
+        .route("/metrics", get(metrics::scrape))
         .route("/dashboard", get(dashboard::page))
         .route("/dashboard/app.js", get(dashboard::script))
         .route("/dashboard/app.css", get(dashboard::style))
@@ -188,8 +188,9 @@ pub fn router(state: AppState) -> Router {
         // written with the handler's real outcome even after a 503 timeout.
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), access::authorize))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), limits::deadline))
-        .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::record))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), watch_storage))
+        // A layer, not a route layer: 404 and 405 are recorded too.
+        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::record))
         .with_state(state)
         // Bodies are read (and limited) by `extract::WireBody`, which answers 413 with a code,
         // and 408 when the body stalls past the body timeout.

@@ -158,6 +158,7 @@ pub async fn relocalize(
         Ok(false) => {}
         Err(e) => tracing::warn!(error = %e, "could not log the relocalization attempt"),
     }
+    state.metrics.observe_relocalization(&outcome.timings_us, latency_us);
     let mut timings =
         serde_json::to_value(outcome.timings_us).map_err(|e| ApiError::internal(e.to_string()))?;
     timings["total"] = serde_json::json!(latency_us);

@@ -1,12 +1,9 @@
 //! Lifelong-bounds endpoints: `POST /cull`, `GET|PUT /settings`, the `GET /stats` dashboard and
 //! `GET /metrics`. Thin: parse, call `crate::upkeep` / the store, shape the JSON.
 
-use std::fmt::Write;
-
 use axum::Json;
 use axum::extract::{Path, State};
 use axum::http::header;
-use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::{Value, json};
 
@@ -19,7 +16,6 @@ use crate::lifelong::stats::{
 };
 use crate::lifelong::{CullDecision, CullPolicy, KeepReason, MapSettings};
 use crate::model::{KeyframeId, MapId};
-use crate::store::health::Fault;
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -199,72 +195,4 @@ pub async fn map_stats(
             "regions": regions,
         },
     })))
-}
-
-/// Prometheus text format: per-map gauges from the store and engine, request latencies.
-pub async fn metrics(State(state): State<AppState>) -> ApiResult<Response> {
-    let mut out = String::new();
-    let gauges: [(&str, &str); 9] = [
-        ("lifemap_keyframes", "Stored keyframes."),
-        ("lifemap_map_points", "Stored map points."),
-        ("lifemap_posting_entries", "Persisted inverted-index postings."),
-        ("lifemap_places", "Places (floor cell x heading bin)."),
-        ("lifemap_experiences", "Experiences (appearances of places)."),
-        ("lifemap_sessions", "Sessions."),
-        ("lifemap_distance_metres", "Distance driven by all sessions."),
-        ("lifemap_index_memory_bytes", "Heap bytes of the in-memory inverted index."),
-        ("lifemap_reloc_attempts", "Relocalization attempts by status."),
-    ];
-    let mut rows: Vec<Vec<String>> = vec![Vec::new(); gauges.len()];
-    for m in state.store.list_maps().await? {
-        let c = state.store.map_counts(m.id).await?;
-        let l = state.store.lifelong_stats(m.id).await?;
-        let index_bytes = state
-            .engine
-            .map(m.id)
-            .places
-            .read()
-            .ok()
-            .and_then(|p| p.as_ref().map(|p| p.index.memory_bytes()))
-            .unwrap_or(0);
-        let label = format!("map=\"{}\"", m.id);
-        let values = [
-            c.keyframes as f64,
-            c.map_points as f64,
-            c.postings as f64,
-            l.places as f64,
-            l.experiences as f64,
-            c.sessions as f64,
-            l.distance_m,
-            index_bytes as f64,
-        ];
-        for (i, v) in values.iter().enumerate() {
-            rows[i].push(format!("{}{{{label}}} {v}", gauges[i].0));
-        }
-        for (status, n) in &l.attempts_by_status {
-            rows[8].push(format!("{}{{{label},status=\"{status}\"}} {n}", gauges[8].0));
-        }
-    }
-    for ((name, help), rows) in gauges.iter().zip(rows) {
-        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge");
-        for r in rows {
-            let _ = writeln!(out, "{r}");
-        }
-    }
-    let fault = state.health.degraded().map(|d| d.fault);
-    let _ = writeln!(
-        out,
-        "# HELP lifemap_storage_fault Writes refused by the storage (1 for the current fault).\n\
-         # TYPE lifemap_storage_fault gauge"
-    );
-    for f in [Fault::Full, Fault::ReadOnly] {
-        let _ = writeln!(
-            out,
-            "lifemap_storage_fault{{code=\"{}\"}} {}",
-            f.code(),
-            u8::from(fault == Some(f))
-        );
-    }
-    state.metrics.render(&mut out);
-    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response())
 }

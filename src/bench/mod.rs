@@ -3,6 +3,7 @@
 
 pub mod bow;
 pub mod crash;
+pub mod dashboard;
 pub mod lifelong;
 pub mod merge;
 pub mod orb;

@@ -47,6 +47,22 @@ impl MapSummary {
     }
 }
 
+/// A map's sizes as the writes keep them (migration 0007's counters: one row per map, no scan).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapSizes {
+    pub map: MapId,
+    pub sessions: u64,
+    pub keyframes: u64,
+    pub keyframe_bytes: u64,
+    pub map_points: u64,
+    pub places: u64,
+    pub experiences: u64,
+    /// Distance driven by all sessions, metres.
+    pub distance_m: f64,
+    /// Relocalization attempts by outcome, ascending by status.
+    pub attempts: Vec<(String, u64)>,
+}
+
 /// A session as the floor plan needs it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanSession {
@@ -85,6 +101,8 @@ pub struct AttemptSample {
 
 #[async_trait]
 pub trait DashboardStore: Send + Sync + 'static {
+    /// Every map's sizes, ascending by map id.
+    async fn map_sizes(&self) -> StoreResult<Vec<MapSizes>>;
     /// Every map's summary; `now` (unix seconds) anchors the last hour and day.
     async fn map_summaries(&self, now: f64) -> StoreResult<Vec<MapSummary>>;
     /// The map's sessions and every keyframe position, in keyframe id order.

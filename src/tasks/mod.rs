@@ -64,10 +64,44 @@ pub struct TaskQueue {
     unrecorded: Arc<Mutex<HashMap<(MapId, JobId), JobEnd>>>,
     /// Job tasks queued or running.
     jobs: Arc<InFlight>,
+    /// Jobs waiting, running and ended since start, for `/metrics`.
+    counts: Arc<JobCounts>,
     phase: Arc<watch::Sender<Phase>>,
 }
 
+/// Jobs by state since the process started.
+#[derive(Debug, Default)]
+pub struct JobCounts {
+    queued: std::sync::atomic::AtomicI64,
+    running: std::sync::atomic::AtomicI64,
+    ended: Mutex<std::collections::BTreeMap<(String, &'static str), u64>>,
+}
+
+impl JobCounts {
+    fn add(counter: &std::sync::atomic::AtomicI64, by: i64) {
+        counter.fetch_add(by, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// `(queued, running)` now.
+    pub fn active(&self) -> (u64, u64) {
+        let get = |c: &std::sync::atomic::AtomicI64| {
+            c.load(std::sync::atomic::Ordering::Relaxed).max(0) as u64
+        };
+        (get(&self.queued), get(&self.running))
+    }
+
+    /// Ended jobs by `(kind, state)`.
+    pub fn ended(&self) -> Vec<((String, &'static str), u64)> {
+        let m = self.ended.lock().unwrap_or_else(|p| p.into_inner());
+        m.iter().map(|(k, v)| (k.clone(), *v)).collect()
+    }
+}
+
 impl TaskQueue {
+    pub fn counts(&self) -> &JobCounts {
+        &self.counts
+    }
+
     pub fn new(store: Arc<dyn MapStore>, engine: Arc<Engine>, health: Arc<StorageHealth>) -> Self {
         TaskQueue {
             store,
@@ -76,6 +110,7 @@ impl TaskQueue {
             slots: Arc::new(Semaphore::new(1)),
             unrecorded: Arc::default(),
             jobs: Arc::default(),
+            counts: Arc::default(),
             phase: Arc::new(watch::Sender::new(Phase::Serving)),
         }
     }
@@ -147,16 +182,20 @@ impl TaskQueue {
         let kind = kind.to_owned();
         let guard = self.jobs.enter();
         let mut phase = self.phase.subscribe();
+        JobCounts::add(&self.counts.queued, 1);
         tokio::spawn(async move {
             let _guard = guard;
             let permit = tokio::select! {
                 permit = queue.slots.clone().acquire_owned() => permit,
                 _ = phase.wait_for(|p| *p >= Phase::Stopping) => {
                     tracing::info!(%map, %job, kind, "shutting down: job left queued");
+                    JobCounts::add(&queue.counts.queued, -1);
                     return;
                 }
             };
+            JobCounts::add(&queue.counts.queued, -1);
             let Ok(_permit) = permit else { return };
+            JobCounts::add(&queue.counts.running, 1);
             if let Err(e) = queue.store.update_job(map, job, JobState::Running, 0.0, None).await {
                 queue.health.observe(&e);
             }
@@ -165,9 +204,11 @@ impl TaskQueue {
                 outcome = run(ctx) => outcome,
                 _ = phase.wait_for(|p| *p >= Phase::Aborting) => {
                     tracing::warn!(%map, %job, kind, "job interrupted by shutdown");
+                    JobCounts::add(&queue.counts.running, -1);
                     return;
                 }
             };
+            JobCounts::add(&queue.counts.running, -1);
             let end = match outcome {
                 Ok(report) => JobEnd { state: JobState::Done, report },
                 Err(error) => {
@@ -179,6 +220,9 @@ impl TaskQueue {
                 }
             };
             tracing::info!(%map, %job, kind, state = end.state.as_str(), "job ended");
+            if let Ok(mut ended) = queue.counts.ended.lock() {
+                *ended.entry((kind.clone(), end.state.as_str())).or_insert(0) += 1;
+            }
             queue.after_job(map, job, end).await;
         });
     }

@@ -9,7 +9,8 @@ use super::{SqliteStore, job_from_row};
 use crate::codec;
 use crate::model::{JobInfo, MapId, SessionId};
 use crate::store::dashboard::{
-    AttemptSample, DashboardStore, MapSummary, PlanKeyframe, PlanSession, SessionGrowthSample,
+    AttemptSample, DashboardStore, MapSizes, MapSummary, PlanKeyframe, PlanSession,
+    SessionGrowthSample,
 };
 use crate::store::{StoreError, StoreResult};
 
@@ -19,44 +20,68 @@ fn count(r: &sqlx::sqlite::SqliteRow, i: usize) -> u64 {
 
 #[async_trait]
 impl DashboardStore for SqliteStore {
+    async fn map_sizes(&self) -> StoreResult<Vec<MapSizes>> {
+        let mut sizes: Vec<MapSizes> = sqlx::query(
+            "SELECT z.map_id, z.sessions, z.keyframes, z.keyframe_bytes, z.map_points, z.places, \
+             z.experiences, (SELECT COALESCE(SUM(distance_m), 0.0) FROM sessions s \
+             WHERE s.map_id = z.map_id) FROM map_sizes z ORDER BY z.map_id",
+        )
+        .fetch_all(&self.pool)
+        .await?
+        .iter()
+        .map(|r| MapSizes {
+            map: MapId(r.get(0)),
+            sessions: count(r, 1),
+            keyframes: count(r, 2),
+            keyframe_bytes: count(r, 3),
+            map_points: count(r, 4),
+            places: count(r, 5),
+            experiences: count(r, 6),
+            distance_m: r.get(7),
+            attempts: Vec::new(),
+        })
+        .collect();
+        let at: HashMap<MapId, usize> = sizes.iter().enumerate().map(|(i, m)| (m.map, i)).collect();
+        let rows = sqlx::query(
+            "SELECT map_id, status, attempts FROM map_attempts WHERE attempts > 0 \
+             ORDER BY map_id, status",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        for r in rows {
+            if let Some(&i) = at.get(&MapId(r.get(0))) {
+                sizes[i].attempts.push((r.get(1), count(&r, 2)));
+            }
+        }
+        Ok(sizes)
+    }
+
     async fn map_summaries(&self, now: f64) -> StoreResult<Vec<MapSummary>> {
-        let mut maps: Vec<MapSummary> =
-            sqlx::query("SELECT map_id, name FROM maps ORDER BY map_id")
-                .fetch_all(&self.pool)
-                .await?
-                .iter()
-                .map(|r| MapSummary::new(MapId(r.get(0)), r.get(1)))
-                .collect();
+        let names: HashMap<MapId, String> = sqlx::query("SELECT map_id, name FROM maps")
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(|r| (MapId(r.get(0)), r.get(1)))
+            .collect();
+        let mut maps: Vec<MapSummary> = Vec::new();
+        for z in self.map_sizes().await? {
+            let Some(name) = names.get(&z.map) else { continue };
+            let mut m = MapSummary::new(z.map, name.clone());
+            m.sessions = z.sessions;
+            m.keyframes = z.keyframes;
+            m.keyframe_bytes = z.keyframe_bytes;
+            m.places = z.places;
+            m.experiences = z.experiences;
+            maps.push(m);
+        }
         let at: HashMap<MapId, usize> = maps.iter().enumerate().map(|(i, m)| (m.map, i)).collect();
         let grouped = |sql: &'static str| sqlx::query(sql).fetch_all(&self.pool);
         for r in grouped(
-            "SELECT map_id, COUNT(*), COALESCE(SUM(length(keypoints) + length(descriptors) + \
-             length(observations) + length(pose) + length(camera)), 0) FROM keyframes GROUP BY map_id",
+            "SELECT m.map_id, (SELECT at FROM map_growth g WHERE g.map_id = m.map_id \
+             ORDER BY sample_id DESC LIMIT 1) FROM maps m",
         )
         .await?
         {
-            if let Some(&i) = at.get(&MapId(r.get(0))) {
-                maps[i].keyframes = count(&r, 1);
-                maps[i].keyframe_bytes = count(&r, 2);
-            }
-        }
-        for (sql, field) in [
-            ("SELECT map_id, COUNT(*) FROM sessions GROUP BY map_id", 0),
-            ("SELECT map_id, COUNT(*) FROM places GROUP BY map_id", 1),
-            ("SELECT map_id, COUNT(*) FROM experiences GROUP BY map_id", 2),
-        ] {
-            for r in grouped(sql).await? {
-                if let Some(&i) = at.get(&MapId(r.get(0))) {
-                    let n = count(&r, 1);
-                    match field {
-                        0 => maps[i].sessions = n,
-                        1 => maps[i].places = n,
-                        _ => maps[i].experiences = n,
-                    }
-                }
-            }
-        }
-        for r in grouped("SELECT map_id, MAX(at) FROM map_growth GROUP BY map_id").await? {
             if let Some(&i) = at.get(&MapId(r.get(0))) {
                 maps[i].last_upload = r.get(1);
             }
