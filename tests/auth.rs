@@ -14,7 +14,17 @@ use lifemap::auth::rate::RateLimit;
 use lifemap::client::{Client, WireFormat};
 use serde_json::{Value, json};
 
-const PUBLIC: &[&str] = &["/healthz", "/readyz", "/openapi.yaml"];
+const PUBLIC: &[&str] = &[
+    "/healthz",
+    "/readyz",
+    "/openapi.yaml",
+    // The dashboard's static page shells (their data routes need a viewer token).
+    "/dashboard",
+    "/dashboard/app.js",
+    "/dashboard/app.css",
+    "/dashboard/maps/{map}",
+    "/dashboard/maps/{map}/jobs/{job}",
+];
 
 /// `path` with its template segments filled in.
 fn fill(path: &str, map: &str, session: &str) -> String {
@@ -245,7 +255,7 @@ async fn a_map_outside_the_scope_is_403_whether_or_not_it_exists() {
     for secret in [&f.robot, &f.operator, &f.viewer] {
         let http = bearer(secret);
         for (method, path) in lifemap::api::ROUTES {
-            if !path.contains("{map}") && !path.contains("{job}") {
+            if (!path.contains("{map}") && !path.contains("{job}")) || PUBLIC.contains(path) {
                 continue;
             }
             // Map b exists, map 12345 does not: the same answer, byte for byte.

@@ -515,7 +515,9 @@ mod tests {
                 r.method,
                 r.path
             );
-            let names_map = r.path.contains("{map}") || r.path.contains("{job}");
+            // Public routes (the dashboard's page shells) hold no data, whatever their path.
+            let names_map = (r.path.contains("{map}") || r.path.contains("{job}"))
+                && r.permission != Permission::Public;
             assert_eq!(r.permission.is_per_map(), names_map, "{} {}", r.method, r.path);
             assert_eq!(r.map != MapIn::None, names_map, "{} {}", r.method, r.path);
         }
