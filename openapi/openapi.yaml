@@ -101,6 +101,8 @@ tags:
     description: The map's visual vocabulary (bag of words) and place retrieval.
   - name: jobs
     description: Background jobs (vocabulary training and import).
+  - name: exports
+    description: Map points, trajectories, floor plan, pose graph and keyframes as files for other tools.
 paths:
   /healthz:
     get:
@@ -1507,6 +1509,287 @@ paths:
                 $ref: '#/components/schemas/Error'
         '422':
           description: '`invalid_limit`: `limit` is outside 1–1000.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/maps/{map}/export/points.ply:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: exportPoints
+      tags: [exports]
+      summary: Map points as PLY
+      description: |
+        Binary little-endian PLY (`x y z` float in the map frame, metres; `red green blue` uchar) of
+        the sessions in the map frame: every map point once, and every point made from depth
+        (`pose · back_project(u, v, depth)`). Points are coloured by session, or with
+        `color=experience` by the experience of the first keyframe (in id order) observing the point
+        (grey when it witnesses none). Sessions not in the map frame are left out.
+      parameters:
+        - name: color
+          in: query
+          required: false
+          description: '`session` (default) or `experience`.'
+          schema:
+            type: string
+            enum: [session, experience]
+      responses:
+        '200':
+          description: The file, streamed (no Content-Length); an error after the first byte ends the transfer early.
+          content:
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: '`invalid_query`: a query parameter this export does not take, or a bad value.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '503':
+          description: |
+            `export_busy` (with `Retry-After`): two exports or backups are already streaming
+            (each holds a database read connection while its client reads).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/maps/{map}/export/trajectories.tum:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: exportTrajectories
+      tags: [exports]
+      summary: Keyframe trajectories as TUM
+      description: |
+        `timestamp tx ty tz qx qy qz qw` per keyframe (T_map←camera, numbers in shortest round-trip
+        decimal), after a header line `# timestamp tx ty tz qx qy qz qw`. Without `session`: every
+        session in the map frame, each block preceded by a comment line `# session <id> frame map`
+        (TUM readers skip `#` lines). With `session`: that session only, in the map frame, or in its
+        own frame (`frame session`) while it is not in the map frame.
+      parameters:
+        - name: session
+          in: query
+          required: false
+          description: Only this session.
+          schema:
+            type: string
+      responses:
+        '200':
+          description: The file, streamed (no Content-Length); an error after the first byte ends the transfer early.
+          content:
+            text/plain:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: '`invalid_query`: a query parameter this export does not take, or a bad value.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapOrSessionNotFound'
+        '503':
+          description: |
+            `export_busy` (with `Retry-After`): two exports or backups are already streaming
+            (each holds a database read connection while its client reads).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/maps/{map}/export/floorplan.geojson:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: exportFloorplan
+      tags: [exports]
+      summary: Floor plan as GeoJSON-like JSON
+      description: |
+        A FeatureCollection in the map frame's metres `(x, y)` — a local metric frame, **not WGS84**
+        longitude/latitude (a foreign member `lifemap` says so): one `LineString` per session in the
+        map frame (keyframe positions by timestamp; a `Point` for a single keyframe) with properties
+        `kind: trajectory`, `session`, `keyframes`; one `Point` per place at the centre of its floor
+        cell with `kind: place`, `place`, `cell`, `heading_bin`, `experiences`, `visits`.
+      responses:
+        '200':
+          description: The file, streamed (no Content-Length); an error after the first byte ends the transfer early.
+          content:
+            application/geo+json:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: '`invalid_query`: a query parameter this export does not take, or a bad value.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '503':
+          description: |
+            `export_busy` (with `Retry-After`): two exports or backups are already streaming
+            (each holds a database read connection while its client reads).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/maps/{map}/export/posegraph.g2o:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: exportPoseGraph
+      tags: [exports]
+      summary: The pose graph as g2o
+      description: |
+        `VERTEX_SE3:QUAT <keyframe> x y z qx qy qz qw` per keyframe of the sessions in the map frame
+        (T_map←camera), `EDGE_SE3:QUAT` between consecutive keyframes of a session (by timestamp)
+        measuring T_a⁻¹·T_b of the session-frame poses with the merge's odometry information matrix
+        (upper triangle, translation first), and `FIX` on each session's first keyframe. Each edge
+        follows its second vertex. Loop closures are not stored, so they are not in the file.
+      responses:
+        '200':
+          description: The file, streamed (no Content-Length); an error after the first byte ends the transfer early.
+          content:
+            text/plain:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: '`invalid_query`: a query parameter this export does not take, or a bad value.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '503':
+          description: |
+            `export_busy` (with `Retry-After`): two exports or backups are already streaming
+            (each holds a database read connection while its client reads).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/maps/{map}/export/kapture.tar:
+    parameters:
+      - $ref: '#/components/parameters/Map'
+    get:
+      operationId: exportKapture
+      tags: [exports]
+      summary: Keyframes as a kapture 1.1 tree (tar)
+      description: |
+        A ustar archive with `sensors/sensors.txt` (a camera per session and intrinsics: PINHOLE,
+        OPENCV or FULL_OPENCV), `sensors/records_camera.txt`, `sensors/trajectories.txt`
+        (world→device, i.e. T_camera←map), `reconstruction/keypoints/orb/keypoints.txt` with one
+        `<image>.kpt` per keyframe (float32 × 4: x, y, octave, angle) and
+        `reconstruction/descriptors/orb/descriptors.txt` with one `<image>.desc` (uint8 × 32,
+        hamming), for the sessions in the map frame. Timestamps are keyframe ids; image paths are
+        `s<session>/<keyframe>.jpg` but no images are stored, so `records_data/`, `points3d.txt` and
+        `observations.txt` are absent.
+      responses:
+        '200':
+          description: The file, streamed (no Content-Length); an error after the first byte ends the transfer early.
+          content:
+            application/x-tar:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: '`invalid_query`: a query parameter this export does not take, or a bad value.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '404':
+          $ref: '#/components/responses/MapNotFound'
+        '503':
+          description: |
+            `export_busy` (with `Retry-After`): two exports or backups are already streaming
+            (each holds a database read connection while its client reads).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '403':
+          $ref: '#/components/responses/Forbidden'
+        '429':
+          $ref: '#/components/responses/RateLimited'
+  /v1/admin/backup:
+    post:
+      operationId: backup
+      tags: [access]
+      summary: A consistent copy of the whole database (admin)
+      description: |
+        Streams an SQLite file made by `VACUUM INTO` (one read snapshot; uploads go on
+        meanwhile) in a temporary file next to the database, deleted after the transfer. The
+        copy is taken once the response has started, so a failure ends the transfer early
+        (`lifemap backup` checks the file it saved with `PRAGMA integrity_check`).
+        `lifemap restore` (on the server's host, server stopped) refuses a file whose
+        integrity check fails (`backup_corrupt`), that is missing (`backup_missing`), is not a
+        lifemap database (`backup_not_lifemap`) or has migrations this binary does not know
+        (`backup_too_new`), and a target database still open elsewhere (`database_in_use`).
+      responses:
+        '200':
+          description: The database file, streamed.
+          content:
+            application/vnd.sqlite3:
+              schema:
+                type: string
+                format: binary
+        '503':
+          description: |
+            `export_busy` (with `Retry-After`): two exports or backups are already streaming
+            (each holds a database read connection while its client reads).
           content:
             application/json:
               schema:

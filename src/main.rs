@@ -127,6 +127,50 @@ enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+    /// Download a map export: points (ply), trajectories (tum), floor plan (geojson), pose graph
+    /// (g2o) or keyframes (kapture tar).
+    Export {
+        /// Server base URL.
+        #[arg(long, env = "LIFEMAP_URL", default_value = "http://127.0.0.1:7878")]
+        server: String,
+        #[command(flatten)]
+        token: TokenArg,
+        /// Map id.
+        #[arg(long)]
+        map: String,
+        /// ply, tum, geojson, g2o or kapture.
+        #[arg(long)]
+        format: String,
+        /// Only this session (tum).
+        #[arg(long)]
+        session: Option<String>,
+        /// session or experience (ply).
+        #[arg(long)]
+        color: Option<String>,
+        /// Output file (written as FILE.partial until complete).
+        #[arg(short = 'o', long = "out")]
+        out: PathBuf,
+    },
+    /// Save a consistent copy of the server's whole database while it runs (admin token).
+    Backup {
+        /// Server base URL.
+        #[arg(long, env = "LIFEMAP_URL", default_value = "http://127.0.0.1:7878")]
+        server: String,
+        #[command(flatten)]
+        token: TokenArg,
+        /// Output file (checked with PRAGMA integrity_check before it takes this name).
+        #[arg(short = 'o', long = "out")]
+        out: PathBuf,
+    },
+    /// Put a backup into place as the database of a stopped server (refused while the
+    /// database is open elsewhere).
+    Restore {
+        /// The database file to replace (or create).
+        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
+        db: PathBuf,
+        /// The backup file (from `lifemap backup`).
+        backup: PathBuf,
+    },
 }
 
 /// Access control of `serve`. `LIFEMAP_ADMIN_TOKEN` (environment only, so it is not in the
@@ -545,6 +589,46 @@ async fn main() -> anyhow::Result<()> {
             };
             let summary = lifemap::graph::optimize_command(&opts, &mut std::io::stdout().lock())?;
             println!("{}", serde_json::to_string(&summary)?);
+        }
+        Command::Export { server, token, map, format, session, color, out } => {
+            use lifemap::export::{Colour, Format};
+            let format = Format::from_name(&format).ok_or_else(|| {
+                anyhow::anyhow!("--format must be ply, tum, geojson, g2o or kapture")
+            })?;
+            let colour = match color.as_deref() {
+                None => None,
+                Some("session") => Some(Colour::Session),
+                Some("experience") => Some(Colour::Experience),
+                Some(_) => anyhow::bail!("--color must be session or experience"),
+            };
+            let client = Client::with_token(&server, token.value.as_deref())?;
+            let bytes =
+                lifemap::transfer::export(&client, &map, format, session.as_deref(), colour, &out)
+                    .await?;
+            println!("{}: {bytes} bytes", out.display());
+        }
+        Command::Backup { server, token, out } => {
+            let client = Client::with_token(&server, token.value.as_deref())?;
+            let (bytes, info) = lifemap::transfer::backup(&client, &out).await?;
+            println!(
+                "{}: {bytes} bytes, integrity ok, migration {} ({} maps, {} keyframes)",
+                out.display(),
+                info.version,
+                info.maps,
+                info.keyframes
+            );
+        }
+        Command::Restore { db, backup } => {
+            let info = lifemap::transfer::restore(&backup, &db).await?;
+            println!(
+                "{} restored from {}: integrity ok, migration {} of {} ({} maps, {} keyframes)",
+                db.display(),
+                backup.display(),
+                info.version,
+                info.latest,
+                info.maps,
+                info.keyframes
+            );
         }
         Command::Bench { command } => {
             let filter = tracing_subscriber::EnvFilter::try_from_env("LIFEMAP_LOG")

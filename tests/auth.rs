@@ -121,6 +121,7 @@ fn allowed(method: &str, path: &str) -> &'static [&'static str] {
             &["robot", "operator", "admin"]
         }
         (_, "/v1/tokens" | "/v1/tokens/{token}" | "/v1/audit") => &[],
+        ("post", "/v1/admin/backup") => &[],
         ("get", _) => READERS,
         _ => MANAGERS,
     }

@@ -89,6 +89,12 @@ pub const RULES: &[Rule] = {
         rule("get", "/v1/tokens", P::Admin),
         rule("delete", "/v1/tokens/{token}", P::Admin),
         rule("get", "/v1/audit", P::Admin),
+        on_map("get", "/v1/maps/{map}/export/points.ply", P::Read),
+        on_map("get", "/v1/maps/{map}/export/trajectories.tum", P::Read),
+        on_map("get", "/v1/maps/{map}/export/floorplan.geojson", P::Read),
+        on_map("get", "/v1/maps/{map}/export/posegraph.g2o", P::Read),
+        on_map("get", "/v1/maps/{map}/export/kapture.tar", P::Read),
+        rule("post", "/v1/admin/backup", P::Admin),
     ]
 };
 

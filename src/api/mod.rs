@@ -4,6 +4,7 @@
 pub mod access;
 pub mod dto;
 pub mod error;
+mod export;
 pub mod extract;
 mod handlers;
 pub mod limits;
@@ -130,6 +131,12 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/tokens"),
     ("delete", "/v1/tokens/{token}"),
     ("get", "/v1/audit"),
+    ("get", "/v1/maps/{map}/export/points.ply"),
+    ("get", "/v1/maps/{map}/export/trajectories.tum"),
+    ("get", "/v1/maps/{map}/export/floorplan.geojson"),
+    ("get", "/v1/maps/{map}/export/posegraph.g2o"),
+    ("get", "/v1/maps/{map}/export/kapture.tar"),
+    ("post", "/v1/admin/backup"),
 ];
 
 const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
@@ -158,7 +165,13 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{job}", get(get_job))
         .route("/tokens", post(access::create_token).get(access::list_tokens))
         .route("/tokens/{token}", axum::routing::delete(access::revoke_token))
-        .route("/audit", get(access::audit_log));
+        .route("/audit", get(access::audit_log))
+        .route("/maps/{map}/export/points.ply", get(export::points))
+        .route("/maps/{map}/export/trajectories.tum", get(export::trajectories))
+        .route("/maps/{map}/export/floorplan.geojson", get(export::floorplan))
+        .route("/maps/{map}/export/posegraph.g2o", get(export::posegraph))
+        .route("/maps/{map}/export/kapture.tar", get(export::kapture))
+        .route("/admin/backup", post(export::backup));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))

@@ -7,6 +7,7 @@
 //! - ids are allocated per map inside the writing transaction.
 
 pub mod access;
+pub mod export;
 pub mod health;
 pub mod sqlite;
 
@@ -309,4 +310,7 @@ pub trait MapStore: Send + Sync + 'static {
     /// A committed write that allocates pages: succeeds only when the database can grow (used
     /// to find out that space has returned after a storage fault).
     async fn probe_write(&self) -> StoreResult<()>;
+
+    /// Export scans and database snapshots (`store::export`).
+    fn exports(&self) -> &dyn export::ExportStore;
 }

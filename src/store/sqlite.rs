@@ -54,6 +54,8 @@ fn now() -> f64 {
 
 /// `(?,?,…),(?,?,…)` for `rows` rows of `cols` parameters.
 mod access;
+pub mod backup;
+mod export;
 mod lifelong;
 
 /// Integers as a JSON array, for `IN (SELECT value FROM json_each(?))` (one bound value).
@@ -1298,6 +1300,10 @@ impl MapStore for SqliteStore {
         .fetch_all(&self.pool)
         .await?;
         rows.iter().map(job_from_row).collect()
+    }
+
+    fn exports(&self) -> &dyn super::export::ExportStore {
+        self
     }
 
     async fn probe_write(&self) -> StoreResult<()> {
