@@ -269,9 +269,32 @@ async fn geojson_parses_with_one_line_per_session_and_one_point_per_place() {
         .map(|l| l["geometry"]["coordinates"].as_array().expect("coordinates").len())
         .sum();
     assert_eq!(coords, 3 * K);
-    let stats = f.t.client().get_json(&format!("/v1/maps/{}/stats", f.map)).await.unwrap();
-    let places = features.iter().filter(|f| f["properties"]["kind"] == "place").count();
-    assert_eq!(places as u64, stats["places"].as_u64().expect("places"));
+
+    // With the novelty gate on (the default), map-frame keyframes get places and experiences.
+    let c = f.t.client();
+    let plan = c.create_map("plan").await.expect("map").id;
+    let s = c.create_session(&plan, "amr-9", None).await.expect("session").id;
+    // Cameras looking along the floor (the fixture's look up, so they have no heading).
+    let mut level = batch(9, K, N);
+    for (i, k) in level.keyframes.iter_mut().enumerate() {
+        k.pose.orientation =
+            [-std::f64::consts::FRAC_1_SQRT_2, 0.0, 0.0, std::f64::consts::FRAC_1_SQRT_2];
+        k.pose.position = [3.0 * i as f64, 0.0, 0.3];
+    }
+    c.upload(&plan, &s, &level, WireFormat::Json).await.expect("upload");
+    let body = text(&f.t, &format!("/v1/maps/{plan}/export/floorplan.geojson")).await;
+    let json: serde_json::Value = serde_json::from_str(&body).expect("valid JSON");
+    let features = json["features"].as_array().expect("features");
+    let stats = c.get_json(&format!("/v1/maps/{plan}/stats")).await.unwrap();
+    let places: Vec<_> = features.iter().filter(|f| f["properties"]["kind"] == "place").collect();
+    assert!(!places.is_empty());
+    assert_eq!(places.len() as u64, stats["places"].as_u64().expect("places"));
+    let experiences: u64 =
+        places.iter().map(|p| p["properties"]["experiences"].as_u64().expect("count")).sum();
+    assert_eq!(experiences, stats["experiences"].as_u64().expect("experiences"));
+    let line = features.iter().find(|f| f["properties"]["kind"] == "trajectory").expect("line");
+    let stored = trajectory(&f.t, &plan, &s).await;
+    assert_eq!(line["geometry"]["coordinates"].as_array().map(Vec::len), Some(stored.len()));
 }
 
 #[tokio::test]
@@ -319,14 +342,20 @@ async fn kapture_tar_holds_sensors_trajectories_and_features() {
     let descs: Vec<_> = files.iter().filter(|(p, _)| p.ends_with(".desc")).collect();
     assert_eq!((kpts.len(), descs.len()), (3 * K, 3 * K));
     assert!(kpts.iter().all(|(_, d)| d.len() == N * 16));
-    // The first framed keyframe's descriptors are the uploaded bytes.
+    // Every descriptor file is one framed keyframe's uploaded bytes, each keyframe once.
     use base64::Engine;
-    let first = &records[0][2];
-    let desc = &files.iter().find(|(p, _)| p.ends_with(&format!("{first}.desc"))).unwrap().1;
-    let uploaded = base64::engine::general_purpose::STANDARD
-        .decode(&f.batches[0].keyframes[0].descriptors)
-        .unwrap();
-    assert_eq!(desc, &uploaded);
+    let uploaded: HashSet<Vec<u8>> = [&f.batches[0], &f.batches[1], &f.batches[3]]
+        .iter()
+        .flat_map(|b| &b.keyframes)
+        .map(|k| base64::engine::general_purpose::STANDARD.decode(&k.descriptors).unwrap())
+        .collect();
+    let exported: HashSet<&Vec<u8>> = descs.iter().map(|(_, d)| d).collect();
+    assert_eq!(exported.len(), 3 * K);
+    assert!(exported.iter().all(|d| uploaded.contains(*d)), "a .desc that was not uploaded");
+    // Each record's keypoint and descriptor files are named after its image path.
+    for r in &records {
+        assert!(kpts.iter().any(|(p, _)| p.ends_with(&format!("orb/{}.kpt", r[2]))), "{r:?}");
+    }
 }
 
 #[tokio::test]
@@ -393,6 +422,7 @@ async fn backup_while_uploading_restores_what_was_acknowledged() {
     let (size, info) = lifemap::transfer::backup(&f.t.client(), &out).await.expect("backup");
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let during = uploads.await.expect("uploads");
+    assert!(during > 0, "uploads ran while the backup was taken");
     assert!(size > 0 && info.maps == 1, "{info:?}");
     assert!(info.keyframes as u64 >= before, "{info:?} < {before}");
     assert_eq!(info.version, lifemap::store::sqlite::backup::latest_migration());
