@@ -279,7 +279,13 @@ mod tests {
         assert_eq!(f.len(), 2);
         assert_eq!(f[0]["geometry"]["type"], "LineString");
         assert_eq!(f[1]["geometry"]["type"], "Point");
-        assert_eq!(f[1]["geometry"]["coordinates"], serde_json::json!([3.0, 6.0]));
+        let xy: Vec<f64> = f[1]["geometry"]["coordinates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(xy, [3.0, 6.0]);
         let mut g2o = writer(Format::G2o, Options::default());
         let g2o = String::from_utf8(write_all(g2o.as_mut(), items).unwrap()).unwrap();
         assert_eq!(g2o.matches("VERTEX_SE3:QUAT").count(), 3);
