@@ -55,6 +55,7 @@ fn now() -> f64 {
 /// `(?,?,…),(?,?,…)` for `rows` rows of `cols` parameters.
 mod access;
 pub mod backup;
+mod dashboard;
 mod export;
 mod lifelong;
 
