@@ -5,6 +5,7 @@ pub mod access;
 mod dashboard;
 pub mod dto;
 pub mod error;
+mod export;
 pub mod extract;
 mod handlers;
 pub mod limits;
@@ -140,6 +141,12 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/dashboard/app.css"),
     ("get", "/dashboard/maps/{map}"),
     ("get", "/dashboard/maps/{map}/jobs/{job}"),
+    ("get", "/v1/maps/{map}/export/points.ply"),
+    ("get", "/v1/maps/{map}/export/trajectories.tum"),
+    ("get", "/v1/maps/{map}/export/floorplan.geojson"),
+    ("get", "/v1/maps/{map}/export/posegraph.g2o"),
+    ("get", "/v1/maps/{map}/export/kapture.tar"),
+    ("post", "/v1/admin/backup"),
 ];
 
 const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
@@ -170,7 +177,13 @@ pub fn router(state: AppState) -> Router {
         .route("/tokens/{token}", axum::routing::delete(access::revoke_token))
         .route("/audit", get(access::audit_log))
         .route("/dashboard", get(dashboard::fleet))
-        .route("/maps/{map}/dashboard", get(dashboard::map_page));
+        .route("/maps/{map}/dashboard", get(dashboard::map_page))
+        .route("/maps/{map}/export/points.ply", get(export::points))
+        .route("/maps/{map}/export/trajectories.tum", get(export::trajectories))
+        .route("/maps/{map}/export/floorplan.geojson", get(export::floorplan))
+        .route("/maps/{map}/export/posegraph.g2o", get(export::posegraph))
+        .route("/maps/{map}/export/kapture.tar", get(export::kapture))
+        .route("/admin/backup", post(export::backup));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
