@@ -1170,11 +1170,88 @@ paths:
         matched by brute force and verified under the same gates (`retrieval.exhaustive` is
         `true`). A map with a vocabulary always uses retrieval (cheaper at every size measured,
         docs/BENCHMARKS.md).
+
+        From an image: send a PNG or JPEG (`Content-Type: image/png` or `image/jpeg`) with the
+        camera as query parameters (`fx`, `fy`, `cx`, `cy`; optional OpenCV distortion `k1`,
+        `k2`, `p1`, `p2`, `k3`, missing ones 0; width and height are the image's). The server
+        decodes it, extracts ORB features (1000 features, 8 levels, the defaults of
+        `lifemap::orb::OrbConfig`) on the relocalization pool and answers as for those
+        features; the answer adds `features` (keypoints extracted), `timings_us.orb` and, when
+        given, the `timestamp` query parameter. The query parameters are ignored for feature
+        bodies.
+      parameters:
+        - name: fx
+          in: query
+          required: false
+          description: Image requests only (required there), focal length x in pixels.
+          schema:
+            type: number
+        - name: fy
+          in: query
+          required: false
+          description: Image requests only (required there), focal length y in pixels.
+          schema:
+            type: number
+        - name: cx
+          in: query
+          required: false
+          description: Image requests only (required there), principal point x in pixels.
+          schema:
+            type: number
+        - name: cy
+          in: query
+          required: false
+          description: Image requests only (required there), principal point y in pixels.
+          schema:
+            type: number
+        - name: k1
+          in: query
+          required: false
+          description: Image requests only, radial distortion k1 (0 when absent).
+          schema:
+            type: number
+        - name: k2
+          in: query
+          required: false
+          description: Image requests only, radial distortion k2 (0 when absent).
+          schema:
+            type: number
+        - name: p1
+          in: query
+          required: false
+          description: Image requests only, tangential distortion p1 (0 when absent).
+          schema:
+            type: number
+        - name: p2
+          in: query
+          required: false
+          description: Image requests only, tangential distortion p2 (0 when absent).
+          schema:
+            type: number
+        - name: k3
+          in: query
+          required: false
+          description: Image requests only, radial distortion k3 (0 when absent).
+          schema:
+            type: number
+        - name: timestamp
+          in: query
+          required: false
+          description: Image requests only, the frame's time (unix seconds), echoed back.
+          schema:
+            type: number
+        - name: session
+          in: query
+          required: false
+          description: Image requests only, as `session` of the JSON body.
+          schema:
+            type: string
       requestBody:
         required: true
         description: |
           `application/json`, or `application/x-bincode` with the same schema (layout
-          documented in `src/codec.rs`).
+          documented in `src/codec.rs`), or a PNG / JPEG image with the camera as query
+          parameters.
         content:
           application/json:
             schema:
@@ -1182,6 +1259,14 @@ paths:
           application/x-bincode:
             schema:
               $ref: '#/components/schemas/RelocalizeRequest'
+          image/png:
+            schema:
+              type: string
+              contentMediaType: image/png
+          image/jpeg:
+            schema:
+              type: string
+              contentMediaType: image/jpeg
       responses:
         '200':
           description: The answer (also when it is "not here").
@@ -1192,7 +1277,10 @@ paths:
         '400':
           description: |
             The body cannot be read: `malformed_json`, `malformed_bincode`, `invalid_base64`,
-            `unreadable_body`.
+            `unreadable_body`. Image requests: `missing_camera` (fx, fy, cx or cy absent),
+            `invalid_query` (a query parameter is unknown or not a number, or the timestamp is
+            not finite), `invalid_image` (not a decodable 8-bit PNG / JPEG, or wider or taller
+            than 8192 pixels).
           content:
             application/json:
               schema:
@@ -1947,6 +2035,10 @@ components:
                 type: string
               pose:
                 $ref: '#/components/schemas/Pose'
+        dry_run:
+          description: Plan only. The job searches closures, solves and reports (`dry_run` true in its report; `keyframes_moved` / `points_moved` are what a merge would move) but writes nothing.
+          type: boolean
+          default: false
       examples:
         - sessions: ['2']
     MapSettings:
@@ -2621,6 +2713,15 @@ components:
               type: integer
             total:
               type: integer
+            orb:
+              description: Image requests only, decoding and ORB extraction.
+              type: integer
+        features:
+          description: Image requests only, the keypoints the server extracted.
+          type: integer
+        timestamp:
+          description: Image requests only, the `timestamp` query parameter when given.
+          type: number
     RetrieveRequest:
       type: object
       required: [descriptors]

@@ -4,6 +4,7 @@
 use std::collections::HashSet;
 
 use anyhow::{Context, bail};
+use reqwest::Method;
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 
@@ -58,6 +59,45 @@ impl SessionFile {
                 KeyframeBatch { keyframes: chunk.to_vec(), points }
             })
             .collect()
+    }
+}
+
+/// Why a request failed: the server's error answer, or an answer that is not one.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ClientError {
+    /// `{"error": {"code", "message"}}` with a 4xx / 5xx status.
+    #[error("HTTP {status}: {code}: {message}")]
+    Api {
+        status: u16,
+        code: String,
+        message: String,
+        /// Seconds, from `Retry-After` (429, 503).
+        retry_after: Option<u64>,
+    },
+    /// An error status without the API's error body (a proxy, a crashed server).
+    #[error("HTTP {status}: {body}")]
+    Unexpected { status: u16, body: String },
+}
+
+impl ClientError {
+    fn from_answer(status: u16, body: &str, retry_after: Option<u64>) -> ClientError {
+        match serde_json::from_str::<crate::api::dto::ErrorBody>(body) {
+            Ok(e) => ClientError::Api {
+                status,
+                code: e.error.code,
+                message: e.error.message,
+                retry_after,
+            },
+            Err(_) => ClientError::Unexpected { status, body: body.chars().take(2000).collect() },
+        }
+    }
+
+    /// The API error code (`unauthorized`, `not_found`, …), when the server sent one.
+    pub fn code(&self) -> Option<&str> {
+        match self {
+            ClientError::Api { code, .. } => Some(code),
+            ClientError::Unexpected { .. } => None,
+        }
     }
 }
 
@@ -119,9 +159,14 @@ impl Client {
 
     async fn parse<T: DeserializeOwned>(res: reqwest::Response) -> anyhow::Result<T> {
         let status = res.status();
+        let retry_after = res
+            .headers()
+            .get(reqwest::header::RETRY_AFTER)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse().ok());
         let text = res.text().await?;
         if !status.is_success() {
-            bail!("HTTP {status}: {text}");
+            return Err(ClientError::from_answer(status.as_u16(), &text, retry_after).into());
         }
         serde_json::from_str(&text).with_context(|| format!("unexpected response: {text}"))
     }
@@ -233,12 +278,156 @@ impl Client {
         batch_size: usize,
         format: WireFormat,
     ) -> anyhow::Result<(String, usize)> {
+        self.upload_session_with(map, file, batch_size, format, |_| {}).await
+    }
+
+    /// [`Client::upload_session`], calling `sent(keyframes)` after each batch is acknowledged.
+    pub async fn upload_session_with(
+        &self,
+        map: &str,
+        file: &SessionFile,
+        batch_size: usize,
+        format: WireFormat,
+        mut sent: impl FnMut(usize),
+    ) -> anyhow::Result<(String, usize)> {
         let robot = file.robot.as_deref().unwrap_or("robot");
         let session = self.create_session(map, robot, file.label.as_deref()).await?;
         let mut accepted = 0;
         for batch in file.batches(batch_size) {
             accepted += self.upload(map, &session.id, &batch, format).await?.accepted.len();
+            sent(batch.keyframes.len());
         }
         Ok((session.id, accepted))
     }
+
+    /// One request with an optional JSON body; the answer as JSON (`null` for an empty body,
+    /// e.g. 204). Errors are [`ClientError`]s.
+    pub async fn call(
+        &self,
+        method: Method,
+        path: &str,
+        body: Option<&serde_json::Value>,
+    ) -> anyhow::Result<serde_json::Value> {
+        let mut req = self.http.request(method, self.url(path));
+        if let Some(body) = body {
+            req = req.json(body);
+        }
+        Self::parse_or_empty(req.send().await?).await
+    }
+
+    async fn parse_or_empty(res: reqwest::Response) -> anyhow::Result<serde_json::Value> {
+        if res.status().is_success() && res.content_length() == Some(0) {
+            return Ok(serde_json::Value::Null);
+        }
+        Self::parse(res).await
+    }
+
+    /// `GET /v1/maps`.
+    pub async fn list_maps(&self) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::GET, "/v1/maps", None).await
+    }
+
+    /// `DELETE /v1/maps/{map}`.
+    pub async fn delete_map(&self, map: &str) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::DELETE, &format!("/v1/maps/{map}"), None).await
+    }
+
+    /// `GET /v1/maps/{map}/sessions`.
+    pub async fn list_sessions(&self, map: &str) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::GET, &format!("/v1/maps/{map}/sessions"), None).await
+    }
+
+    /// `POST /v1/maps/{map}/sessions/{session}/close`.
+    pub async fn close_session(
+        &self,
+        map: &str,
+        session: &str,
+    ) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::POST, &format!("/v1/maps/{map}/sessions/{session}/close"), None).await
+    }
+
+    /// `POST /v1/maps/{map}/merge` → `{"job"}`.
+    pub async fn merge(
+        &self,
+        map: &str,
+        sessions: &[String],
+        dry_run: bool,
+        ground_truth: Option<serde_json::Value>,
+    ) -> anyhow::Result<serde_json::Value> {
+        let mut body = serde_json::json!({"sessions": sessions, "dry_run": dry_run});
+        if let Some(g) = ground_truth {
+            body["ground_truth"] = g;
+        }
+        self.call(Method::POST, &format!("/v1/maps/{map}/merge"), Some(&body)).await
+    }
+
+    /// `POST /v1/maps/{map}/cull` (a full pass under the map's settings).
+    pub async fn cull(&self, map: &str, dry_run: bool) -> anyhow::Result<serde_json::Value> {
+        let body = serde_json::json!({"dry_run": dry_run});
+        self.call(Method::POST, &format!("/v1/maps/{map}/cull"), Some(&body)).await
+    }
+
+    /// `GET /v1/maps/{map}/stats`.
+    pub async fn stats(&self, map: &str) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::GET, &format!("/v1/maps/{map}/stats"), None).await
+    }
+
+    /// `GET /v1/jobs/{job}`.
+    pub async fn job(&self, job: &str) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::GET, &format!("/v1/jobs/{job}"), None).await
+    }
+
+    /// `POST /v1/maps/{map}/relocalize` with features (`RelocalizeRequest` as JSON).
+    pub async fn relocalize(
+        &self,
+        map: &str,
+        request: &crate::api::dto::RelocalizeRequest,
+    ) -> anyhow::Result<serde_json::Value> {
+        let res =
+            self.http.post(self.url(&format!("/v1/maps/{map}/relocalize"))).json(request).send();
+        Self::parse(res.await?).await
+    }
+
+    /// `POST /v1/maps/{map}/relocalize` with a PNG or JPEG (`content_type`) and the camera,
+    /// distortion, timestamp and session as query parameters (`name=value` pairs).
+    pub async fn relocalize_image(
+        &self,
+        map: &str,
+        content_type: &str,
+        image: Vec<u8>,
+        query: &[(&str, String)],
+    ) -> anyhow::Result<serde_json::Value> {
+        let query: Vec<String> =
+            query.iter().map(|(k, v)| format!("{}={}", percent(k), percent(v))).collect();
+        let res = self
+            .http
+            .post(self.url(&format!("/v1/maps/{map}/relocalize?{}", query.join("&"))))
+            .header(reqwest::header::CONTENT_TYPE, content_type)
+            .body(image)
+            .send();
+        Self::parse(res.await?).await
+    }
+
+    /// `GET /v1/tokens` (admin).
+    pub async fn list_tokens(&self) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::GET, "/v1/tokens", None).await
+    }
+
+    /// `DELETE /v1/tokens/{token}` (admin).
+    pub async fn revoke_token(&self, token: &str) -> anyhow::Result<serde_json::Value> {
+        self.call(Method::DELETE, &format!("/v1/tokens/{token}"), None).await
+    }
+}
+
+/// Percent-encoding of a query component (everything but RFC 3986's unreserved characters).
+fn percent(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for b in text.bytes() {
+        if b.is_ascii_alphanumeric() || b"-._~".contains(&b) {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
 }

@@ -8,6 +8,7 @@ pub mod api;
 pub mod auth;
 pub mod background;
 pub mod bench;
+pub mod cli;
 pub mod client;
 pub mod codec;
 pub mod demo;

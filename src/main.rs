@@ -3,13 +3,13 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
 use lifemap::api::{ApiConfig, Limits};
 use lifemap::auth::AuthConfig;
 use lifemap::auth::rate::RateLimit;
-use lifemap::client::{Client, SessionFile, WireFormat};
+use lifemap::cli;
+use lifemap::client::WireFormat;
 use lifemap::server::{Server, ServerConfig, shutdown_signal};
 
 #[derive(Parser)]
@@ -52,28 +52,22 @@ enum Command {
         verify_all_max_keyframes: usize,
     },
     /// Upload session files (as `lifemap sim` writes them) to a server, one session per file.
-    Upload {
-        /// Server base URL.
-        #[arg(long, env = "LIFEMAP_URL", default_value = "http://127.0.0.1:7878")]
-        server: String,
-        /// Map name; created when it does not exist.
-        #[arg(long)]
-        map: String,
-        /// Keyframes per batch.
-        #[arg(long, default_value_t = 50)]
-        batch: usize,
-        /// Wire format of the upload bodies.
-        #[arg(long, default_value = "json")]
-        format: WireFormat,
-        #[command(flatten)]
-        token: TokenArg,
-        files: Vec<PathBuf>,
-    },
-    /// Access tokens, on the server's database directly (bootstrap: the first admin token).
-    Token {
-        #[command(subcommand)]
-        command: TokenCommand,
-    },
+    Upload(cli::upload::UploadArgs),
+    /// Maps on a server: list, create, delete.
+    Maps(cli::maps::MapsArgs),
+    /// A map's sessions: list, close.
+    Sessions(cli::maps::SessionsArgs),
+    /// Merge sessions into the map frame (a job; --wait prints its report).
+    Merge(cli::jobs::MergeArgs),
+    /// Cull redundant keyframes (--dry-run: report only).
+    Cull(cli::jobs::CullArgs),
+    /// A map's sizes and relocalization health.
+    Stats(cli::stats::StatsArgs),
+    /// Relocalize one image against a map (ORB extracted here, or --server-side).
+    Relocalize(cli::relocalize::RelocalizeArgs),
+    /// Access tokens: on the server's database (--db, the bootstrap), or over the API with
+    /// --server (an admin token).
+    Token(cli::tokens::TokenArgs),
     /// Simulate an aliased warehouse: session files (upload schema + ground truth) and queries.
     Sim {
         /// Seed: the same seed gives byte-identical output.
@@ -163,47 +157,6 @@ impl AccessArgs {
             _ => Ok(config),
         }
     }
-}
-
-/// The access token a client command sends.
-#[derive(Args)]
-struct TokenArg {
-    /// Access token (sent as `Authorization: Bearer`).
-    #[arg(long = "token", env = "LIFEMAP_TOKEN", hide_env_values = true)]
-    value: Option<String>,
-}
-
-#[derive(Subcommand)]
-enum TokenCommand {
-    /// Create a token and print its secret (shown this once; only its hash is stored).
-    Create {
-        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
-        db: PathBuf,
-        /// robot, operator, viewer or admin.
-        #[arg(long)]
-        role: String,
-        #[arg(long)]
-        name: String,
-        /// `*` (every map) or map ids `1,4`.
-        #[arg(long, default_value = "*")]
-        maps: String,
-        /// Expiry in unix seconds.
-        #[arg(long)]
-        expires_at: Option<f64>,
-    },
-    /// List tokens (never their secrets).
-    List {
-        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
-        db: PathBuf,
-    },
-    /// Revoke a token by id.
-    Revoke {
-        #[arg(long, env = "LIFEMAP_DB", default_value = "./lifemap.db")]
-        db: PathBuf,
-        id: String,
-    },
-    /// Print a fresh random secret (e.g. for LIFEMAP_ADMIN_TOKEN); stores nothing.
-    Generate,
 }
 
 /// Time limits and caps of `serve` (`lifemap::api::Limits`; times in seconds).
@@ -437,24 +390,17 @@ fn init_tracing() {
     tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
 }
 
-async fn find_or_create_map(client: &Client, name: &str) -> anyhow::Result<String> {
-    let maps = client.get_json("/v1/maps").await?;
-    let found = maps["maps"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .find(|m| m["name"] == name)
-        .and_then(|m| m["id"].as_str().map(str::to_owned));
-    match found {
-        Some(id) => Ok(id),
-        None => Ok(client.create_map(name).await?.id),
+#[tokio::main]
+async fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli.command).await {
+        eprintln!("{}", cli::error_line(&e));
+        std::process::exit(1);
     }
 }
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
-    let cli = Cli::parse();
-    match cli.command {
+async fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Serve {
             db,
             listen,
@@ -487,16 +433,13 @@ async fn main() -> anyhow::Result<()> {
             // not hold the process (the runtime would wait for blocking tasks).
             std::process::exit(0);
         }
-        Command::Upload { server, map, batch, format, token, files } => {
-            let client = Client::with_token(&server, token.value.as_deref())?;
-            let map_id = find_or_create_map(&client, &map).await?;
-            for path in files {
-                let text = std::fs::read_to_string(&path)?;
-                let file: SessionFile = serde_json::from_str(&text)?;
-                let (session, n) = client.upload_session(&map_id, &file, batch, format).await?;
-                println!("{}: session {session}, {n} keyframes accepted", path.display());
-            }
-        }
+        Command::Upload(args) => cli::upload::run_upload(args).await?,
+        Command::Maps(args) => cli::maps::run_maps(args).await?,
+        Command::Sessions(args) => cli::maps::run_sessions(args).await?,
+        Command::Merge(args) => cli::jobs::run_merge(args).await?,
+        Command::Cull(args) => cli::jobs::run_cull(args).await?,
+        Command::Stats(args) => cli::stats::run_stats(args).await?,
+        Command::Relocalize(args) => cli::relocalize::run_relocalize(args).await?,
         Command::Sim {
             seed,
             out,
@@ -530,7 +473,7 @@ async fn main() -> anyhow::Result<()> {
             println!("{}", lifemap::sim::run(&args)?);
         }
         Command::Demo { seed } => lifemap::demo::run(seed).await?,
-        Command::Token { command } => run_token(command).await?,
+        Command::Token(args) => cli::tokens::run_token(args).await?,
         Command::Graph { command: GraphCommand::Optimize { input, out, init, weights } } => {
             use lifemap::graph::{InitMethod, OptimizeOptions, WeightMode};
             let mut opts = OptimizeOptions::new(input);
@@ -554,101 +497,6 @@ async fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-/// `lifemap token …` on the database file (the same store the server opens).
-async fn run_token(command: TokenCommand) -> anyhow::Result<()> {
-    use lifemap::auth::secret::Secret;
-    use lifemap::store::SqliteStore;
-    use lifemap::store::access::AccessStore;
-    let open = |db: PathBuf| async move {
-        anyhow::Ok(
-            SqliteStore::open(&db).await.with_context(|| format!("opening {}", db.display()))?,
-        )
-    };
-    match command {
-        TokenCommand::Create { db, role, name, maps, expires_at } => {
-            let scope = lifemap::auth::policy::Scope::parse_list(&maps)
-                .map_err(|e| anyhow::anyhow!("--maps: {e}"))?;
-            let maps = match &scope {
-                lifemap::auth::policy::Scope::All => serde_json::json!("*"),
-                lifemap::auth::policy::Scope::Maps(m) => {
-                    m.iter().map(|id| serde_json::Value::from(id.to_string())).collect()
-                }
-            };
-            let request = lifemap::api::access::CreateToken { role, maps, name, expires_at };
-            let (role, scope) =
-                lifemap::api::access::validate_token(&request, lifemap::auth::unix_now())
-                    .map_err(|e| anyhow::anyhow!("{}: {}", e.code, e.message))?;
-            let secret = Secret::generate()?;
-            let store = open(db).await?;
-            let new = lifemap::store::access::NewToken {
-                name: request.name,
-                role,
-                scope,
-                expires_at,
-                hash: secret.hash(),
-            };
-            let token = store.create_token(&new).await?;
-            store.append_audit(&cli_audit("create", &token)).await?;
-            store.close().await;
-            eprintln!(
-                "token {} ({}, {}) created; its secret is shown only now:",
-                token.id, token.role, token.name
-            );
-            println!("{}", secret.expose());
-        }
-        TokenCommand::List { db } => {
-            let store = open(db).await?;
-            let tokens = store.list_tokens().await?;
-            store.close().await;
-            println!(
-                "{:>4}  {:8}  {:8}  {:16}  {:14}  name",
-                "id", "role", "state", "maps", "expires_at"
-            );
-            for t in tokens {
-                let t = lifemap::api::access::token_dto(t);
-                let expires = t.expires_at.map_or_else(|| "-".to_owned(), |e| format!("{e:.0}"));
-                println!(
-                    "{:>4}  {:8}  {:8}  {:16}  {:14}  {}",
-                    t.id,
-                    t.role,
-                    t.state,
-                    t.maps.to_string(),
-                    expires,
-                    t.name
-                );
-            }
-        }
-        TokenCommand::Revoke { db, id } => {
-            let id: i64 = id.parse().map_err(|_| anyhow::anyhow!("{id:?} is not a token id"))?;
-            let store = open(db).await?;
-            let token = store.revoke_token(id, lifemap::auth::unix_now()).await?;
-            store.append_audit(&cli_audit("revoke", &token)).await?;
-            store.close().await;
-            println!("token {} ({}, {}) revoked", token.id, token.role, token.name);
-        }
-        TokenCommand::Generate => println!("{}", Secret::generate()?.expose()),
-    }
-    Ok(())
-}
-
-/// The audit entry of a `lifemap token` command (on the database, not through the API).
-fn cli_audit(
-    action: &str,
-    token: &lifemap::store::access::TokenInfo,
-) -> lifemap::store::access::AuditEntry {
-    lifemap::store::access::AuditEntry {
-        at: lifemap::auth::unix_now(),
-        token_id: None,
-        token_name: "lifemap token (command line)".into(),
-        role: lifemap::auth::policy::Role::Admin,
-        method: "CLI".into(),
-        route: format!("lifemap token {action} {}", token.id),
-        map: None,
-        request_id: None,
-        status: if action == "create" { 201 } else { 204 },
-    }
 }
 
 async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {

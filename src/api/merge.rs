@@ -23,6 +23,9 @@ pub struct MergeBody {
     /// Optional ground truth (simulator runs): the report then carries ATE before / after.
     #[serde(default)]
     pub ground_truth: Vec<GroundTruthPose>,
+    /// Plan only: the job runs the closure search and the solve and reports, writes nothing.
+    #[serde(default)]
+    pub dry_run: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -71,7 +74,7 @@ pub async fn merge(
         let pose = super::validate::pose(&g.pose, "ground_truth.pose")?;
         ground_truth.insert((session, g.client_id.clone()), pose);
     }
-    let req = MergeRequest { sessions, ground_truth };
+    let req = MergeRequest { sessions, ground_truth, dry_run: body.dry_run };
     let job =
         state.tasks.spawn(map, "merge", move |ctx| crate::tasks::merge::merge(ctx, req)).await?;
     Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))

@@ -3,12 +3,16 @@
 //! index which keyframes the pipeline will read (every keyframe when the map has no vocabulary
 //! and at most `ApiConfig::verify_all_max_keyframes` keyframes), loads them, runs the
 //! pipeline on the bounded CPU pool and logs the attempt.
+//!
+//! The same route takes a PNG or JPEG (`Content-Type: image/png | image/jpeg`) with the camera
+//! as query parameters: the server decodes it and extracts ORB features on the bounded CPU pool,
+//! then answers exactly as for the features it extracted.
 
 use std::time::Instant;
 
-use super::dto::RelocalizeRequest;
+use super::dto::{CameraDto, RelocalizeRequest};
 use super::error::{ApiError, ApiResult};
-use super::extract::{WireBody, parse_id};
+use super::extract::{WireBody, parse_id, read_limited};
 use super::handlers::pose_dto;
 use super::{AppState, validate};
 use crate::auth::Caller;
@@ -16,16 +20,139 @@ use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
 use crate::reloc::{Query, RelocScratch, RelocStatus};
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::{FromRequest, Path, State};
+use axum::http::header::CONTENT_TYPE;
+use serde::Deserialize;
+
+/// Widest or tallest image the server decodes (larger ones are `400 invalid_image` before any
+/// pixel is allocated).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// The query parameters of an image relocalization: the camera (width and height are the
+/// image's), optional OpenCV distortion (missing coefficients are 0), the frame's timestamp
+/// (echoed back) and the asking robot's session.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImageQuery {
+    pub fx: Option<f64>,
+    pub fy: Option<f64>,
+    pub cx: Option<f64>,
+    pub cy: Option<f64>,
+    pub k1: Option<f64>,
+    pub k2: Option<f64>,
+    pub p1: Option<f64>,
+    pub p2: Option<f64>,
+    pub k3: Option<f64>,
+    pub timestamp: Option<f64>,
+    pub session: Option<String>,
+}
 
 pub async fn relocalize(
     State(state): State<AppState>,
     caller: Caller,
     Path(map): Path<String>,
-    WireBody(body): WireBody<RelocalizeRequest>,
+    req: axum::extract::Request,
 ) -> ApiResult<Json<serde_json::Value>> {
     let started = Instant::now();
-    let map: MapId = parse_id(&map, "map")?;
+    let media = req
+        .headers()
+        .get(CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .map(|v| v.split(';').next().unwrap_or("").trim().to_ascii_lowercase());
+    if matches!(media.as_deref(), Some("image/png" | "image/jpeg" | "image/jpg")) {
+        return relocalize_image(state, caller, map, req, started).await.map(Json);
+    }
+    let WireBody(body) = WireBody::<RelocalizeRequest>::from_request(req, &state).await?;
+    relocalize_features(&state, &caller, &map, body, started).await.map(Json)
+}
+
+/// The image form: query → camera (400 when missing), body (413 beyond the body limit) → gray
+/// image → ORB features off the reactor (`400 invalid_image` when it does not decode), then the
+/// feature pipeline. The response adds `timestamp` (when given), `features` (extracted) and
+/// `timings_us.orb`.
+async fn relocalize_image(
+    state: AppState,
+    caller: Caller,
+    map: String,
+    req: axum::extract::Request,
+    started: Instant,
+) -> ApiResult<serde_json::Value> {
+    let query = axum::extract::Query::<ImageQuery>::try_from_uri(req.uri())
+        .map_err(|e| ApiError::bad_request("invalid_query", e.body_text()))?
+        .0;
+    let (fx, fy, cx, cy) = match (query.fx, query.fy, query.cx, query.cy) {
+        (Some(fx), Some(fy), Some(cx), Some(cy)) => (fx, fy, cx, cy),
+        _ => {
+            return Err(ApiError::bad_request(
+                "missing_camera",
+                "an image relocalization needs the camera as query parameters fx, fy, cx, cy \
+                 (optional k1, k2, p1, p2, k3)",
+            ));
+        }
+    };
+    if query.timestamp.is_some_and(|t| !t.is_finite()) {
+        return Err(ApiError::bad_request("invalid_query", "timestamp must be a finite number"));
+    }
+    let k = [query.k1, query.k2, query.p1, query.p2, query.k3];
+    let distortion = k.iter().any(Option::is_some).then(|| k.map(|c| c.unwrap_or(0.0)));
+    let bytes = read_limited(req, state.config.body_limit).await?;
+    // 404 before the extraction's CPU is spent.
+    let map_id: MapId = parse_id(&map, "map")?;
+    state.store.map_settings(map_id).await?;
+
+    let extracting = Instant::now();
+    let slot = state.reloc.admit().await?;
+    let features = tokio::task::spawn_blocking(move || extract_features(&bytes))
+        .await
+        .map_err(|e| ApiError::internal(format!("feature extraction failed: {e}")))??;
+    drop(slot);
+    let orb_us = extracting.elapsed().as_micros() as u64;
+
+    use base64::Engine;
+    let (width, height, features) = features;
+    let body = RelocalizeRequest {
+        camera: CameraDto { fx, fy, cx, cy, width, height, distortion },
+        keypoints: features
+            .keypoints
+            .iter()
+            .map(|k| [f64::from(k.x), f64::from(k.y), f64::from(k.octave), f64::from(k.angle)])
+            .collect(),
+        descriptors: base64::engine::general_purpose::STANDARD
+            .encode(crate::features::Descriptor::slice_to_bytes(&features.descriptors)),
+        prior: None,
+        session: query.session,
+    };
+    let mut answer = relocalize_features(&state, &caller, &map, body, started).await?;
+    answer["features"] = serde_json::json!(features.keypoints.len());
+    answer["timings_us"]["orb"] = serde_json::json!(orb_us);
+    if let Some(t) = query.timestamp {
+        answer["timestamp"] = serde_json::json!(t);
+    }
+    Ok(answer)
+}
+
+/// Decode a PNG / JPEG and extract ORB features with the default configuration (what the
+/// real-data tests and `lifemap relocalize` use); returns the image's width and height too.
+fn extract_features(bytes: &[u8]) -> ApiResult<(u32, u32, crate::orb::Features)> {
+    use crate::orb::{GrayImage, OrbConfig, OrbExtractor};
+    let image = GrayImage::decode(bytes, MAX_IMAGE_SIDE)
+        .map_err(|e| ApiError::bad_request("invalid_image", e.to_string()))?;
+    let extractor = OrbExtractor::new(OrbConfig::default())
+        .map_err(|e| ApiError::internal(format!("ORB configuration: {e}")))?;
+    // Both sides are at most MAX_IMAGE_SIDE.
+    let (width, height) = (image.width() as u32, image.height() as u32);
+    Ok((width, height, extractor.extract(&image)))
+}
+
+/// The feature form (JSON / bincode body), and the second half of the image form.
+async fn relocalize_features(
+    state: &AppState,
+    caller: &Caller,
+    map: &str,
+    body: RelocalizeRequest,
+    started: Instant,
+) -> ApiResult<serde_json::Value> {
+    let map: MapId = parse_id(map, "map")?;
     // 404 for an unknown map, and the region grid its attempts are logged on.
     let region_size = state.store.map_settings(map).await?.region_size_m;
     let session: Option<SessionId> =
@@ -33,7 +160,7 @@ pub async fn relocalize(
     if let Some(s) = session {
         state.store.get_session(map, s).await?;
         // A fix may anchor only a session the robot's token created.
-        super::access::require_owner(&state, &caller, map, s).await?;
+        super::access::require_owner(state, caller, map, s).await?;
     }
     let validate::RelocalizeQuery { camera, keypoints, descriptors, prior } =
         validate::relocalize_query(&body, state.config.limits.max_keypoints)?;
@@ -162,7 +289,7 @@ pub async fn relocalize(
         serde_json::to_value(outcome.timings_us).map_err(|e| ApiError::internal(e.to_string()))?;
     timings["total"] = serde_json::json!(latency_us);
     let localized = outcome.status == RelocStatus::Localized;
-    Ok(Json(serde_json::json!({
+    Ok(serde_json::json!({
         "status": outcome.status.as_str(),
         "reason": reason,
         "pose": outcome.pose.as_ref().filter(|_| localized).map(pose_dto),
@@ -175,5 +302,5 @@ pub async fn relocalize(
         "retrieval": outcome.retrieval,
         "ransac": outcome.ransac,
         "timings_us": timings,
-    })))
+    }))
 }

@@ -36,11 +36,14 @@ pub struct MergeRequest {
     /// Optional ground truth `T_map←camera` per `(session, client_id)` (simulator runs): the
     /// report then carries ATE before and after.
     pub ground_truth: HashMap<(SessionId, String), Pose>,
+    /// Report what the merge would do without writing anything.
+    pub dry_run: bool,
 }
 
 pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Value, String> {
     let err = |e: crate::store::StoreError| e.to_string();
     let map = ctx.map;
+    let dry_run = req.dry_run;
     let engine = ctx.engine.map(map);
     let Some((_, vocabulary)) = engine.vocabulary() else {
         return Err("the map has no vocabulary yet: train or import one first".into());
@@ -182,18 +185,21 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
         }
     };
     let writing = std::time::Instant::now();
-    ctx.store.apply_merge(map, &write).await.map_err(err)?;
-    let write_back_seconds = writing.elapsed().as_secs_f64();
-    tracing::info!(
-        keyframes = write.keyframes.len(),
-        points = write.points.len(),
-        write_back_seconds,
-        "merge written back"
-    );
-    for (session, _) in &write.frames {
-        engine.keyframes.invalidate_session(*session);
+    if !dry_run {
+        ctx.store.apply_merge(map, &write).await.map_err(err)?;
+        tracing::info!(
+            keyframes = write.keyframes.len(),
+            points = write.points.len(),
+            "merge written back"
+        );
+        for (session, _) in &write.frames {
+            engine.keyframes.invalidate_session(*session);
+        }
     }
+    let write_back_seconds = writing.elapsed().as_secs_f64();
+    // A dry run's counts are what the merge would move.
     Ok(serde_json::json!({
+        "dry_run": dry_run,
         "merged_sessions": write.merged.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
         "keyframes_moved": write.keyframes.len(),
         "points_moved": write.points.len(),

@@ -13,6 +13,8 @@ use lifemap::client::Client;
 use lifemap::server::{RunningServer, ServerConfig};
 use sqlx::Row;
 
+pub mod tum;
+
 pub struct TestServer {
     pub server: Option<RunningServer>,
     pub dir: tempfile::TempDir,

@@ -18,6 +18,8 @@ pub enum OrbError {
         #[source]
         source: image::ImageError,
     },
+    #[error("cannot decode the image: {0}")]
+    DecodeBytes(#[source] image::ImageError),
     #[error(
         "image {path} has {bits}-bit samples; only 8-bit images are feature sources (is it a depth map?)"
     )]

@@ -45,9 +45,30 @@ impl GrayImage {
             .with_guessed_format()
             .map_err(|e| OrbError::io(path, e))?;
         let img = reader.decode().map_err(decode_err)?;
+        Self::from_dynamic(img).map_err(|bits| OrbError::NotEightBit { path: path.into(), bits })
+    }
+
+    /// Decodes PNG or JPEG bytes (e.g. a request body) as [`GrayImage::open`] decodes a file.
+    /// Images wider or taller than `max_side` pixels are refused before their pixels are
+    /// allocated, so a small compressed body cannot claim gigabytes.
+    pub fn decode(bytes: &[u8], max_side: u32) -> Result<Self, OrbError> {
+        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| OrbError::io("(memory)", e))?;
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(max_side);
+        limits.max_image_height = Some(max_side);
+        reader.limits(limits);
+        let img = reader.decode().map_err(OrbError::DecodeBytes)?;
+        Self::from_dynamic(img)
+            .map_err(|bits| OrbError::NotEightBit { path: "(memory)".into(), bits })
+    }
+
+    /// 8-bit luma as is, colour through [`rgb_to_gray`]; `Err(bits per sample)` otherwise.
+    fn from_dynamic(img: image::DynamicImage) -> Result<Self, u16> {
         let bits = img.color().bits_per_pixel() / u16::from(img.color().channel_count());
         if bits != 8 {
-            return Err(OrbError::NotEightBit { path: path.to_path_buf(), bits });
+            return Err(bits);
         }
         let (width, height) = (img.width() as usize, img.height() as usize);
         let data = match img {
@@ -56,7 +77,7 @@ impl GrayImage {
                 other.to_rgb8().pixels().map(|p| rgb_to_gray(p.0[0], p.0[1], p.0[2])).collect()
             }
         };
-        GrayImage::from_raw(width, height, data)
+        Ok(GrayImage { width, height, data })
     }
 
     #[inline]
@@ -147,5 +168,29 @@ mod tests {
     #[test]
     fn from_raw_rejects_wrong_length() {
         assert!(GrayImage::from_raw(3, 3, vec![0; 8]).is_err());
+    }
+
+    fn png(img: image::DynamicImage) -> Vec<u8> {
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut bytes, image::ImageFormat::Png).unwrap();
+        bytes.into_inner()
+    }
+
+    #[test]
+    fn decode_converts_colour_and_refuses_garbage_depth_and_oversize() {
+        let rgb =
+            image::RgbImage::from_fn(4, 3, |x, y| image::Rgb([255 * (x % 2) as u8, y as u8, 0]));
+        let img = GrayImage::decode(&png(rgb.into()), 64).unwrap();
+        assert_eq!((img.width(), img.height()), (4, 3));
+        assert_eq!(img.get(1, 0), rgb_to_gray(255, 0, 0));
+        assert_eq!(img.get(0, 2), rgb_to_gray(0, 2, 0));
+        assert!(matches!(GrayImage::decode(b"not an image", 64), Err(OrbError::DecodeBytes(_))));
+        let depth = image::ImageBuffer::<image::Luma<u16>, _>::new(4, 4);
+        assert!(matches!(
+            GrayImage::decode(&png(depth.into()), 64),
+            Err(OrbError::NotEightBit { bits: 16, .. })
+        ));
+        let wide = image::GrayImage::new(65, 2);
+        assert!(matches!(GrayImage::decode(&png(wide.into()), 64), Err(OrbError::DecodeBytes(_))));
     }
 }
