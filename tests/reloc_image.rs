@@ -30,6 +30,9 @@ async fn post(t: &TestServer, map: &str, q: &str, kind: &str, body: Vec<u8>) -> 
     (status, res.json().await.unwrap_or(Value::Null))
 }
 
+/// A refused request: what it is, query, content type, body, status, error code.
+type Case = (&'static str, String, &'static str, Vec<u8>, u16, &'static str);
+
 #[tokio::test]
 async fn a_png_frame_relocalizes_on_the_server_and_bad_images_are_refused() {
     let t = TestServer::start_with(tum::api()).await;
@@ -74,7 +77,7 @@ async fn a_png_frame_relocalizes_on_the_server_and_bad_images_are_refused() {
         image::DynamicImage::from(img).write_to(&mut out, image::ImageFormat::Png).expect("png");
         out.into_inner()
     };
-    let cases: Vec<(&str, String, &str, Vec<u8>, u16, &str)> = vec![
+    let cases: Vec<Case> = vec![
         ("garbage", query(""), "image/png", b"definitely not a png".to_vec(), 400, "invalid_image"),
         ("empty", query(""), "image/jpeg", Vec::new(), 400, "invalid_image"),
         ("16-bit depth", query(""), "image/png", depth16, 400, "invalid_image"),

@@ -182,7 +182,7 @@ pub fn merge_report(job: &Value) -> String {
     } else {
         let _ = writeln!(
             out,
-            "\ngraph: {} keyframes, {} odometry + {} loop factors, {} priors; cost {} → {} in {} iterations{}; {} loops down-weighted",
+            "\ngraph: {} keyframes, factors: {} odometry, {} loop, {} prior; cost {} → {} in {} iterations{}; down-weighted loops: {}",
             cell(&g["keyframes"]),
             cell(&g["odometry_factors"]),
             cell(&g["loop_factors"]),
