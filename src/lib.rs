@@ -11,6 +11,7 @@ pub mod bench;
 pub mod cli;
 pub mod client;
 pub mod codec;
+pub mod dashboard;
 pub mod demo;
 pub mod engine;
 pub mod lifelong;
