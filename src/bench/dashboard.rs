@@ -115,6 +115,18 @@ pub async fn run(c: &DashboardBenchConfig) -> anyhow::Result<DashboardBenchRepor
         client.upload(&map.id, &session.id, &b, WireFormat::Bincode).await?;
     }
     let upload_seconds = started.elapsed().as_secs_f64();
+    // Automatic training starts once the map has enough descriptors: let it finish, so the
+    // figures are the page's alone.
+    loop {
+        let page = client.get_json(&format!("/v1/maps/{}/dashboard", map.id)).await?;
+        let busy = page["jobs"]
+            .as_array()
+            .is_some_and(|j| j.iter().any(|j| j["state"] == "queued" || j["state"] == "running"));
+        if !busy {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    }
     // Attempts spread over the last day, written straight into the table (relocalizing needs a
     // vocabulary and real features; the page only reads the log).
     {

@@ -380,6 +380,7 @@ async function jobPage(mapId, jobId) {
       : el('pre', { 'data-testid': 'report', text: JSON.stringify(report, null, 2) })));
     return;
   }
+  if (report.dry_run) head[1].append(card('dry run', 1, 'nothing written', 'dry-run'));
   const c = merge.closures;
   const ate = merge.ate;
   head[1].append(
