@@ -1875,8 +1875,25 @@ paths:
           content:
             application/geo+json:
               schema:
-                type: string
-                format: binary
+                type: object
+                description: A GeoJSON-like FeatureCollection in the map frame (x, y metres; not WGS84).
+                required: [type, features]
+                properties:
+                  type:
+                    const: FeatureCollection
+                  features:
+                    type: array
+                    items:
+                      type: object
+                      required: [type, geometry, properties]
+                      properties:
+                        type:
+                          const: Feature
+                        geometry:
+                          type: object
+                          required: [type, coordinates]
+                        properties:
+                          type: object
         '400':
           description: '`invalid_query`: a query parameter this export does not take, or a bad value.'
           content:

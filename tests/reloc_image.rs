@@ -57,6 +57,12 @@ async fn a_png_frame_relocalizes_on_the_server_and_bad_images_are_refused() {
     assert!(r["timings_us"]["orb"].as_u64().is_some(), "{r}");
     assert_eq!(r["timestamp"], 1305031102.275326);
     assert!(r["false_accept_probability"].as_f64().is_some_and(|p| p < 1e-3), "{r}");
+    let metrics = t.http().get(format!("{}/metrics", t.url())).send().await.unwrap();
+    let metrics = metrics.text().await.unwrap();
+    assert!(
+        metrics.contains("lifemap_relocalization_stage_duration_seconds_count{stage=\"orb\"} 1"),
+        "the extraction is a stage of /metrics: {metrics}"
+    );
 
     // The same frame as a JPEG (re-encoded at quality 95) is decoded too.
     let rgb = image::load_from_memory(&bytes).expect("png").to_rgb8();

@@ -119,6 +119,12 @@ impl RequestMetrics {
         }
     }
 
+    /// One more stage time (microseconds), e.g. `orb` for relocalizations from an image.
+    pub fn observe_stage(&self, stage: &'static str, us: u64) {
+        let Ok(mut m) = self.stages.lock() else { return };
+        m.entry(stage).or_default().observe(us as f64 * 1e-6);
+    }
+
     /// Keyframes an upload batch sent to `map`, by what became of them.
     pub fn observe_upload(&self, map: &str, stored: u64, duplicates: u64, dropped: u64) {
         let Ok(mut m) = self.uploaded.lock() else { return };
@@ -145,7 +151,7 @@ impl RequestMetrics {
         out.family(
             "lifemap_relocalization_stage_duration_seconds",
             "histogram",
-            "Relocalization time per pipeline stage (bow, retrieve, match, ransac, refine, total).",
+            "Relocalization time per pipeline stage (orb for images, bow, retrieve, match, ransac, refine, total).",
         );
         if let Ok(m) = self.stages.lock() {
             for (stage, h) in m.iter() {

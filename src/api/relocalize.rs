@@ -107,6 +107,7 @@ async fn relocalize_image(
         .map_err(|e| ApiError::internal(format!("feature extraction failed: {e}")))??;
     drop(slot);
     let orb_us = extracting.elapsed().as_micros() as u64;
+    state.metrics.observe_stage("orb", orb_us);
 
     use base64::Engine;
     let (width, height, features) = features;

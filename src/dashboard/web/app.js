@@ -349,7 +349,9 @@ async function mapPage(mapId) {
       el('section', { class: 'panel wide' },
         el('h2', {}, 'Floor plan', colourSelect),
         el('div', { class: 'muted', 'data-testid': 'plan-note', text: shownNote + (outside > 0 ? `; ${int(outside)} keyframes of sessions not yet in the map frame` : '') +
-          `; cells: relocalization success per ${reloc.regions.length ? reloc.regions[0].size_m : ''} m region (hatched: fewer than ${MIN_REGION_ATTEMPTS} attempts; hover for the 95 % interval)` }),
+          (reloc.regions.length
+            ? `; cells: relocalization success per ${reloc.regions[0].size_m} m region (hatched: fewer than ${MIN_REGION_ATTEMPTS} attempts; hover for the 95 % interval)`
+            : '; no relocalization attempts yet, so no region cells') }),
         planBox,
         legend(plan.sessions.filter((s) => s.points.length > 0).map((s) => ['session ' + s.session + ' (' + s.robot + ')', sessionColour.get(s.session)]))),
       panel('Map growth: keyframes against distance', growth,
