@@ -9,7 +9,6 @@ use std::process::{Command, Output};
 
 use common::{TestServer, tum};
 use lifemap::client::WireFormat;
-use lifemap::geometry::se3;
 use lifemap::sim::{self, Appearance, SimConfig};
 use serde_json::{Value, json};
 
@@ -160,18 +159,7 @@ async fn merge_waits_and_prints_the_report_and_dry_runs_change_nothing() {
     let s = client.get_session(&map, &ids[1]).await.expect("session");
     assert!(!s.in_map_frame, "a dry run anchored the session");
 
-    let truth: Vec<Value> = world
-        .sessions
-        .iter()
-        .zip(&ids)
-        .flat_map(|(s, sid)| {
-            s.keyframes.iter().map(move |k| {
-                let (position, orientation) = se3::to_position_quaternion(&k.ground_truth);
-                json!({"session": sid, "client_id": k.client_id,
-                       "pose": {"position": position, "orientation": orientation}})
-            })
-        })
-        .collect();
+    let truth = common::merge_ground_truth(&world, &ids);
     let truth_file = t.dir.path().join("truth.json");
     std::fs::write(&truth_file, serde_json::to_string(&truth).expect("json")).expect("write");
     let truth_arg = truth_file.to_str().expect("path");

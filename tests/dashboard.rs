@@ -13,7 +13,6 @@ use std::process::Command;
 use base64::Engine;
 use common::TestServer;
 use lifemap::client::WireFormat;
-use lifemap::geometry::se3;
 use lifemap::sim::{self, Appearance, SimConfig};
 use serde_json::{Value, json};
 
@@ -151,18 +150,7 @@ async fn every_dashboard_page_shows_what_the_api_says() {
             .unwrap();
         assert_eq!(res.status(), 200);
     }
-    let ground_truth: Vec<Value> = world
-        .sessions
-        .iter()
-        .zip(&sessions)
-        .flat_map(|(s, sid)| {
-            s.keyframes.iter().map(move |k| {
-                let (position, orientation) = se3::to_position_quaternion(&k.ground_truth);
-                json!({"session": sid, "client_id": k.client_id,
-                       "pose": {"position": position, "orientation": orientation}})
-            })
-        })
-        .collect();
+    let ground_truth = common::merge_ground_truth(&world, &sessions);
     let res = client
         .http()
         .post(client.url(&format!("/v1/maps/{map}/merge")))

@@ -56,18 +56,7 @@ async fn a_drifting_session_is_merged_into_the_map_frame() {
         .unwrap();
     assert_eq!(res.status(), 404);
 
-    let ground_truth: Vec<Value> = world
-        .sessions
-        .iter()
-        .zip(&ids)
-        .flat_map(|(s, sid)| {
-            s.keyframes.iter().map(move |k| {
-                let (position, orientation) = se3::to_position_quaternion(&k.ground_truth);
-                json!({"session": sid, "client_id": k.client_id,
-                       "pose": {"position": position, "orientation": orientation}})
-            })
-        })
-        .collect();
+    let ground_truth = common::merge_ground_truth(&world, &ids);
     let res = client
         .http()
         .post(client.url(&format!("/v1/maps/{map}/merge")))

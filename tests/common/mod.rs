@@ -184,3 +184,24 @@ pub async fn map_and_session(client: &Client, name: &str) -> (String, String) {
     let session = client.create_session(&map.id, "amr-17", Some("day")).await.expect("session");
     (map.id, session.id)
 }
+
+/// The `ground_truth` of a merge request: every simulated keyframe's true pose, by the stored
+/// session it was uploaded as (`sessions[i]` for `world.sessions[i]`).
+pub fn merge_ground_truth(
+    world: &lifemap::sim::SimOutput,
+    sessions: &[String],
+) -> Vec<serde_json::Value> {
+    world
+        .sessions
+        .iter()
+        .zip(sessions)
+        .flat_map(|(s, sid)| {
+            s.keyframes.iter().map(move |k| {
+                let (position, orientation) =
+                    lifemap::geometry::se3::to_position_quaternion(&k.ground_truth);
+                serde_json::json!({"session": sid, "client_id": k.client_id,
+                       "pose": {"position": position, "orientation": orientation}})
+            })
+        })
+        .collect()
+}
