@@ -5,10 +5,8 @@
 
 use std::time::Instant;
 
-use crate::api::ApiConfig;
-use crate::bench::upload::{PointMode, UploadBenchConfig, synthetic_batches};
+use crate::bench::upload::{BenchServer, PointMode, UploadBenchConfig, synthetic_batches};
 use crate::client::{Client, WireFormat};
-use crate::server::{RunningServer, ServerConfig};
 
 #[derive(Debug, Clone)]
 pub struct DashboardBenchConfig {
@@ -84,23 +82,8 @@ fn browser_ms(chromium: &std::path::Path, url: &str) -> anyhow::Result<f64> {
 }
 
 pub async fn run(c: &DashboardBenchConfig) -> anyhow::Result<DashboardBenchReport> {
-    let dir = tempfile::tempdir()?;
-    let (auth, admin) = crate::auth::AuthConfig::with_generated_admin()?;
-    let config = ServerConfig {
-        db: dir.path().join("bench.db"),
-        listen: "127.0.0.1:0".parse()?,
-        api: ApiConfig {
-            body_limit: 256 * 1024 * 1024,
-            max_batch: 10_000,
-            auth,
-            ..ApiConfig::default()
-        },
-        db_max_bytes: None,
-    };
-    let server = RunningServer::start(&config).await?;
-    let client = Client::with_token(&server.url(), Some(admin.expose()))?;
-    let map = client.create_map("bench").await?;
-    let session = client.create_session(&map.id, "bench", None).await?;
+    let BenchServer { dir: _dir, config, server, admin, client, map, session } =
+        BenchServer::start().await?;
     let upload = UploadBenchConfig {
         keyframes: c.keyframes,
         batch: 2000,

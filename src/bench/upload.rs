@@ -116,24 +116,45 @@ pub(super) fn synthetic_batches(c: &UploadBenchConfig) -> Vec<KeyframeBatch> {
     batches
 }
 
+/// An in-process server on a temporary database that takes large batches, with a map and a
+/// session to upload into and a client holding the admin token.
+pub(super) struct BenchServer {
+    /// Keeps the database's directory alive.
+    pub dir: tempfile::TempDir,
+    pub config: ServerConfig,
+    pub server: RunningServer,
+    pub admin: crate::auth::secret::Secret,
+    pub client: Client,
+    pub map: crate::api::dto::MapDto,
+    pub session: crate::api::dto::SessionDto,
+}
+
+impl BenchServer {
+    pub async fn start() -> anyhow::Result<BenchServer> {
+        let dir = tempfile::tempdir()?;
+        let (auth, admin) = crate::auth::AuthConfig::with_generated_admin()?;
+        let config = ServerConfig {
+            db: dir.path().join("bench.db"),
+            listen: "127.0.0.1:0".parse()?,
+            api: ApiConfig {
+                body_limit: 256 * 1024 * 1024,
+                max_batch: 10_000,
+                auth,
+                ..ApiConfig::default()
+            },
+            db_max_bytes: None,
+        };
+        let server = RunningServer::start(&config).await?;
+        let client = Client::with_token(&server.url(), Some(admin.expose()))?;
+        let map = client.create_map("bench").await?;
+        let session = client.create_session(&map.id, "bench", None).await?;
+        Ok(BenchServer { dir, config, server, admin, client, map, session })
+    }
+}
+
 pub async fn run(c: &UploadBenchConfig) -> anyhow::Result<UploadBenchReport> {
-    let dir = tempfile::tempdir()?;
-    let (auth, admin) = crate::auth::AuthConfig::with_generated_admin()?;
-    let config = ServerConfig {
-        db: dir.path().join("bench.db"),
-        listen: "127.0.0.1:0".parse()?,
-        api: ApiConfig {
-            body_limit: 256 * 1024 * 1024,
-            max_batch: 10_000,
-            auth,
-            ..ApiConfig::default()
-        },
-        db_max_bytes: None,
-    };
-    let server = RunningServer::start(&config).await?;
-    let client = Client::with_token(&server.url(), Some(admin.expose()))?;
-    let map = client.create_map("bench").await?;
-    let session = client.create_session(&map.id, "bench", None).await?;
+    let BenchServer { dir: _dir, config, server, admin: _, client, map, session } =
+        BenchServer::start().await?;
     let postings_before;
     if c.with_vocabulary {
         let warmup = UploadBenchConfig {
