@@ -1,17 +1,10 @@
 # lifemap HTTP API: the machine-readable contract. Hand-written; it must agree with
 # ../shared/API.md, with `lifemap::api::ROUTES` and with the wire types in `src/api/dto.rs`.
-# The server serves this file verbatim at GET /openapi.yaml.
+# The server serves this file verbatim at GET /openapi.yaml and draws it at GET /docs/.
 #
-# FORMATTING RULES (tests/openapi.rs parses this file without a YAML crate; keep them):
-# - two-space indentation, no tabs, no flow-style maps in the `paths:` section;
-# - under `paths:`, a line indented by exactly two spaces and starting with `/` is a path
-#   (OpenAPI syntax, e.g. `/v1/maps/{map}:`), and nothing else is indented by exactly two spaces;
-# - an operation is a line indented by exactly four spaces under its path: `get:`, `post:`,
-#   `put:`, `delete:` (...); the only other four-space keys there are `parameters:`, `summary:`
-#   and `description:`;
-# - under `components:`, kinds (`schemas:`, `responses:`, `parameters:`) are indented by two
-#   spaces and their entries by four; references are written `$ref: '#/components/<kind>/<Name>'`.
-# - every error `code` the server can return (see src/api and src/store) is named in this file.
+# tests/openapi.rs checks it against the router and the source (every error `code` the server
+# can return is named here), and every response of the integration tests' servers is validated
+# against the schema given for its operation and status (tests/common/spec.rs).
 openapi: 3.1.0
 info:
   title: lifemap
@@ -92,7 +85,7 @@ tags:
   - name: access
     description: Access tokens and the audit log (admin).
   - name: service
-    description: Health, readiness and this description.
+    description: Health, readiness, metrics, this description and its interactive page (`/docs/`).
   - name: maps
     description: Maps, their sessions and statistics.
   - name: keyframes
@@ -158,6 +151,65 @@ paths:
             application/yaml:
               schema:
                 type: string
+  /docs:
+    get:
+      security: []
+      operationId: apiPageRedirect
+      tags: [service]
+      summary: The interactive API page (redirect)
+      description: Redirects to `/docs/`, where the page's relative asset paths resolve.
+      responses:
+        '308':
+          description: '`Location: /docs/`.'
+          headers:
+            Location:
+              schema:
+                type: string
+                const: /docs/
+  /docs/:
+    get:
+      security: []
+      operationId: apiPage
+      tags: [service]
+      summary: The interactive API page (HTML)
+      description: |
+        Swagger UI over `/openapi.yaml`, embedded in the binary (works offline). "Authorize"
+        takes a bearer token, kept in the browser's local storage and sent with "Try it out"
+        requests; the page itself holds no data and needs no token.
+      responses:
+        '200':
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
+  /docs/{file}:
+    parameters:
+      - name: file
+        in: path
+        required: true
+        description: One of the page's scripts, styles or icons (e.g. `swagger-ui-bundle.js`).
+        schema:
+          type: string
+    get:
+      security: []
+      operationId: apiPageAsset
+      tags: [service]
+      summary: A script, style or icon of the API page
+      responses:
+        '200':
+          description: The file.
+          content:
+            '*/*':
+              schema:
+                type: string
+                format: binary
+        '404':
+          description: '`route_not_found`: the page has no such file.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Error'
   /metrics:
     get:
       operationId: metrics
@@ -203,6 +255,8 @@ paths:
             schema:
               $ref: '#/components/schemas/CreateMap'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '201':
           description: The map was created.
           content:
@@ -390,6 +444,8 @@ paths:
             schema:
               $ref: '#/components/schemas/MapSettings'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The settings now in force.
           content:
@@ -458,6 +514,8 @@ paths:
             schema:
               $ref: '#/components/schemas/CullRequest'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The culling report.
           content:
@@ -531,6 +589,8 @@ paths:
             schema:
               $ref: '#/components/schemas/MergeRequest'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '202':
           description: The merge job was queued.
           content:
@@ -608,6 +668,8 @@ paths:
             schema:
               $ref: '#/components/schemas/CreateSession'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '201':
           description: The session was opened (`state` is `open`).
           content:
@@ -718,6 +780,8 @@ paths:
         Idempotent: closing a `closed` session changes nothing, and a `merged` session stays
         `merged`.
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The session after closing.
           content:
@@ -780,6 +844,8 @@ paths:
             schema:
               $ref: '#/components/schemas/KeyframeBatch'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The batch was stored (or was entirely duplicates).
           content:
@@ -851,11 +917,9 @@ paths:
               schema:
                 $ref: '#/components/schemas/Error'
         '503':
-          $ref: '#/components/responses/Unavailable'
+          $ref: '#/components/responses/UnavailableOrReadOnly'
         '500':
           $ref: '#/components/responses/Internal'
-        '503':
-          $ref: '#/components/responses/StorageReadOnly'
         '507':
           $ref: '#/components/responses/StorageFull'
         '401':
@@ -995,6 +1059,8 @@ paths:
               0 1 252 188 188 242 169 109 85 143 187 191 164 25 222 255 72 27 129 215 237 16 58 111 219 51 219 211 85 127 192 112 134 34  0.693147
               0 1 3 67 67 13 86 146 170 112 68 64 91 230 33 0 183 228 126 40 18 239 197 144 36 204 32 172 44 85 170 128 63 121  0.693147
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '202':
           description: The vocabulary parsed; the import job is queued.
           content:
@@ -1078,6 +1144,8 @@ paths:
             schema:
               $ref: '#/components/schemas/TrainVocabulary'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '202':
           description: The training job is queued.
           content:
@@ -1272,6 +1340,8 @@ paths:
               type: string
               contentMediaType: image/jpeg
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The answer (also when it is "not here").
           content:
@@ -1358,6 +1428,8 @@ paths:
             schema:
               $ref: '#/components/schemas/RetrieveRequest'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The candidates (possibly none).
           content:
@@ -1465,6 +1537,8 @@ paths:
             schema:
               $ref: '#/components/schemas/CreateToken'
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '201':
           description: The token, with its secret shown once.
           content:
@@ -2026,6 +2100,8 @@ paths:
         lifemap database (`backup_not_lifemap`) or has migrations this binary does not know
         (`backup_too_new`), and a target database still open elsewhere (`database_in_use`).
       responses:
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '200':
           description: The database file, streamed.
           content:
@@ -2104,6 +2180,12 @@ components:
         pattern: '^(0|[1-9][0-9]*)-(0|[1-9][0-9]*)$'
       example: '1-3'
   responses:
+    BodyTimeout:
+      description: '`body_timeout`: the request body stalled longer than the body timeout (10 s by default); nothing was stored.'
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
     Unauthorized:
       description: '`unauthorized`: no token, or a token that is unknown, expired or revoked.'
       headers:
@@ -2158,6 +2240,21 @@ components:
             $ref: '#/components/schemas/Error'
     StorageFull:
       description: '`storage_full`: the database cannot grow (disk full, or its `--db-max-bytes` cap); nothing was stored. Reads are still served; writes commit again once space returns (the server probes for it every second and `/readyz` stops saying `degraded`).'
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/Error'
+    UnavailableOrReadOnly:
+      description: |
+        `timeout` (not answered within the operation's time limit) or `storage_read_only` (the
+        database, its file system or its connection refuses writes). Nothing half-done is
+        stored; retry after the `Retry-After` seconds.
+      headers:
+        Retry-After:
+          description: Seconds to wait before retrying.
+          schema:
+            type: integer
+            minimum: 0
       content:
         application/json:
           schema:

@@ -18,6 +18,10 @@ const PUBLIC: &[&str] = &[
     "/healthz",
     "/readyz",
     "/openapi.yaml",
+    // The interactive API page (`/docs` redirects to it) and its assets.
+    "/docs",
+    "/docs/",
+    "/docs/{file}",
     // The dashboard's static page shells (their data routes need a viewer token).
     "/dashboard",
     "/dashboard/app.js",
@@ -33,6 +37,7 @@ fn fill(path: &str, map: &str, session: &str) -> String {
         .replace("{keyframe}", "1")
         .replace("{job}", &format!("{map}-1"))
         .replace("{token}", "999")
+        .replace("{file}", "swagger-ui.css")
 }
 
 async fn send(http: &reqwest::Client, url: &str, method: &str, path: &str) -> (u16, Value) {

@@ -290,3 +290,30 @@ async fn the_page_shell_is_public_but_its_data_needs_a_viewer_token() {
     assert_eq!(page["floor_plan"]["shown"], 0);
     assert_eq!(page["relocalization"].as_array().unwrap().len(), 48);
 }
+
+/// `/docs/` is Swagger UI over the served spec, drawn offline from assets in the binary: every
+/// operation of the router is on the page.
+#[tokio::test]
+async fn the_api_page_lists_every_operation() {
+    let t = TestServer::start().await;
+    let anonymous = reqwest::Client::new();
+    let res = anonymous.get(format!("{}/docs", t.url())).send().await.unwrap();
+    assert_eq!(res.status(), 200, "/docs redirects to /docs/");
+    assert_eq!(res.url().path(), "/docs/");
+    let res = anonymous.get(format!("{}/docs/no-such-file.js", t.url())).send().await.unwrap();
+    assert_eq!(res.status(), 404);
+
+    let browser = Browser::new();
+    let dom = browser.dom(&format!("{}/docs/", t.url())).await;
+    let shown = dom.matches("class=\"opblock-summary-method\"").count();
+    assert_eq!(
+        shown,
+        lifemap::api::ROUTES.len(),
+        "operations on the page: {}",
+        dom.get(dom.len().saturating_sub(4000)..).unwrap_or(&dom)
+    );
+    for (method, path) in [("POST", "/v1/maps/{map}/relocalize"), ("GET", "/v1/maps/{map}/stats")] {
+        assert!(dom.contains(&format!("data-path=\"{path}\"")), "{method} {path} on the page");
+    }
+    png_size(&browser.screenshot(&format!("{}/docs/", t.url()), "api-docs", 2400).await);
+}

@@ -1,12 +1,17 @@
 //! `openapi/openapi.yaml` is the machine-readable contract: the server serves it verbatim, it
 //! lists exactly the routes of `lifemap::api::ROUTES`, it names every error code the source can
-//! return, and its `$ref`s resolve. The yaml is parsed line by line (no YAML crate) under the
-//! formatting rules stated at the top of the file.
+//! return, its `$ref`s resolve and its schemas compile. Every response of every `TestServer` is
+//! checked against it (`common::spec`); the checker itself is tested here.
 
 mod common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+
+use axum::http::{Method, StatusCode};
+use common::spec::{SPEC, check};
+use lifemap::api::observe::ObservedResponse;
+use serde_json::{Value, json};
 
 const METHODS: &[&str] = &["get", "put", "post", "delete", "options", "head", "patch", "trace"];
 
@@ -18,54 +23,20 @@ fn spec() -> String {
     std::fs::read_to_string(spec_path()).expect("read openapi/openapi.yaml")
 }
 
-/// Leading spaces of a line and the rest, or `None` for blank and comment lines.
-fn indented(line: &str) -> Option<(usize, &str)> {
-    let rest = line.trim_start_matches(' ');
-    if rest.trim().is_empty() || rest.starts_with('#') {
-        return None;
-    }
-    Some((line.len() - rest.len(), rest.trim_end()))
-}
-
-/// The lines of the top-level section `name:` (up to the next top-level key).
-fn section<'a>(yaml: &'a str, name: &str) -> Vec<&'a str> {
-    let header = format!("{name}:");
-    let mut lines = yaml.lines().skip_while(|l| l.trim_end() != header);
-    assert!(lines.next().is_some(), "no top-level `{header}` in the yaml");
-    lines.take_while(|l| !matches!(indented(l), Some((0, _)))).collect()
-}
-
 /// `(method, path)` of every operation under `paths:`.
-fn operations(yaml: &str) -> Vec<(String, String)> {
+fn operations(spec: &Value) -> Vec<(String, String)> {
+    let paths = spec["paths"].as_object().expect("`paths` is a map");
     let mut out = Vec::new();
-    let mut path: Option<String> = None;
-    for line in section(yaml, "paths") {
-        let Some((indent, text)) = indented(line) else {
-            continue;
-        };
-        match indent {
-            2 => {
+    for (path, item) in paths {
+        for key in item.as_object().expect("a path item is a map").keys() {
+            if METHODS.contains(&key.as_str()) {
+                out.push((key.clone(), path.clone()));
+            } else {
                 assert!(
-                    text.starts_with('/') && text.ends_with(':'),
-                    "a two-space key under `paths:` must be a path: {line:?}"
+                    ["parameters", "summary", "description"].contains(&key.as_str()),
+                    "{path}: unexpected key {key:?}"
                 );
-                path = Some(text.trim_end_matches(':').trim_matches('\'').to_owned());
             }
-            4 => {
-                let key = text.trim_end_matches(':');
-                let path = path.as_ref().unwrap_or_else(|| panic!("{line:?} outside a path"));
-                if METHODS.contains(&key) {
-                    out.push((key.to_owned(), path.clone()));
-                } else {
-                    assert!(
-                        ["parameters:", "summary:", "description:", "servers:"]
-                            .iter()
-                            .any(|k| text.starts_with(k)),
-                        "unexpected four-space key under {path}: {line:?}"
-                    );
-                }
-            }
-            _ => {}
         }
     }
     out
@@ -95,8 +66,7 @@ async fn served_spec_is_the_checked_in_file() {
 
 #[test]
 fn spec_operations_are_exactly_the_routes() {
-    let yaml = spec();
-    let ops = operations(&yaml);
+    let ops = operations(&SPEC);
     let in_yaml: BTreeSet<(String, String)> = ops.iter().cloned().collect();
     assert_eq!(in_yaml.len(), ops.len(), "an operation appears twice in the yaml: {ops:?}");
     let routes: BTreeSet<(String, String)> =
@@ -191,73 +161,121 @@ fn every_error_code_in_the_source_is_documented() {
     );
 }
 
+/// Every `$ref` value in `value`, with the pointer where it stands.
+fn refs(value: &Value, at: String, out: &mut Vec<(String, String)>) {
+    match value {
+        Value::Object(map) => {
+            for (key, v) in map {
+                match (key.as_str(), v) {
+                    ("$ref", Value::String(target)) => out.push((at.clone(), target.clone())),
+                    _ => refs(v, format!("{at}/{key}"), out),
+                }
+            }
+        }
+        Value::Array(items) => {
+            for (i, v) in items.iter().enumerate() {
+                refs(v, format!("{at}/{i}"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+#[test]
+fn a_key_given_twice_is_refused() {
+    // The spec is loaded through the YAML crate's value for this (`common::spec::SPEC`).
+    let twice = "responses:\n  '503': {}\n  '500': {}\n  '503': {}\n";
+    assert!(yaml_serde::from_str::<yaml_serde::Value>(twice).is_err());
+    assert!(SPEC.is_object());
+}
+
 #[test]
 fn every_ref_points_to_a_defined_component() {
-    let yaml = spec();
-    assert!(!yaml.contains('\t'), "tabs in openapi.yaml");
-    assert!(yaml.lines().any(|l| l.trim_end() == "openapi: 3.1.0"), "not OpenAPI 3.1.0");
-    for (i, line) in yaml.lines().enumerate() {
-        if let Some((indent, _)) = indented(line) {
-            assert!(indent % 2 == 0, "line {}: odd indentation: {line:?}", i + 1);
-        }
-    }
-    // Components defined: `  kind:` then `    Name:`.
-    let mut defined: BTreeSet<String> = BTreeSet::new();
-    let mut kind: Option<&str> = None;
-    for line in section(&yaml, "components") {
-        match indented(line) {
-            Some((2, text)) => kind = Some(text.trim_end_matches(':')),
-            Some((4, text)) if text.ends_with(':') => {
-                let kind = kind.unwrap_or_else(|| panic!("{line:?} outside a component kind"));
-                let name = text.trim_end_matches(':');
-                assert!(
-                    defined.insert(format!("#/components/{kind}/{name}")),
-                    "{kind}/{name} is defined twice"
-                );
-            }
-            _ => {}
-        }
-    }
-    let mut refs = 0;
-    let mut dangling = Vec::new();
-    for (i, line) in yaml.lines().enumerate() {
-        if indented(line).is_none() {
-            continue; // blank or comment
-        }
-        let Some(at) = line.find("$ref:") else {
-            continue;
-        };
-        let target = line[at + "$ref:".len()..].trim().trim_matches(|c| c == '\'' || c == '"');
-        refs += 1;
-        if !defined.contains(target) {
-            dangling.push(format!("line {}: {target}", i + 1));
-        }
-    }
-    assert!(refs > 0, "no $ref in the yaml: is the scan broken?");
-    assert!(defined.contains("#/components/schemas/Error"), "no shared Error schema");
+    assert_eq!(SPEC["openapi"], "3.1.0");
+    let mut found = Vec::new();
+    refs(&SPEC, String::new(), &mut found);
+    assert!(found.len() > 100, "only {} $refs: is the walk broken?", found.len());
+    let dangling: Vec<String> = found
+        .iter()
+        .filter(|(_, target)| {
+            !target.starts_with("#/components/")
+                || SPEC.pointer(target.trim_start_matches('#')).is_none()
+        })
+        .map(|(at, target)| format!("{at}: {target}"))
+        .collect();
+    assert!(SPEC.pointer("/components/schemas/Error").is_some(), "no shared Error schema");
     assert!(dangling.is_empty(), "$refs to undefined components:\n  {}", dangling.join("\n  "));
 }
 
-/// The block scalar of the first `example: |` after `operationId: {operation}`, dedented.
-fn operation_example(yaml: &str, operation: &str) -> String {
-    let mut lines = yaml.lines().skip_while(|l| l.trim() != format!("operationId: {operation}"));
-    assert!(lines.next().is_some(), "no operation {operation}");
-    let header = lines
-        .find(|l| l.trim() == "example: |")
-        .unwrap_or_else(|| panic!("{operation} has no block example"));
-    let indent = header.len() - header.trim_start().len();
-    lines
-        .take_while(|l| l.trim().is_empty() || l.len() - l.trim_start().len() > indent)
-        .map(|l| format!("{}\n", l.get(indent + 2..).unwrap_or("")))
-        .collect::<String>()
-        .trim_end_matches('\n')
-        .to_owned()
-        + "\n"
+/// A JSON response of `route` as the server would send it.
+fn response<'a>(
+    method: &'a Method,
+    route: &'a str,
+    status: u16,
+    body: &'a [u8],
+) -> ObservedResponse<'a> {
+    ObservedResponse {
+        method,
+        route: Some(route),
+        status: StatusCode::from_u16(status).expect("status"),
+        content_type: Some("application/json"),
+        body,
+    }
+}
+
+#[test]
+fn the_response_checker_refuses_what_the_spec_does_not_allow() {
+    let get = Method::GET;
+    let stats = "/v1/maps/{map}/stats";
+    let error = serde_json::to_vec(&json!({"error": {"code": "map_not_found", "message": "no"}}))
+        .expect("json");
+    assert_eq!(check(&SPEC, &response(&get, stats, 404, &error)), Ok(()));
+    // A status the operation does not document.
+    let refused = check(&SPEC, &response(&get, stats, 418, &error)).expect_err("418");
+    assert!(refused.contains("not documented"), "{refused}");
+    // A body of the wrong shape for its status.
+    let refused = check(&SPEC, &response(&get, stats, 200, &error)).expect_err("200 error body");
+    assert!(refused.contains("breaks"), "{refused}");
+    let wrong_type =
+        serde_json::to_vec(&json!({"error": {"code": 7, "message": "no"}})).expect("json");
+    check(&SPEC, &response(&get, stats, 404, &wrong_type)).expect_err("numeric code");
+    // A content type it does not list, a body that is not JSON, an operation not in the spec.
+    let mut html = response(&get, stats, 404, b"<p>no</p>");
+    html.content_type = Some("text/html");
+    check(&SPEC, &html).expect_err("text/html");
+    check(&SPEC, &response(&get, stats, 404, b"{")).expect_err("not JSON");
+    check(&SPEC, &response(&Method::PATCH, stats, 200, &error)).expect_err("PATCH");
+    // Unrouted answers must still be the error shape.
+    let unrouted = ObservedResponse { route: None, ..response(&get, stats, 404, b"[]") };
+    check(&SPEC, &unrouted).expect_err("unrouted non-error");
+}
+
+#[test]
+fn every_response_schema_compiles() {
+    let mut checked = 0;
+    for (method, path) in operations(&SPEC) {
+        let responses = &SPEC["paths"][&path][&method]["responses"];
+        for status in responses.as_object().expect("responses").keys() {
+            let Ok(code) = status.parse::<u16>() else { continue };
+            // An empty object reaches the compile step; whether it is valid is not the point.
+            let method =
+                Method::from_bytes(method.to_ascii_uppercase().as_bytes()).expect("method");
+            if let Err(e) = check(&SPEC, &response(&method, &path, code, b"{}")) {
+                assert!(!e.contains("does not compile") && !e.contains("not in the spec"), "{e}");
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked > 200, "only {checked} responses");
 }
 
 #[test]
 fn the_example_vocabulary_is_accepted() {
-    let text = operation_example(&spec(), "importVocabulary");
+    let text = SPEC
+        .pointer("/paths/~1v1~1maps~1{map}~1vocabulary/put/requestBody/content/text~1plain/example")
+        .and_then(Value::as_str)
+        .expect("importVocabulary has a text example")
+        .to_owned();
     let vocabulary = lifemap::vocab::Vocabulary::from_dbow2_text(&text)
         .unwrap_or_else(|e| panic!("the spec's example vocabulary is rejected: {e}\n{text}"));
     assert!(vocabulary.num_words() >= 2);

@@ -3,6 +3,7 @@
 
 pub mod access;
 mod dashboard;
+mod docs;
 pub mod dto;
 pub mod error;
 mod export;
@@ -11,6 +12,7 @@ mod handlers;
 pub mod limits;
 mod merge;
 pub mod metrics;
+pub mod observe;
 mod relocalize;
 mod upkeep;
 pub mod validate;
@@ -52,6 +54,8 @@ pub struct ApiConfig {
     /// `vocabulary_missing`. Maps with a vocabulary always use retrieval, which
     /// `lifemap bench small-maps` measured cheaper at every size. 0 (the default): off.
     pub verify_all_max_keyframes: usize,
+    /// Sees every routed response (the tests check them against the spec); none by default.
+    pub observer: observe::Observer,
 }
 
 /// Default of [`ApiConfig::verify_all_max_keyframes`]: off, because the exhaustive search is not
@@ -69,6 +73,7 @@ impl Default for ApiConfig {
             limits: Limits::default(),
             auth: crate::auth::AuthConfig::default(),
             verify_all_max_keyframes: DEFAULT_VERIFY_ALL_MAX_KEYFRAMES,
+            observer: observe::Observer::default(),
         }
     }
 }
@@ -106,6 +111,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/healthz"),
     ("get", "/readyz"),
     ("get", "/openapi.yaml"),
+    ("get", "/docs"),
+    ("get", "/docs/"),
+    ("get", "/docs/{file}"),
     ("get", "/metrics"),
     ("post", "/v1/maps"),
     ("get", "/v1/maps"),
@@ -188,6 +196,9 @@ pub fn router(state: AppState) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/openapi.yaml", get(openapi))
+        .route("/docs", get(docs::redirect))
+        .route("/docs/", get(docs::index))
+        .route("/docs/{file}", get(docs::asset))
         .route("/metrics", get(metrics::scrape))
         .route("/dashboard", get(dashboard::page))
         .route("/dashboard/app.js", get(dashboard::script))
@@ -202,7 +213,8 @@ pub fn router(state: AppState) -> Router {
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), access::authorize))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), limits::deadline))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), watch_storage))
-        // A layer, not a route layer: 404 and 405 are recorded too.
+        // Layers, not route layers: 404 and 405 are observed and recorded too.
+        .layer(axum::middleware::from_fn_with_state(state.clone(), observe::observe))
         .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::record))
         .with_state(state)
         // Bodies are read (and limited) by `extract::WireBody`, which answers 413 with a code,

@@ -13,6 +13,7 @@ use lifemap::client::Client;
 use lifemap::server::{RunningServer, ServerConfig};
 use sqlx::Row;
 
+pub mod spec;
 pub mod tum;
 
 pub struct TestServer {
@@ -21,6 +22,8 @@ pub struct TestServer {
     pub config: ServerConfig,
     /// The server's admin secret (its `LIFEMAP_ADMIN_TOKEN`), sent by [`TestServer::client`].
     pub admin: String,
+    /// What the server sent that the spec does not allow (checked when the server is dropped).
+    pub spec: std::sync::Arc<spec::SpecCheck>,
 }
 
 /// Access control with a fresh admin secret, unless `api` brings its own settings.
@@ -32,13 +35,29 @@ pub fn with_admin(mut api: ApiConfig) -> (ApiConfig, String) {
     (api, secret.expose().to_owned())
 }
 
+impl Drop for TestServer {
+    /// Fails the test if any response broke the spec (unless it is failing already).
+    fn drop(&mut self) {
+        let violations = self.spec.take();
+        if !violations.is_empty() && !std::thread::panicking() {
+            panic!(
+                "{} response(s) disagree with openapi/openapi.yaml:\n{}",
+                violations.len(),
+                violations.join("\n")
+            );
+        }
+    }
+}
+
 impl TestServer {
     pub async fn start() -> TestServer {
         Self::start_with(ApiConfig::default()).await
     }
 
     pub async fn start_with(api: ApiConfig) -> TestServer {
-        let (api, admin) = with_admin(api);
+        let (mut api, admin) = with_admin(api);
+        let spec = std::sync::Arc::new(spec::SpecCheck::default());
+        api.observer = spec.observer();
         let dir = tempfile::tempdir().expect("tempdir");
         let config = ServerConfig {
             db: dir.path().join("lifemap.db"),
@@ -47,7 +66,7 @@ impl TestServer {
             db_max_bytes: None,
         };
         let server = RunningServer::start(&config).await.expect("server starts");
-        TestServer { server: Some(server), dir, config, admin }
+        TestServer { server: Some(server), dir, config, admin, spec }
     }
 
     pub fn url(&self) -> String {

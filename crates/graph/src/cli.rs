@@ -63,6 +63,9 @@ pub struct OptimizeSummary {
     pub iterations: usize,
     /// Initialisation plus optimisation, excluding file parsing.
     pub seconds: f64,
+    /// Edges whose information matrix in the file is not symmetric positive definite: projected
+    /// to the nearest SPD matrix (file weights) or read by their diagonal blocks (isotropic).
+    pub repaired_information: usize,
 }
 
 struct RunResult {
@@ -97,6 +100,11 @@ fn run<G, const D: usize, const R: usize>(
 where
     G: ChordalPose<D> + RotationalPose<R> + G2oRecord<D>,
 {
+    let mut file = file.clone();
+    let repaired_information = file.repaired();
+    if opts.weights == WeightMode::Isotropic {
+        file.read_diagonal_blocks_of_repaired();
+    }
     let (graph, file_values) = file.to_problem(opts.prior_sigma)?;
     let start = Instant::now();
     let initial = match opts.init {
@@ -119,6 +127,7 @@ where
             sesync_objective,
             iterations: solution.iterations(),
             seconds,
+            repaired_information,
         },
         g2o_text: want_output.then(|| write_g2o(&graph, &solution.values)),
         history: solution.history,
@@ -148,6 +157,20 @@ pub fn optimize_command(
     let result = run_file(&graph, opts, opts.output.is_some())?;
     let io =
         |e: std::io::Error| CommandError::Io { path: "<stdout>".into(), message: e.to_string() };
+    if result.summary.repaired_information > 0 {
+        let how = match opts.weights {
+            WeightMode::File => "projected to the nearest SPD matrix",
+            WeightMode::Isotropic => {
+                "read by their translation and rotation blocks, as SE-Sync does"
+            }
+        };
+        writeln!(
+            out,
+            "note: {} information matrices are not symmetric positive definite: {how}",
+            result.summary.repaired_information
+        )
+        .map_err(io)?;
+    }
     for h in &result.history {
         writeln!(
             out,

@@ -25,6 +25,44 @@ impl<const D: usize> Information<D> {
         sym.cholesky().map(|_| Information(sym))
     }
 
+    /// The SPD matrix nearest to `m` in the Frobenius norm, up to a floor: `m` symmetrised, its
+    /// eigenvalues below `1e-9 · λ_max` raised to that floor. For files whose information
+    /// matrices are not positive definite. `None` when `m` is not finite or no eigenvalue is
+    /// positive (nothing to keep).
+    pub fn nearest_spd(m: SMatrix<f64, D, D>) -> Option<Self> {
+        if m.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        // Dynamic size: nalgebra's static eigensolver needs a typenum bound a const generic lacks.
+        let sym = (m + m.transpose()) * 0.5;
+        let eigen = nalgebra::DMatrix::from_column_slice(D, D, sym.as_slice()).symmetric_eigen();
+        let top = eigen.eigenvalues.max();
+        if !(top.is_finite() && top > 0.0) {
+            return None;
+        }
+        let floor = top * 1e-9;
+        let raised = eigen.eigenvalues.map(|l| l.max(floor));
+        let spd = &eigen.eigenvectors
+            * nalgebra::DMatrix::from_diagonal(&raised)
+            * eigen.eigenvectors.transpose();
+        let spd = SMatrix::<f64, D, D>::from_column_slice(spd.as_slice());
+        Self::new((spd + spd.transpose()) * 0.5)
+    }
+
+    /// The block-diagonal part of `m` (axes `..split` and `split..`, e.g. translation and
+    /// rotation) if it is SPD. SE-Sync reads only these two blocks of a g2o matrix.
+    pub fn block_diagonal(m: &SMatrix<f64, D, D>, split: usize) -> Option<Self> {
+        let mut b = *m;
+        for r in 0..D {
+            for c in 0..D {
+                if (r < split) != (c < split) {
+                    b[(r, c)] = 0.0;
+                }
+            }
+        }
+        Self::new(b)
+    }
+
     /// `σ⁻² · I`: an isotropic measurement with standard deviation `sigma` on every axis.
     pub fn isotropic(sigma: f64) -> Option<Self> {
         if !(sigma.is_finite() && sigma > 0.0) {

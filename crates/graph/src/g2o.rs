@@ -30,7 +30,10 @@ pub struct G2oEdge<G, const D: usize> {
     pub from: u64,
     pub to: u64,
     pub measured: G,
+    /// The file's matrix, or its nearest SPD matrix when the file's is not positive definite.
     pub information: Information<D>,
+    /// The file's matrix when it was not positive definite (and `information` is a projection).
+    pub repaired: Option<SMatrix<f64, D, D>>,
 }
 
 /// The contents of a g2o file of one dimension.
@@ -56,6 +59,8 @@ pub trait G2oRecord<const D: usize>: PoseVariable<D> {
     const EDGE_TAG: &'static str;
     /// Number of numbers encoding a pose.
     const POSE_FIELDS: usize;
+    /// Leading translation axes of the tangent (the rest are rotation).
+    const TRANSLATION_AXES: usize;
     fn parse_pose(v: &[f64], line: usize) -> Result<Self, G2oError>;
     fn format_pose(&self) -> String;
 }
@@ -64,6 +69,7 @@ impl G2oRecord<3> for Pose2 {
     const VERTEX_TAG: &'static str = "VERTEX_SE2";
     const EDGE_TAG: &'static str = "EDGE_SE2";
     const POSE_FIELDS: usize = 3;
+    const TRANSLATION_AXES: usize = 2;
     fn parse_pose(v: &[f64], _: usize) -> Result<Self, G2oError> {
         Ok(Pose2::new(v[0], v[1], v[2]))
     }
@@ -76,6 +82,7 @@ impl G2oRecord<6> for Pose3 {
     const VERTEX_TAG: &'static str = "VERTEX_SE3:QUAT";
     const EDGE_TAG: &'static str = "EDGE_SE3:QUAT";
     const POSE_FIELDS: usize = 7;
+    const TRANSLATION_AXES: usize = 3;
     fn parse_pose(v: &[f64], line: usize) -> Result<Self, G2oError> {
         let n = (v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]).sqrt();
         if !(n.is_finite() && n > 1e-12) {
@@ -150,11 +157,13 @@ fn parse_edge<G: G2oRecord<D>, const D: usize>(
             k += 1;
         }
     }
-    let information = Information::new(m).ok_or(G2oError::Graph {
-        line,
-        source: GraphError::InvalidInformation { factor: index },
-    })?;
-    Ok(G2oEdge { from, to, measured, information })
+    let invalid =
+        G2oError::Graph { line, source: GraphError::InvalidInformation { factor: index } };
+    let (information, repaired) = match Information::new(m) {
+        Some(information) => (information, None),
+        None => (Information::nearest_spd(m).ok_or(invalid)?, Some(m)),
+    };
+    Ok(G2oEdge { from, to, measured, information, repaired })
 }
 
 #[derive(PartialEq, Clone, Copy)]
@@ -228,6 +237,28 @@ pub fn read_g2o(path: &Path) -> Result<G2oGraph, G2oError> {
 }
 
 impl<G: G2oRecord<D>, const D: usize> G2oFile<G, D> {
+    /// Edges whose file matrix was not positive definite.
+    pub fn repaired(&self) -> usize {
+        self.edges.iter().filter(|e| e.repaired.is_some()).count()
+    }
+
+    /// For isotropic weights: each repaired edge takes the block-diagonal part of its file
+    /// matrix (translation, rotation) where that is SPD, so its weights are the ones SE-Sync
+    /// reads from the file, which uses only those blocks. Returns the edges whose blocks are
+    /// not SPD either (they keep the projection).
+    pub fn read_diagonal_blocks_of_repaired(&mut self) -> usize {
+        let mut kept = 0;
+        for e in &mut self.edges {
+            if let Some(m) = &e.repaired {
+                match Information::block_diagonal(m, G::TRANSLATION_AXES) {
+                    Some(blocks) => e.information = blocks,
+                    None => kept += 1,
+                }
+            }
+        }
+        kept
+    }
+
     /// All vertex ids (declared or referenced by an edge), sorted.
     fn all_ids(&self) -> Vec<u64> {
         let mut ids: Vec<u64> = self.vertices.iter().map(|v| v.0).collect();

@@ -230,10 +230,78 @@ fn parse_errors_carry_line_numbers() {
         parse_g2o("VERTEX_XY 0 1 2\n").unwrap_err(),
         G2oError::UnsupportedTag { line: 1, .. }
     ));
-    let indefinite = "EDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\n";
-    assert!(matches!(parse_g2o(indefinite).unwrap_err(), G2oError::Graph { line: 1, .. }));
+    // No positive eigenvalue: nothing to project to.
+    let zero = "EDGE_SE2 0 1 1 0 0 0 0 0 0 0 0\n";
+    assert!(matches!(parse_g2o(zero).unwrap_err(), G2oError::Graph { line: 1, .. }));
+    let negative = "EDGE_SE2 0 1 1 0 0 -1 0 0 -1 0 -1\n";
+    assert!(matches!(parse_g2o(negative).unwrap_err(), G2oError::Graph { line: 1, .. }));
     let bad_q = "VERTEX_SE3:QUAT 1 0 0 0 0 0 0 0\n";
     assert_eq!(parse_g2o(bad_q).unwrap_err(), G2oError::BadQuaternion { line: 1 });
+}
+
+#[test]
+fn nearest_spd_clamps_only_the_negative_eigenvalues() {
+    // [[1, 5], [5, 1]] has eigenvalues 6 (along (1, 1)) and −4 (along (1, −1)); the nearest SPD
+    // matrix in the Frobenius norm keeps the first and floors the second: ≈ 3·[[1, 1], [1, 1]].
+    let m = SMatrix::<f64, 2, 2>::new(1.0, 5.0, 5.0, 1.0);
+    let p = *Information::nearest_spd(m).unwrap().matrix();
+    let expected = SMatrix::<f64, 2, 2>::new(3.0, 3.0, 3.0, 3.0);
+    assert!((p - expected).abs().max() < 1e-7, "{p}");
+    assert!(p.cholesky().is_some());
+    // An SPD matrix is its own projection.
+    let spd = SMatrix::<f64, 3, 3>::new(4.0, 1.0, 0.0, 1.0, 3.0, 0.5, 0.0, 0.5, 2.0);
+    assert!((*Information::nearest_spd(spd).unwrap().matrix() - spd).abs().max() < 1e-12);
+}
+
+proptest! {
+    /// The projection is SPD and no farther from the input than the identity-scaled candidate
+    /// with the same top eigenvalue (a sanity bound on "nearest").
+    #[test]
+    fn nearest_spd_is_spd_and_close(v in proptest::collection::vec(-10.0f64..10.0, 6)) {
+        let m = SMatrix::<f64, 3, 3>::new(v[0], v[1], v[2], v[1], v[3], v[4], v[2], v[4], v[5]);
+        let top = m.symmetric_eigen().eigenvalues.max();
+        prop_assume!(top > 1e-3);
+        let p = *Information::nearest_spd(m).unwrap().matrix();
+        prop_assert!(p.cholesky().is_some());
+        prop_assert!((p - p.transpose()).abs().max() < 1e-9 * top.max(1.0));
+        let scaled = SMatrix::<f64, 3, 3>::identity() * top;
+        prop_assert!((p - m).norm() <= (scaled - m).norm() + 1e-9);
+    }
+}
+
+/// An SE(2) file whose loop closure has an indefinite information matrix (translation–rotation
+/// coupling 5 with unit diagonal) but SPD diagonal blocks, as published benchmark files do.
+const INDEFINITE_LOOP: &str = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n\
+    EDGE_SE2 0 1 1 0 0 100 0 0 100 0 100\nEDGE_SE2 1 2 1 0 0 100 0 0 100 0 100\n\
+    EDGE_SE2 0 2 2.1 0 0 1 0 5 1 0 1\n";
+
+#[test]
+fn a_file_with_an_indefinite_information_matrix_is_repaired_and_solved() {
+    let G2oGraph::Planar(file) = parse_g2o(INDEFINITE_LOOP).unwrap() else { panic!("dimension") };
+    assert_eq!(file.repaired(), 1);
+    assert!(file.edges[2].information.matrix().cholesky().is_some());
+    // Isotropic weights read the file's diagonal blocks, like SE-Sync: κ = I33 = 1, τ = 2 /
+    // tr(I_tt⁻¹) = 1 — not the projection's blocks.
+    let mut iso = file.clone();
+    assert_eq!(iso.read_diagonal_blocks_of_repaired(), 0);
+    let w = Pose2::isotropic_weights(iso.edges[2].information.matrix());
+    assert!((w.kappa - 1.0).abs() < 1e-12 && (w.tau - 1.0).abs() < 1e-12, "{w:?}");
+    let projected = Pose2::isotropic_weights(file.edges[2].information.matrix());
+    assert!((projected.kappa - 1.0).abs() > 0.1, "the projection changes the blocks");
+
+    let path = std::env::temp_dir().join(format!("lifemap-indefinite-{}.g2o", std::process::id()));
+    std::fs::write(&path, INDEFINITE_LOOP).unwrap();
+    for weights in [WeightMode::File, WeightMode::Isotropic] {
+        let mut opts = OptimizeOptions::new(&path);
+        opts.weights = weights;
+        let mut out = Vec::new();
+        let summary = optimize_command(&opts, &mut out).unwrap();
+        assert_eq!(summary.repaired_information, 1);
+        assert!(summary.cost.is_finite() && summary.sesync_objective.is_finite());
+        let text = String::from_utf8(out).unwrap();
+        assert!(text.contains("note: 1 information matrices are not symmetric positive definite"));
+    }
+    std::fs::remove_file(&path).unwrap();
 }
 
 #[test]
