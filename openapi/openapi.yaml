@@ -1180,9 +1180,14 @@ paths:
         `k2`, `p1`, `p2`, `k3`, missing ones 0; width and height are the image's). The server
         decodes it, extracts ORB features (1000 features, 8 levels, the defaults of
         `lifemap::orb::OrbConfig`) on the relocalization pool and answers as for those
-        features; the answer adds `features` (keypoints extracted), `timings_us.orb` and, when
-        given, the `timestamp` query parameter. The query parameters are ignored for feature
-        bodies.
+        features; the answer adds `features` (keypoints extracted) and `timings_us.orb`. The
+        query parameters are ignored for feature bodies.
+
+        Echo: the request's optional `timestamp` (the frame's time) and `frame_id` (the
+        client's id of the frame: body fields, or query parameters of an image request) are
+        returned unchanged in the answer, each only when it was sent, so a robot can match an
+        answer to its frame. A bincode body may end before `timestamp` and `frame_id` (the
+        layout before they existed): it is read as if both were `None`.
       parameters:
         - name: fx
           in: query
@@ -1244,6 +1249,12 @@ paths:
           description: Image requests only, the frame's time (unix seconds), echoed back.
           schema:
             type: number
+        - name: frame_id
+          in: query
+          required: false
+          description: Image requests only, as `frame_id` of the JSON body (echoed back).
+          schema:
+            $ref: '#/components/schemas/FrameId'
         - name: session
           in: query
           required: false
@@ -1254,7 +1265,7 @@ paths:
         required: true
         description: |
           `application/json`, or `application/x-bincode` with the same schema (layout
-          documented in `src/codec.rs`), or a PNG / JPEG image with the camera as query
+          documented in `crates/wire/src/bincode.rs`), or a PNG / JPEG image with the camera as query
           parameters.
         content:
           application/json:
@@ -1319,7 +1330,9 @@ paths:
             `descriptor_length_mismatch`, `invalid_quaternion` / `non_finite_number` (prior pose),
             `invalid_covariance` (prior covariance not 36 finite numbers), `too_many_keypoints`
             (more than the server's `max_keypoints`, 10000 by default), `invalid_query` (the
-            pipeline rejected the query).
+            pipeline rejected the query), `invalid_frame_id` (empty, longer than 128
+            characters, or with a control, bidirectional or zero-width character),
+            `non_finite_number` (`timestamp`).
           content:
             application/json:
               schema:
@@ -2569,6 +2582,15 @@ components:
       description: Standard base64 (with padding) of n × 32 bytes, one 256-bit ORB/BRIEF descriptor per keypoint, in keypoint order.
       type: string
       contentEncoding: base64
+    FrameId:
+      description: |
+        A client's id of a camera frame (e.g. `cam0/1717171717.250`): 1–128 characters, none of
+        the characters a `Name` may not contain (controls, bidirectional and zero-width ones).
+      type: string
+      minLength: 1
+      maxLength: 128
+      pattern: '^[^\u0000-\u001f\u007f-\u009f\u00ad\u061c\u180e\u200b-\u200f\u2028-\u202e\u2060-\u2064\u2066-\u206f\ufeff\ufff9-\ufffb]+$'
+      examples: [cam0/17]
     Name:
       description: |
         A map name, robot or label: 1–200 characters with at least one that is not white
@@ -3231,6 +3253,14 @@ components:
             in the map frame from then on. The `reason` then ends with "session anchored in the
             map frame by this fix".
           type: [string, 'null']
+        timestamp:
+          description: The frame's time (seconds, the client's clock), echoed in the answer.
+          type: [number, 'null']
+        frame_id:
+          description: The client's id of the frame, echoed in the answer.
+          oneOf:
+            - $ref: '#/components/schemas/FrameId'
+            - type: 'null'
       examples:
         - camera:
             fx: 517.3
@@ -3320,8 +3350,11 @@ components:
           description: Image requests only, the keypoints the server extracted.
           type: integer
         timestamp:
-          description: Image requests only, the `timestamp` query parameter when given.
+          description: The request's `timestamp` (body field or image query parameter), only when given.
           type: number
+        frame_id:
+          description: The request's `frame_id` (body field or image query parameter), only when given.
+          type: string
     RetrieveRequest:
       type: object
       required: [descriptors]

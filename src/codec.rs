@@ -2,22 +2,8 @@
 //!
 //! # Wire format: `application/x-bincode`
 //!
-//! The same schema as the JSON bodies (the serde types in `api::dto`), encoded with bincode 2.0.1's
-//! serde adapter and `bincode::config::standard()`:
-//! - integers are variable-length (bincode "varint": `< 251` is one byte; `251` + u16 LE,
-//!   `252` + u32 LE, `253` + u64 LE), signed integers zig-zag encoded first;
-//! - `f32`/`f64` are 4/8 bytes IEEE-754 little-endian;
-//! - `bool` one byte 0/1; `Option<T>` one byte 0 (None) or 1 followed by `T`;
-//! - strings and sequences: varint length, then UTF-8 bytes / elements; fixed arrays `[T; N]`
-//!   have no length prefix;
-//! - structs: their fields in declaration order, no names, no tags. Unknown fields cannot exist,
-//!   so a bincode client must send every field of the schema (use `None` for optional ones).
-//!
-//! Descriptors stay base64 strings inside bincode too ("the same schema"): the wire contract has one
-//! shape, and base64 costs ~10 µs per 1000-feature keyframe.
-//!
-//! bincode is unmaintained (RUSTSEC-2025-0141) and 3.0.0 is a non-compiling placeholder, so the crate
-//! is pinned `=2.0.1` and used only here: replacing it means changing these two functions.
+//! Documented and implemented in `lifemap_wire::bincode` (the schema's crate, shared with the
+//! Rust client, and the only user of `bincode`); the functions here wrap it with [`CodecError`].
 //!
 //! # SQLite BLOBs (all little-endian, no serializer: layouts are fixed forever per schema version)
 //!
@@ -44,61 +30,17 @@ pub enum CodecError {
     Blob { what: &'static str, len: usize },
 }
 
-/// Decode an `application/x-bincode` body into the request type `T`.
-///
-/// Decoding is bounded by the body's own size: a length prefix cannot make the decoder allocate
-/// more than [`claim_limit`] bytes, so a 9-byte body claiming a 64 GiB string is a
-/// `CodecError::Bincode`, not an allocation failure.
+/// Decode an `application/x-bincode` body into the request type `T`, bounded by the body's own
+/// size (see `lifemap_wire::bincode::decode`).
 pub fn decode_bincode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    // bincode's limit is a const generic; the smallest class that admits the body is used.
-    let claim = claim_limit(bytes.len());
-    let decoded = if claim <= 1 << 16 {
-        decode_with_limit::<T, { 1 << 16 }>(bytes)
-    } else if claim <= 1 << 20 {
-        decode_with_limit::<T, { 1 << 20 }>(bytes)
-    } else if claim <= 1 << 24 {
-        decode_with_limit::<T, { 1 << 24 }>(bytes)
-    } else if claim <= 1 << 28 {
-        decode_with_limit::<T, { 1 << 28 }>(bytes)
-    } else if claim <= 1 << 32 {
-        decode_with_limit::<T, { 1 << 32 }>(bytes)
-    } else {
-        return Err(CodecError::Bincode(format!("a body of {} bytes is too large", bytes.len())));
-    };
-    let (value, used) = decoded?;
-    if used != bytes.len() {
-        return Err(CodecError::Bincode(format!(
-            "{} trailing bytes after the body",
-            bytes.len() - used
-        )));
-    }
-    Ok(value)
+    lifemap_wire::bincode::decode(bytes).map_err(|e| CodecError::Bincode(e.0))
 }
 
-/// The most memory a valid body of `len` bytes can claim while decoding: every wire byte decodes
-/// to at most 8 bytes (a one-byte varint becomes a `u64`/`usize`), and strings and byte arrays
-/// claim exactly their wire length.
-pub fn claim_limit(len: usize) -> usize {
-    len.saturating_mul(8).max(64)
-}
-
-fn decode_with_limit<T: serde::de::DeserializeOwned, const LIMIT: usize>(
-    bytes: &[u8],
-) -> Result<(T, usize), CodecError> {
-    let config = bincode::config::standard().with_limit::<LIMIT>();
-    bincode::serde::decode_from_slice::<T, _>(bytes, config).map_err(|e| match e {
-        bincode::error::DecodeError::LimitExceeded => CodecError::Bincode(format!(
-            "a length prefix claims more than the {} bytes of the body can hold",
-            bytes.len()
-        )),
-        e => CodecError::Bincode(e.to_string()),
-    })
-}
+pub use lifemap_wire::bincode::claim_limit;
 
 /// Encode a request for an `application/x-bincode` body (used by clients and tests).
 pub fn encode_bincode<T: serde::Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
-    bincode::serde::encode_to_vec(value, bincode::config::standard())
-        .map_err(|e| CodecError::Bincode(e.to_string()))
+    lifemap_wire::bincode::encode(value).map_err(|e| CodecError::Bincode(e.0))
 }
 
 fn f64s(b: &[u8]) -> impl Iterator<Item = f64> + '_ {

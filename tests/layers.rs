@@ -1,5 +1,7 @@
 //! The layering ARCHITECTURE.md promises, checked on the manifests: the core crates name no
-//! service, storage, wire-format or simulator crate, and depend only on crates below them.
+//! service, storage, wire-format or simulator crate, and depend only on crates below them; the
+//! client-side crates (wire schema, client) depend on exactly what they list and on no core or
+//! server crate.
 
 use std::path::Path;
 
@@ -9,6 +11,16 @@ const CORE: &[(&str, &[&str])] = &[
     ("vision", &["lifemap-geometry"]),
     ("graph", &["lifemap-geometry"]),
     ("sim", &["lifemap-geometry"]),
+];
+
+/// The crates a client builds from, and every crate each may depend on: a robot's client pulls
+/// in no server, storage or pipeline code.
+const CLIENT_SIDE: &[(&str, &[&str])] = &[
+    ("wire", &["serde", "serde_json", "bincode", "thiserror"]),
+    (
+        "client",
+        &["lifemap-wire", "serde", "serde_json", "thiserror", "reqwest", "rustls", "tokio", "bytes", "clap"],
+    ),
 ];
 
 /// Crates that belong to the adapters (HTTP, SQL, async runtime, JSON, CLI, client).
@@ -62,6 +74,18 @@ fn core_crates_depend_only_downwards_and_on_no_adapter_crate() {
 }
 
 #[test]
+fn client_side_crates_depend_only_on_what_they_list() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (dir, allowed) in CLIENT_SIDE {
+        let path = root.join("crates").join(dir).join("Cargo.toml");
+        let manifest = std::fs::read_to_string(&path).expect("client-side crate manifest");
+        for dep in normal_dependencies(&manifest) {
+            assert!(allowed.contains(&dep.as_str()), "crates/{dir} depends on {dep}");
+        }
+    }
+}
+
+#[test]
 fn the_manifest_parser_sees_dependencies() {
     let deps = normal_dependencies(
         "[package]\nname = \"x\"\n[dependencies]\nserde_json = \"1\"\nlifemap-sim.workspace = true\n\
@@ -80,7 +104,8 @@ fn every_core_crate_is_checked() {
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .collect();
     dirs.sort();
-    let mut listed: Vec<String> = CORE.iter().map(|(d, _)| d.to_string()).collect();
+    let mut listed: Vec<String> =
+        CORE.iter().chain(CLIENT_SIDE).map(|(d, _)| d.to_string()).collect();
     listed.sort();
-    assert_eq!(dirs, listed, "a crate under crates/ is missing from CORE");
+    assert_eq!(dirs, listed, "a crate under crates/ is missing from CORE or CLIENT_SIDE");
 }

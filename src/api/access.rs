@@ -301,17 +301,7 @@ pub struct TokenDto {
     pub state: String,
 }
 
-#[derive(Debug, Serialize, Deserialize)]
-pub struct CreatedToken {
-    pub id: String,
-    /// The secret: shown here once, never stored.
-    pub token: String,
-    pub role: String,
-    pub maps: serde_json::Value,
-    pub name: String,
-    pub expires_at: Option<f64>,
-    pub created_at: f64,
-}
+pub use super::dto::CreatedToken;
 
 #[derive(Debug, Serialize, Deserialize)]
 pub struct TokenList {

@@ -11,7 +11,7 @@ use super::error::ApiError;
 use crate::codec;
 
 pub const JSON: &str = "application/json";
-pub const BINCODE: &str = "application/x-bincode";
+pub const BINCODE: &str = lifemap_wire::BINCODE;
 
 /// A request body decoded from `application/json` or `application/x-bincode` (same schema).
 pub struct WireBody<T>(pub T);

@@ -3,7 +3,8 @@
 
 pub mod access;
 mod dashboard;
-pub mod dto;
+/// The wire schema: the `lifemap-wire` crate (`crates/wire`), shared with the Rust client.
+pub use lifemap_wire as dto;
 pub mod error;
 mod export;
 pub mod extract;

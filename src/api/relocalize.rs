@@ -29,8 +29,8 @@ use serde::Deserialize;
 pub const MAX_IMAGE_SIDE: u32 = 8192;
 
 /// The query parameters of an image relocalization: the camera (width and height are the
-/// image's), optional OpenCV distortion (missing coefficients are 0), the frame's timestamp
-/// (echoed back) and the asking robot's session.
+/// image's), optional OpenCV distortion (missing coefficients are 0), the frame's timestamp and
+/// the client's frame id (both echoed back) and the asking robot's session.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImageQuery {
@@ -44,6 +44,7 @@ pub struct ImageQuery {
     pub p2: Option<f64>,
     pub k3: Option<f64>,
     pub timestamp: Option<f64>,
+    pub frame_id: Option<String>,
     pub session: Option<String>,
 }
 
@@ -62,7 +63,15 @@ pub async fn relocalize(
     if matches!(media.as_deref(), Some("image/png" | "image/jpeg" | "image/jpg")) {
         return relocalize_image(state, caller, map, req, started).await.map(Json);
     }
-    let WireBody(body) = WireBody::<RelocalizeRequest>::from_request(req, &state).await?;
+    let body = if media.as_deref() == Some(super::extract::BINCODE) {
+        // Old bincode clients' bodies end before `timestamp` and `frame_id`.
+        let bytes = read_limited(req, state.config.body_limit).await?;
+        lifemap_wire::bincode::decode_relocalize(&bytes).map_err(|e| {
+            ApiError::bad_request("malformed_bincode", format!("malformed bincode body: {e}"))
+        })?
+    } else {
+        WireBody::<RelocalizeRequest>::from_request(req, &state).await?.0
+    };
     relocalize_features(&state, &caller, &map, body, started).await.map(Json)
 }
 
@@ -93,6 +102,8 @@ async fn relocalize_image(
     if query.timestamp.is_some_and(|t| !t.is_finite()) {
         return Err(ApiError::bad_request("invalid_query", "timestamp must be a finite number"));
     }
+    // Before the body is read and the extraction's CPU is spent.
+    validate::frame_echo(None, query.frame_id.as_deref())?;
     let k = [query.k1, query.k2, query.p1, query.p2, query.k3];
     let distortion = k.iter().any(Option::is_some).then(|| k.map(|c| c.unwrap_or(0.0)));
     let bytes = read_limited(req, state.config.body_limit).await?;
@@ -122,13 +133,12 @@ async fn relocalize_image(
             .encode(crate::features::Descriptor::slice_to_bytes(&features.descriptors)),
         prior: None,
         session: query.session,
+        timestamp: query.timestamp,
+        frame_id: query.frame_id,
     };
     let mut answer = relocalize_features(&state, &caller, &map, body, started).await?;
     answer["features"] = serde_json::json!(features.keypoints.len());
     answer["timings_us"]["orb"] = serde_json::json!(orb_us);
-    if let Some(t) = query.timestamp {
-        answer["timestamp"] = serde_json::json!(t);
-    }
     Ok(answer)
 }
 
@@ -165,6 +175,8 @@ async fn relocalize_features(
     }
     let validate::RelocalizeQuery { camera, keypoints, descriptors, prior } =
         validate::relocalize_query(&body, state.config.limits.max_keypoints)?;
+    validate::frame_echo(body.timestamp, body.frame_id.as_deref())?;
+    let (timestamp, frame_id) = (body.timestamp, body.frame_id);
     let prior_pose = prior.as_ref().map(|p| p.t_map_camera);
     let engine = state.engine.map(map);
     let vocabulary = engine.vocabulary();
@@ -291,7 +303,7 @@ async fn relocalize_features(
         serde_json::to_value(outcome.timings_us).map_err(|e| ApiError::internal(e.to_string()))?;
     timings["total"] = serde_json::json!(latency_us);
     let localized = outcome.status == RelocStatus::Localized;
-    Ok(serde_json::json!({
+    let mut answer = serde_json::json!({
         "status": outcome.status.as_str(),
         "reason": reason,
         "pose": outcome.pose.as_ref().filter(|_| localized).map(pose_dto),
@@ -304,5 +316,13 @@ async fn relocalize_features(
         "retrieval": outcome.retrieval,
         "ransac": outcome.ransac,
         "timings_us": timings,
-    }))
+    });
+    // Echoed only when sent, so an old client's answer is unchanged.
+    if let Some(t) = timestamp {
+        answer["timestamp"] = serde_json::json!(t);
+    }
+    if let Some(id) = frame_id {
+        answer["frame_id"] = serde_json::json!(id);
+    }
+    Ok(answer)
 }

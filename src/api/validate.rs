@@ -68,6 +68,34 @@ pub fn name(field: &str, value: &str) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// A relocalization's echoed frame fields: a finite `timestamp`, and a `frame_id` of
+/// 1–[`lifemap_wire::MAX_FRAME_ID_CHARS`] characters none of which is
+/// [forbidden](is_forbidden_in_name) (control, bidirectional, zero-width).
+pub fn frame_echo(timestamp: Option<f64>, frame_id: Option<&str>) -> Result<(), ApiError> {
+    if let Some(t) = timestamp {
+        finite(&[t], "timestamp")?;
+    }
+    let Some(id) = frame_id else { return Ok(()) };
+    let max = lifemap_wire::MAX_FRAME_ID_CHARS;
+    if id.is_empty() || id.chars().count() > max {
+        return Err(ApiError::invalid(
+            "invalid_frame_id",
+            format!("frame_id must be 1–{max} characters"),
+        ));
+    }
+    if let Some((at, c)) = id.chars().enumerate().find(|&(_, c)| is_forbidden_in_name(c)) {
+        return Err(ApiError::invalid(
+            "invalid_frame_id",
+            format!(
+                "frame_id contains U+{:04X} at character {at}: control, bidirectional and \
+                 zero-width characters are not allowed",
+                c as u32
+            ),
+        ));
+    }
+    Ok(())
+}
+
 pub fn pose(p: &PoseDto, what: &str) -> Result<Pose, ApiError> {
     finite(&p.position, &format!("{what}.position"))?;
     finite(&p.orientation, &format!("{what}.orientation"))?;

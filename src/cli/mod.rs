@@ -38,7 +38,7 @@ pub struct Remote {
 
 impl Remote {
     pub fn client(&self) -> anyhow::Result<Client> {
-        Client::with_token(&self.server, self.token.as_deref())
+        Ok(Client::with_token(&self.server, self.token.as_deref())?)
     }
 }
 

@@ -30,9 +30,12 @@ pub struct RelocalizeArgs {
     /// Send the image and let the server extract the features.
     #[arg(long)]
     pub server_side: bool,
-    /// The frame's timestamp (echoed back by `--server-side`).
+    /// The frame's timestamp (echoed back).
     #[arg(long)]
     pub timestamp: Option<f64>,
+    /// The client's id of the frame (echoed back).
+    #[arg(long)]
+    pub frame_id: Option<String>,
     /// A PNG or JPEG.
     pub image: PathBuf,
 }
@@ -89,6 +92,9 @@ pub async fn run_relocalize(args: RelocalizeArgs) -> anyhow::Result<()> {
         if let Some(t) = args.timestamp {
             query.push(("timestamp", t.to_string()));
         }
+        if let Some(id) = &args.frame_id {
+            query.push(("frame_id", id.clone()));
+        }
         if let Some(s) = &args.session {
             query.push(("session", s.clone()));
         }
@@ -113,6 +119,8 @@ pub async fn run_relocalize(args: RelocalizeArgs) -> anyhow::Result<()> {
                 .encode(crate::features::Descriptor::slice_to_bytes(&features.descriptors)),
             prior: None,
             session: args.session.clone(),
+            timestamp: args.timestamp,
+            frame_id: args.frame_id.clone(),
         };
         let mut answer = client.relocalize(&map, &request).await?;
         answer["features"] = features.keypoints.len().into();

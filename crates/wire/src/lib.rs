@@ -1,6 +1,13 @@
-//! The wire schema of `../shared/API.md`: serde types only, no logic. Request types are decoded
-//! from JSON or `application/x-bincode` (see `codec`), so they avoid serde features bincode cannot
-//! represent (`flatten`, untagged enums, `skip_serializing_if`).
+//! The wire schema of `../shared/API.md`: serde types only, no logic, and the
+//! `application/x-bincode` codec ([`bincode`]). Request types are decoded from JSON or bincode, so
+//! they avoid serde features bincode cannot represent (`flatten`, untagged enums,
+//! `skip_serializing_if`). The server (`lifemap::api::dto` re-exports this crate) and the Rust
+//! client (`lifemap-client`) share these types, so both sides encode with the same code.
+
+pub mod bincode;
+
+/// The media type of the bincode wire format.
+pub const BINCODE: &str = "application/x-bincode";
 
 use serde::{Deserialize, Serialize};
 
@@ -247,4 +254,53 @@ pub struct RelocalizeRequest {
     /// The asking robot's session (recorded with the attempt).
     #[serde(default)]
     pub session: Option<String>,
+    /// The frame's capture time (seconds, the client's clock), echoed in the answer.
+    #[serde(default)]
+    pub timestamp: Option<f64>,
+    /// The client's own id of the frame (at most [`MAX_FRAME_ID_CHARS`] characters, no control
+    /// characters), echoed in the answer.
+    #[serde(default)]
+    pub frame_id: Option<String>,
+}
+
+/// The longest `frame_id` a relocalization accepts, in characters.
+pub const MAX_FRAME_ID_CHARS: usize = 128;
+
+/// The bincode layout of [`RelocalizeRequest`] before `timestamp` and `frame_id` existed: bincode
+/// structs have no field names, so an old client's body ends after `session`. The server decodes
+/// the full layout first and this one second ([`bincode::decode_relocalize`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RelocalizeRequestV1 {
+    pub camera: CameraDto,
+    pub keypoints: Vec<[f64; 4]>,
+    pub descriptors: String,
+    pub prior: Option<PriorDto>,
+    pub session: Option<String>,
+}
+
+impl From<RelocalizeRequestV1> for RelocalizeRequest {
+    fn from(v: RelocalizeRequestV1) -> RelocalizeRequest {
+        RelocalizeRequest {
+            camera: v.camera,
+            keypoints: v.keypoints,
+            descriptors: v.descriptors,
+            prior: v.prior,
+            session: v.session,
+            timestamp: None,
+            frame_id: None,
+        }
+    }
+}
+
+/// `POST /v1/tokens`' answer: the new token, its secret shown only here.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CreatedToken {
+    pub id: String,
+    /// The secret: shown here once, never stored.
+    pub token: String,
+    pub role: String,
+    pub maps: serde_json::Value,
+    pub name: String,
+    pub expires_at: Option<f64>,
+    pub created_at: f64,
 }
