@@ -19,7 +19,7 @@ const CLIENT_SIDE: &[(&str, &[&str])] = &[
     ("wire", &["serde", "serde_json", "bincode", "thiserror"]),
     (
         "client",
-        &["lifemap-wire", "serde", "serde_json", "thiserror", "reqwest", "rustls", "tokio", "bytes", "clap"],
+        &["lifemap-wire", "serde", "serde_json", "thiserror", "reqwest", "tokio", "bytes", "clap"],
     ),
 ];
 

@@ -38,8 +38,13 @@ async fn timestamp_and_frame_id_are_echoed_and_old_bodies_still_work() {
     let send = |content_type: &'static str, body: Vec<u8>| {
         let (http, url) = (client.http().clone(), url.clone());
         async move {
-            let res =
-                http.post(url).header("content-type", content_type).body(body).send().await.unwrap();
+            let res = http
+                .post(url)
+                .header("content-type", content_type)
+                .body(body)
+                .send()
+                .await
+                .unwrap();
             let status = res.status().as_u16();
             (status, res.json::<Value>().await.unwrap())
         }
@@ -72,7 +77,8 @@ async fn timestamp_and_frame_id_are_echoed_and_old_bodies_still_work() {
     assert_eq!((&with["pose"], &with["keyframe"]), (&without["pose"], &without["keyframe"]));
 
     // bincode: the old layout (ends after `session`) and the new one.
-    let (status, r) = send("application/x-bincode", lifemap::codec::encode_bincode(&old).unwrap()).await;
+    let (status, r) =
+        send("application/x-bincode", lifemap::codec::encode_bincode(&old).unwrap()).await;
     assert_eq!(status, 200, "{r}");
     assert_eq!(r["status"], "localized");
     assert!(r.get("timestamp").is_none() && r.get("frame_id").is_none());
@@ -97,7 +103,11 @@ async fn timestamp_and_frame_id_are_echoed_and_old_bodies_still_work() {
             [("application/json", json_body(&b)), ("application/x-bincode", bincode_body(&b))]
         {
             let (status, r) = send(ct, body).await;
-            assert_eq!((status, r["error"]["code"].as_str()), (422, Some("invalid_frame_id")), "{bad:?}");
+            assert_eq!(
+                (status, r["error"]["code"].as_str()),
+                (422, Some("invalid_frame_id")),
+                "{bad:?}"
+            );
         }
     }
     let mut nan = plain.clone();

@@ -113,7 +113,7 @@ fn held_out(patrol: &PatrolLoop, laps: usize, every: usize) -> anyhow::Result<Ve
 }
 
 async fn stats(client: &Client, map: &str) -> anyhow::Result<Value> {
-    client.get_json(&format!("/v1/maps/{map}/stats")).await
+    Ok(client.get_json(&format!("/v1/maps/{map}/stats")).await?)
 }
 
 /// Wait for the automatic vocabulary, then train the k10 L6 one (retrying while a job runs).
@@ -124,7 +124,7 @@ async fn vocabulary(client: &Client, map: &str) -> anyhow::Result<()> {
             Err(e) if attempt < 599 && e.to_string().contains("job") => {
                 tokio::time::sleep(std::time::Duration::from_millis(200)).await;
             }
-            Err(e) => return Err(e),
+            Err(e) => return Err(e.into()),
         }
     }
     anyhow::bail!("vocabulary training never started")

@@ -80,7 +80,7 @@ def test_a_frame_id_of_128_characters_is_fine(admin, world):
 def test_errors_carry_the_servers_code_and_status(server, admin, world):
     with pytest.raises(LifemapError) as e:
         admin.get_map("999999")
-    assert (e.value.status, e.value.code) == (404, "not_found")
+    assert (e.value.status, e.value.code) == (404, "map_not_found")
     with pytest.raises(LifemapError) as e:
         Client(server["url"], "lm_not-a-real-token").list_maps()
     assert (e.value.status, e.value.code) == (401, "unauthorized")

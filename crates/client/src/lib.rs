@@ -8,7 +8,7 @@
 //!   timeouts, 408, 429, 502, 503, 504) are retried with exponential backoff and jitter; a
 //!   `Retry-After` on 429 / 503 is waited exactly. Merges, token creation and every other `POST`
 //!   are sent once.
-//! - TLS: rustls with the ring provider (no OpenSSL); extra roots with
+//! - TLS: rustls with the aws-lc-rs provider (no OpenSSL); extra roots with
 //!   [`ClientBuilder::root_certificate_pem`].
 //! - Errors: [`ClientError`] — the server's `{"error": {"code", "message"}}` with its status, or
 //!   timeout, connect, decode and request failures.
@@ -280,7 +280,6 @@ impl ClientBuilder {
     }
 
     pub fn build(self) -> Result<Client, ClientError> {
-        install_crypto_provider();
         let mut builder = reqwest::Client::builder().connect_timeout(self.connect_timeout);
         if let Some(t) = self.timeout {
             builder = builder.timeout(t);
@@ -305,25 +304,12 @@ impl ClientBuilder {
     }
 }
 
-/// rustls needs a process-wide crypto provider when reqwest brings none: ring, unless the
-/// application installed one already. ring's provider is deprecated for lacking post-quantum key
-/// exchange; aws-lc-rs has it but needs a C/CMake build of its own (an application that wants it
-/// installs it before building a client, and this keeps it).
-#[allow(deprecated)]
-fn install_crypto_provider() {
-    if rustls::crypto::CryptoProvider::get_default().is_none() {
-        // Losing a race to another thread installing one is fine.
-        let _ = rustls::crypto::ring::default_provider().install_default();
-    }
-}
-
 /// An HTTP client that sends `Authorization: Bearer <token>` with every request (none without a
 /// token). The header is marked sensitive, so reqwest never shows it in logs or `Debug`.
 pub fn http_with_token(
     token: Option<&str>,
     builder: reqwest::ClientBuilder,
 ) -> Result<reqwest::Client, ClientError> {
-    install_crypto_provider();
     let mut headers = HeaderMap::new();
     if let Some(token) = token {
         let mut value = HeaderValue::from_str(&format!("Bearer {token}")).map_err(|_| {
@@ -389,7 +375,6 @@ impl Client {
     /// A client without an access token (for servers run with `--insecure-no-auth`, and the
     /// endpoints that need none), with the default timeouts and retries.
     pub fn new(base: &str) -> Client {
-        install_crypto_provider();
         Client {
             base: base.trim_end_matches('/').to_owned(),
             http: reqwest::Client::new(),
@@ -813,7 +798,8 @@ mod tests {
 
     #[test]
     fn error_answers_keep_the_server_code_and_status() {
-        let e = ClientError::from_answer(404, r#"{"error":{"code":"not_found","message":"m"}}"#, None);
+        let e =
+            ClientError::from_answer(404, r#"{"error":{"code":"not_found","message":"m"}}"#, None);
         assert_eq!((e.code(), e.status()), (Some("not_found"), Some(404)));
         let e = ClientError::from_answer(502, "<html>bad gateway</html>", None);
         assert_eq!((e.code(), e.status()), (None, Some(502)));

@@ -241,10 +241,8 @@ async fn a_refused_connection_is_a_connect_error_and_a_bad_body_a_decode_error()
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap();
     drop(listener);
-    let client = Client::builder(&format!("http://{addr}"))
-        .retry(RetryPolicy::none())
-        .build()
-        .unwrap();
+    let client =
+        Client::builder(&format!("http://{addr}")).retry(RetryPolicy::none()).build().unwrap();
     let err = client.list_maps().await.unwrap_err();
     assert!(matches!(err, ClientError::Connect { .. }), "{err:?}");
 

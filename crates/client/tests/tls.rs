@@ -10,7 +10,7 @@ use lifemap_client::{Client, ClientError, RetryPolicy};
 use rustls::pki_types::{CertificateDer, PrivateKeyDer, PrivatePkcs8KeyDer};
 
 /// An HTTPS server for `localhost` on an ephemeral port; returns its URL and certificate (PEM).
-#[allow(deprecated)] // ring's provider: see the client's `install_crypto_provider`.
+#[allow(deprecated)] // ring's provider (no post-quantum key exchange): enough for a test server.
 async fn tls_server() -> (String, String) {
     let certified = rcgen::generate_simple_self_signed(vec!["localhost".to_owned()]).unwrap();
     let cert_pem = certified.cert.pem();
