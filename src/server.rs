@@ -83,20 +83,24 @@ impl Server {
         if !config.api.auth.enabled {
             tracing::warn!("access control is OFF (--insecure-no-auth): every request is an admin");
         }
-        let state = AppState {
+        let app = crate::service::App {
             store: shared.clone(),
-            access,
-            dashboard: store.clone(),
-            auth,
             engine: engine.clone(),
             tasks: tasks.clone(),
-            health,
-            config: Arc::new(config.api.clone()),
             relocalizer: Arc::new(crate::reloc::Relocalizer::new(
                 crate::reloc::RelocConfig::default(),
             )?),
+            admission: reloc.clone(),
+            verify_all_max_keyframes: config.api.verify_all_max_keyframes,
+        };
+        let state = AppState {
+            app,
+            access,
+            dashboard: store.clone(),
+            auth,
+            health,
+            config: Arc::new(config.api.clone()),
             metrics: Arc::default(),
-            reloc: reloc.clone(),
             inflight: inflight.clone(),
         };
         let app = api::router(state);

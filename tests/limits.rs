@@ -206,7 +206,7 @@ async fn an_overloaded_relocalization_queue_answers_503_with_retry_after() {
     let map = map_with_vocabulary(&t).await;
     let reloc = t.server.as_ref().expect("running").reloc.clone();
     // Hold the only slot, so the queue's state is known.
-    let held = reloc.admit().await.map_err(|e| e.code).expect("the slot");
+    let held = reloc.admit().await.map_err(|e| e.to_string()).expect("the slot");
     let queued = tokio::spawn({
         let (url, body) = (format!("{}/v1/maps/{map}/relocalize", t.url()), query(200));
         let http = t.http();
@@ -236,7 +236,7 @@ async fn no_slot_within_the_queue_wait_is_overloaded_and_past_the_time_limit_is_
     .await;
     let map = map_with_vocabulary(&t).await;
     let reloc = t.server.as_ref().expect("running").reloc.clone();
-    let held = reloc.admit().await.map_err(|e| e.code).expect("the slot");
+    let held = reloc.admit().await.map_err(|e| e.to_string()).expect("the slot");
     let (status, retry, code) = error_code(relocalize(&t, &map, &query(200)).await).await;
     assert_eq!((status, code.as_str(), retry.as_deref()), (503, "overloaded", Some("1")));
     drop(held);
@@ -250,7 +250,7 @@ async fn no_slot_within_the_queue_wait_is_overloaded_and_past_the_time_limit_is_
     .await;
     let map = map_with_vocabulary(&t).await;
     let reloc = t.server.as_ref().expect("running").reloc.clone();
-    let held = reloc.admit().await.map_err(|e| e.code).expect("the slot");
+    let held = reloc.admit().await.map_err(|e| e.to_string()).expect("the slot");
     let (status, retry, code) = error_code(relocalize(&t, &map, &query(200)).await).await;
     assert_eq!((status, code.as_str(), retry.as_deref()), (503, "timeout", Some("1")));
     drop(held);

@@ -7,6 +7,7 @@ use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
 use super::dto::{ErrorBody, ErrorDetail};
+use crate::service::ServiceError;
 use crate::store::StoreError;
 use crate::store::health::Fault;
 
@@ -97,6 +98,38 @@ impl ApiError {
     pub fn internal(message: impl Into<String>) -> ApiError {
         ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
     }
+
+    /// 409: retrieval, relocalization and merges need the map's vocabulary.
+    pub fn vocabulary_missing() -> ApiError {
+        ApiError::new(
+            StatusCode::CONFLICT,
+            "vocabulary_missing",
+            "the map has no vocabulary yet: train or import one (it is trained automatically \
+             once enough keyframes are stored)",
+        )
+    }
+}
+
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> ApiError {
+        match e {
+            ServiceError::Store(e) => e.into(),
+            ServiceError::Index(e) => {
+                tracing::error!(error = %e, "in-memory index error");
+                ApiError::internal("in-memory index error")
+            }
+            ServiceError::VocabularyMissing => ApiError::vocabulary_missing(),
+            ServiceError::Invalid { code, message } => ApiError::invalid(code, message),
+            ServiceError::Malformed { code, message } => ApiError::bad_request(code, message),
+            ServiceError::Overloaded { message, retry_after } => {
+                ApiError::unavailable("overloaded", message, retry_after)
+            }
+            ServiceError::Worker(message) => {
+                tracing::error!(%message, "worker failed");
+                ApiError::internal(message)
+            }
+        }
+    }
 }
 
 impl From<StoreError> for ApiError {
@@ -137,6 +170,14 @@ pub type ApiResult<T> = Result<T, ApiError>;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn overload_answers_503_with_retry_after() {
+        let e = ServiceError::Overloaded { message: "busy".into(), retry_after: 1 };
+        let response = ApiError::from(e).into_response();
+        assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(response.headers().get(RETRY_AFTER).map(|v| v.as_bytes()), Some(&b"1"[..]));
+    }
 
     #[test]
     fn storage_faults_answer_507_and_503_with_retry_after() {

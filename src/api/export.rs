@@ -79,7 +79,7 @@ async fn export(
 ) -> ApiResult<Response> {
     let map: MapId = parse_id(map, "map")?;
     let options = options(format, query)?;
-    let stream = service::export(state.store.clone(), map, format, options).await?;
+    let stream = service::export(state.app.store.clone(), map, format, options).await?;
     Ok(streamed(stream, format.content_type(), format!("map-{map}-{}", format.file_name())))
 }
 
@@ -126,6 +126,6 @@ pub async fn kapture(
 /// `POST /v1/admin/backup`: the whole database as one SQLite file, copied consistently while
 /// the server runs.
 pub async fn backup(State(state): State<AppState>) -> ApiResult<Response> {
-    let stream = service::backup(state.store.clone())?;
+    let stream = service::backup(state.app.store.clone())?;
     Ok(streamed(stream, "application/vnd.sqlite3", "lifemap-backup.db".to_owned()))
 }

@@ -13,11 +13,10 @@ use super::extract::{WireBody, parse_id};
 use super::{AppState, OPENAPI_YAML, validate};
 use crate::auth::Caller;
 use crate::auth::policy::Role;
-use crate::engine::{bow_from_pairs, bow_to_pairs};
 use crate::features::Descriptor;
 use crate::geometry::{Pose, se3};
 use crate::model::{JobState, KeyframeId, MapId, MapInfo, SessionId, SessionInfo, StoredKeyframe};
-use crate::retrieval::{GroupingParams, QueryParams, QueryScratch};
+use crate::service;
 use crate::tasks::vocabulary::{self as vocab_tasks, TrainRequest};
 use crate::tasks::{job_ref, parse_job_ref};
 use crate::vocab::Vocabulary;
@@ -103,7 +102,7 @@ pub async fn healthz() -> &'static str {
 /// (relocalization, retrieval, keyframes) are served, and taking the node out of rotation would
 /// stop robots from relocalizing at all.
 pub async fn readyz(State(state): State<AppState>) -> ApiResult<String> {
-    state.store.list_maps().await?;
+    state.app.store.list_maps().await?;
     Ok(match state.health.degraded() {
         None => "ready".to_owned(),
         Some(d) => format!(
@@ -123,13 +122,13 @@ pub async fn create_map(
     WireBody(body): WireBody<CreateMap>,
 ) -> ApiResult<(StatusCode, Json<MapDto>)> {
     validate::name("name", &body.name)?;
-    let map = state.store.create_map(&body.name).await?;
+    let map = state.app.store.create_map(&body.name).await?;
     Ok((StatusCode::CREATED, Json(map_dto(map))))
 }
 
 /// The maps the caller's token may see.
 pub async fn list_maps(State(state): State<AppState>, caller: Caller) -> ApiResult<Json<MapList>> {
-    let maps = state.store.list_maps().await?;
+    let maps = state.app.store.list_maps().await?;
     let visible =
         maps.into_iter().filter(|m| caller.role == Role::Admin || caller.scope.sees(m.id));
     Ok(Json(MapList { maps: visible.map(map_dto).collect() }))
@@ -139,7 +138,7 @@ pub async fn get_map(
     State(state): State<AppState>,
     Path(map): Path<String>,
 ) -> ApiResult<Json<MapDto>> {
-    Ok(Json(map_dto(state.store.get_map(map_id(&map)?).await?)))
+    Ok(Json(map_dto(state.app.store.get_map(map_id(&map)?).await?)))
 }
 
 pub async fn delete_map(
@@ -147,8 +146,8 @@ pub async fn delete_map(
     Path(map): Path<String>,
 ) -> ApiResult<StatusCode> {
     let map = map_id(&map)?;
-    state.store.delete_map(map).await?;
-    state.engine.drop_map(map);
+    state.app.store.delete_map(map).await?;
+    state.app.engine.drop_map(map);
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -164,6 +163,7 @@ pub async fn create_session(
         validate::name("label", label)?;
     }
     let s = state
+        .app
         .store
         .create_session_owned(
             map,
@@ -180,7 +180,7 @@ pub async fn list_sessions(
     State(state): State<AppState>,
     Path(map): Path<String>,
 ) -> ApiResult<Json<SessionList>> {
-    let sessions = state.store.list_sessions(map_id(&map)?).await?;
+    let sessions = state.app.store.list_sessions(map_id(&map)?).await?;
     Ok(Json(SessionList { sessions: sessions.into_iter().map(session_dto).collect() }))
 }
 
@@ -188,7 +188,7 @@ pub async fn get_session(
     State(state): State<AppState>,
     Path((map, session)): Path<(String, String)>,
 ) -> ApiResult<Json<SessionDto>> {
-    let s = state.store.get_session(map_id(&map)?, session_id(&session)?).await?;
+    let s = state.app.store.get_session(map_id(&map)?, session_id(&session)?).await?;
     Ok(Json(session_dto(s)))
 }
 
@@ -196,7 +196,7 @@ pub async fn close_session(
     State(state): State<AppState>,
     Path((map, session)): Path<(String, String)>,
 ) -> ApiResult<Json<SessionDto>> {
-    let s = state.store.close_session(map_id(&map)?, session_id(&session)?).await?;
+    let s = state.app.store.close_session(map_id(&map)?, session_id(&session)?).await?;
     Ok(Json(session_dto(s)))
 }
 
@@ -207,143 +207,21 @@ pub async fn upload_keyframes(
 ) -> ApiResult<Json<BatchResult>> {
     let (map, session) = (map_id(&map)?, session_id(&session)?);
     let (max_batch, max_keypoints) = (state.config.max_batch, state.config.limits.max_keypoints);
-    let engine = state.engine.map(map);
-    let vocabulary = engine.vocabulary();
-    // Decoding base64, back-projecting depth and the BoW transform are CPU work: keep them off
-    // the reactor.
-    let started = std::time::Instant::now();
-    let batch = crate::background::spawn(move || {
-        let mut batch = validate::batch(&body, max_batch, max_keypoints)?;
-        if let Some((id, vocab)) = vocabulary {
-            for kf in &mut batch.keyframes {
-                kf.bow = Some(bow_to_pairs(&vocab.transform(&kf.descriptors)));
-            }
-            batch.vocabulary = Some(id);
-        }
-        Ok::<_, ApiError>(batch)
-    })
-    .await
-    .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
-    let vocabulary = batch.vocabulary;
-    // A retry: keyframes the session already sent (stored, culled or dropped since) are
-    // duplicates before anything looks at them, so the gate neither re-decides nor re-counts them.
-    let sent: Vec<&str> = batch.keyframes.iter().map(|k| k.client_id.as_str()).collect();
-    let known = state.store.known_client_ids(map, session, &sent).await?;
-    let mut batch = batch;
-    let mut duplicates: Vec<String> = Vec::new();
-    batch.keyframes.retain(|k| {
-        let fresh = !known.contains(&k.client_id);
-        if !fresh {
-            duplicates.push(k.client_id.clone());
-        }
-        fresh
-    });
-    // The novelty gate (sessions in the map frame): places, experiences, dropped revisits.
-    let settings = state.store.map_settings(map).await?;
-    let session_info = state.store.get_session(map, session).await?;
-    batch.travelled = batch
-        .keyframes
-        .iter()
-        .map(|k| (k.client_id.clone(), k.pose.translation.vector.into()))
-        .collect();
-    let (batch, gate) = match session_info.map_from_session {
-        Some(frame) => {
-            crate::upkeep::novelty::gate_batch(
-                state.store.as_ref(),
-                engine.clone(),
-                state.relocalizer.clone(),
-                engine.vocabulary().map(|(_, v)| v),
-                map,
-                session,
-                frame,
-                session_info.gate_lineage,
-                &settings,
-                batch,
-            )
-            .await?
-        }
-        None => (batch, Default::default()),
-    };
-    tracing::debug!(
-        tried = gate.tried,
-        verified = gate.verified,
-        map_wide = gate.map_wide,
-        bridged = gate.bridged,
-        weak = gate.weak,
-        revisits = gate.revisits.len(),
-        saturated = gate.saturated.len(),
-        "novelty gate"
-    );
-    let bows: Vec<Option<Vec<(u32, f32)>>> =
-        batch.keyframes.iter().map(|k| k.bow.clone()).collect();
-    let client_ids: Vec<String> = batch.keyframes.iter().map(|k| k.client_id.clone()).collect();
-    let prepared = started.elapsed();
-    let mut outcome = state.store.insert_keyframes(map, session, batch).await?;
-    tracing::debug!(?prepared, stored = ?(started.elapsed() - prepared), "keyframe batch");
-    // Committed: update the in-memory engine (accepted keyframes are the non-duplicates, in order).
-    let fresh = client_ids.iter().zip(bows).filter(|(c, _)| !outcome.duplicates.contains(c));
-    let added: Vec<_> = outcome
-        .accepted
-        .iter()
-        .zip(&outcome.observed)
-        .zip(fresh)
-        .map(|((id, points), (_, bow))| {
-            let bow = bow.filter(|_| outcome.indexed).map(|b| bow_from_pairs(&b));
-            (*id, points.clone(), bow)
-        })
-        .collect();
-    if outcome.moved_points > 0 {
-        engine.keyframes.invalidate_session(session);
-    }
-    if let Err(e) = engine.add_keyframes(vocabulary, &added) {
-        tracing::error!(error = %e, "engine update failed after commit; reload the map");
-    }
-    // Not indexed at commit (no vocabulary yet, or one swapped in since the BoW transform):
-    // index under whatever vocabulary is active once any swap in progress is done.
-    if !outcome.indexed
-        && !outcome.accepted.is_empty()
-        && let Err(e) = vocab_tasks::index_missing(state.store.as_ref(), &engine, map).await
-    {
-        tracing::warn!(error = %e, "indexing after upload failed; indexed after the next job or restart");
-    }
-    // The cull pass over the batch's covisible neighbours: its own transaction, after the
-    // batch's (a failure here loses nothing the client sent).
-    if settings.cull_on_upload && !outcome.accepted.is_empty() {
-        let candidates = crate::upkeep::upload_cull_candidates(&engine, &outcome.accepted);
-        if !candidates.is_empty() {
-            match crate::upkeep::cull(
-                state.store.as_ref(),
-                &engine,
-                map,
-                Some(candidates),
-                &settings.cull,
-                false,
-            )
-            .await
-            {
-                Ok(plan) => outcome.culled = plan.remove,
-                Err(e) => tracing::warn!(error = %e, "cull after upload failed"),
-            }
-        }
-    }
-    if vocabulary.is_none()
-        && let Err(e) = vocab_tasks::auto_train_if_due(&state.tasks, map).await
-    {
-        tracing::warn!(error = %e, "could not start automatic training");
-    }
-    state.metrics.observe_upload(
-        &map.to_string(),
-        outcome.accepted.len() as u64,
-        (duplicates.len() + outcome.duplicates.len()) as u64,
-        (gate.revisits.len() + gate.saturated.len()) as u64,
-    );
+    // Decoding base64 and back-projecting depth are CPU work: keep them off the reactor.
+    let batch = crate::background::spawn(move || validate::batch(&body, max_batch, max_keypoints))
+        .await
+        .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
+    let up = service::ingest::upload(&state.app, map, session, batch).await?;
+    let dropped = (up.revisits.len() + up.saturated.len()) as u64;
+    let (accepted, duplicates) = (up.accepted.len() as u64, up.duplicates.len() as u64);
+    state.metrics.observe_upload(&map.to_string(), accepted, duplicates, dropped);
     Ok(Json(BatchResult {
-        accepted: outcome.accepted.iter().map(KeyframeId::to_string).collect(),
-        duplicates: duplicates.into_iter().chain(outcome.duplicates).collect(),
-        culled: outcome.culled.iter().map(KeyframeId::to_string).collect(),
-        novel_experiences: outcome.novel_experiences,
-        revisits: gate.revisits,
-        saturated: gate.saturated,
+        accepted: up.accepted.iter().map(KeyframeId::to_string).collect(),
+        duplicates: up.duplicates,
+        culled: up.culled.iter().map(KeyframeId::to_string).collect(),
+        novel_experiences: up.novel_experiences,
+        revisits: up.revisits,
+        saturated: up.saturated,
     }))
 }
 
@@ -353,7 +231,7 @@ pub async fn get_keyframe(
 ) -> ApiResult<Json<KeyframeDto>> {
     let map = map_id(&map)?;
     let keyframe: KeyframeId = parse_id(&keyframe, "keyframe")?;
-    Ok(Json(keyframe_dto(state.store.get_keyframe(map, keyframe).await?)))
+    Ok(Json(keyframe_dto(state.app.store.get_keyframe(map, keyframe).await?)))
 }
 
 /// Keyframe poses in the map frame (session frame while the session is not in the map frame);
@@ -364,8 +242,8 @@ pub async fn trajectory(
     headers: HeaderMap,
 ) -> ApiResult<Response> {
     let (map, session) = (map_id(&map)?, session_id(&session)?);
-    let info = state.store.get_session(map, session).await?;
-    let poses = state.store.trajectory(map, session).await?;
+    let info = state.app.store.get_session(map, session).await?;
+    let poses = state.app.store.trajectory(map, session).await?;
     let frame = info.map_from_session.unwrap_or_else(Pose::identity);
     let wants_text = headers
         .get(header::ACCEPT)
@@ -394,32 +272,18 @@ pub async fn trajectory(
     Ok(Json(body).into_response())
 }
 
-pub fn vocabulary_missing() -> ApiError {
-    ApiError::new(
-        StatusCode::CONFLICT,
-        "vocabulary_missing",
-        "the map has no vocabulary yet: train or import one (it is trained automatically once \
-         enough keyframes are stored)",
-    )
-}
-
 pub async fn get_vocabulary(
     State(state): State<AppState>,
     Path(map): Path<String>,
 ) -> ApiResult<Json<VocabularyDto>> {
     let map = map_id(&map)?;
     let (info, _) = state
+        .app
         .store
         .active_vocabulary(map)
         .await?
         .ok_or_else(|| ApiError::not_found("vocabulary"))?;
-    let indexed = state
-        .engine
-        .map(map)
-        .places
-        .read()
-        .map(|p| p.as_ref().map_or(0, |p| p.index.len() as u64))
-        .unwrap_or(0);
+    let indexed = state.app.engine.map(map).indexed_keyframes() as u64;
     Ok(Json(VocabularyDto {
         id: info.id.to_string(),
         k: info.k,
@@ -437,7 +301,7 @@ pub async fn train_vocabulary(
     req: axum::extract::Request,
 ) -> ApiResult<(StatusCode, Json<JobAccepted>)> {
     let map = map_id(&map)?;
-    state.store.get_map(map).await?;
+    state.app.store.get_map(map).await?;
     let body = super::extract::read_limited(req, state.config.body_limit).await?;
     // Both fields are optional, and so is the body.
     let body: TrainVocabulary = if body.iter().all(u8::is_ascii_whitespace) {
@@ -455,7 +319,7 @@ pub async fn train_vocabulary(
         return Err(ApiError::invalid("invalid_vocabulary_shape", "levels must be within 1–8"));
     }
     let req = TrainRequest { k, levels: body.levels };
-    let job = vocab_tasks::spawn_training(&state.tasks, map, req).await?;
+    let job = vocab_tasks::spawn_training(&state.app.tasks, map, req).await?;
     Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
 }
 
@@ -477,7 +341,7 @@ pub async fn import_vocabulary(
             "send the vocabulary as text/plain in the DBoW2 / ORB-SLAM text format",
         ));
     }
-    state.store.get_map(map).await?;
+    state.app.store.get_map(map).await?;
     let bytes = super::extract::read_limited(req, state.config.vocabulary_limit).await?;
     // Parse before queueing, so a bad file is a 4xx now rather than a failed job later.
     let vocabulary = crate::background::spawn(move || {
@@ -499,6 +363,7 @@ pub async fn import_vocabulary(
     .await
     .map_err(|e| ApiError::internal(format!("vocabulary parsing failed: {e}")))??;
     let job = state
+        .app
         .tasks
         .spawn(map, vocab_tasks::IMPORT_JOB, move |ctx| vocab_tasks::import(ctx, vocabulary))
         .await?;
@@ -511,6 +376,7 @@ pub async fn export_vocabulary(
 ) -> ApiResult<Response> {
     let map = map_id(&map)?;
     let (_, text) = state
+        .app
         .store
         .active_vocabulary(map)
         .await?
@@ -524,65 +390,38 @@ pub async fn retrieve(
     WireBody(body): WireBody<RetrieveRequest>,
 ) -> ApiResult<Json<RetrieveResponse>> {
     let map = map_id(&map)?;
-    state.store.get_map(map).await?;
     let top = body.top.unwrap_or(10);
     if !(1..=1000).contains(&top) {
         return Err(ApiError::invalid("invalid_top", "top must be within 1–1000"));
     }
-    let engine = state.engine.map(map);
-    let max_keypoints = state.config.limits.max_keypoints;
-    let response = tokio::task::spawn_blocking(move || -> ApiResult<RetrieveResponse> {
-        let started = std::time::Instant::now();
-        // Descriptors without keypoints are allowed here: cap whichever is sent.
-        let sent = body.keypoints.len().max(body.descriptors.len() / 4 * 3 / 32);
-        validate::keypoint_count(sent, max_keypoints, "query")?;
-        let n = if body.keypoints.is_empty() { None } else { Some(body.keypoints.len()) };
-        let descriptors = match n {
-            Some(n) => validate::descriptors(&body.descriptors, n, "query")?,
-            None => {
-                let bytes = base64::engine::general_purpose::STANDARD
-                    .decode(body.descriptors.as_bytes())
-                    .map_err(|e| ApiError::bad_request("invalid_base64", format!("query.descriptors: {e}")))?;
-                Descriptor::vec_from_bytes(&bytes).ok_or_else(|| {
-                    ApiError::invalid("descriptor_length_mismatch", "descriptor bytes are not a multiple of 32")
-                })?
-            }
-        };
-        let places = engine.places.read().map_err(|_| ApiError::internal("index lock poisoned"))?;
-        let place = places.as_ref().ok_or_else(vocabulary_missing)?;
-        let bow = place.vocabulary.transform(&descriptors);
-        let bow_us = started.elapsed().as_micros() as u64;
-        let mut scratch = QueryScratch::default();
-        let result = place.index.query(&bow, &QueryParams { top_k: top, ..QueryParams::default() }, &mut scratch);
-        let covis = engine.covisibility.read().map_err(|_| ApiError::internal("covisibility lock poisoned"))?;
-        let grouped = place.index.query_grouped(&bow, &GroupingParams::default(), &*covis, &mut scratch);
-        let total_us = started.elapsed().as_micros() as u64;
-        Ok(RetrieveResponse {
-            candidates: result
-                .candidates
-                .iter()
-                .map(|c| CandidateDto { keyframe: c.keyframe.to_string(), score: c.score as f64, common_words: c.common_words })
-                .collect(),
-            margin: result.margin as f64,
-            achievable_score: result.achievable_score as f64,
-            places: grouped
-                .places
-                .iter()
-                .take(top)
-                .map(|p| PlaceDto {
-                    keyframe: p.keyframe.to_string(),
-                    score: p.score as f64,
-                    group_score: p.group_score as f64,
-                    group_size: p.group_size,
-                })
-                .collect(),
-            postings_touched: result.postings_touched,
-            timings_us: serde_json::json!({"bow": bow_us, "retrieve": total_us - bow_us, "total": total_us}),
-        })
-    })
-    .await
-    .map_err(|e| ApiError::internal(format!("retrieval failed: {e}")))??;
-    Ok(Json(response))
+    let descriptors = validate::retrieval_descriptors(&body, state.config.limits.max_keypoints)?;
+    let r = service::retrieve::retrieve(&state.app, map, descriptors, top).await?;
+    let flat = r.flat.candidates.iter();
+    Ok(Json(RetrieveResponse {
+        candidates: flat
+            .map(|c| CandidateDto {
+                keyframe: c.keyframe.to_string(),
+                score: c.score as f64,
+                common_words: c.common_words,
+            })
+            .collect(),
+        margin: r.flat.margin as f64,
+        achievable_score: r.flat.achievable_score as f64,
+        places: r.grouped.places.iter().take(top).map(place_dto).collect(),
+        postings_touched: r.flat.postings_touched,
+        timings_us: serde_json::json!({
+            "bow": r.bow_us, "retrieve": r.total_us - r.bow_us, "total": r.total_us,
+        }),
+    }))
+}
+
+fn place_dto(p: &crate::retrieval::PlaceCandidate) -> PlaceDto {
+    PlaceDto {
+        keyframe: p.keyframe.to_string(),
+        score: p.score as f64,
+        group_score: p.group_score as f64,
+        group_size: p.group_size,
+    }
 }
 
 pub async fn get_job(
@@ -590,9 +429,9 @@ pub async fn get_job(
     Path(job): Path<String>,
 ) -> ApiResult<Json<JobDto>> {
     let (map, id) = parse_job_ref(&job).ok_or_else(|| ApiError::not_found("job"))?;
-    let mut j = state.store.get_job(map, id).await?;
+    let mut j = state.app.store.get_job(map, id).await?;
     // An end the store could not record yet (a storage fault) is the truth meanwhile.
-    if let Some(end) = state.tasks.unrecorded_end(map, id) {
+    if let Some(end) = state.app.tasks.unrecorded_end(map, id) {
         j.progress = if end.state == JobState::Done { 1.0 } else { 0.0 };
         (j.state, j.report) = (end.state, Some(end.report));
     }

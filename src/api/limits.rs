@@ -6,9 +6,8 @@
 //!   timed-out write still finishes whole (engine and store stay in step; a retry is idempotent)
 //!   and a timed-out relocalization keeps its CPU slot until its RANSAC ends; the client gets
 //!   `503 timeout` with `Retry-After` at the limit.
-//! - [`RelocAdmission`]: relocalizations run on at most `slots` threads with at most `queue`
-//!   waiting; beyond that, or after waiting `queue_wait`, a robot gets `503 overloaded` with
-//!   `Retry-After` at once instead of seconds of queueing.
+//! - The relocalization queue is `crate::service::RelocAdmission` (re-exported here); its
+//!   refusal is `503 overloaded` with `Retry-After`.
 
 use std::time::Duration;
 
@@ -16,7 +15,6 @@ use axum::extract::{MatchedPath, Request, State};
 use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-use tokio::sync::{Semaphore, SemaphorePermit};
 
 use super::AppState;
 use super::error::ApiError;
@@ -93,10 +91,7 @@ impl Limits {
 /// Seconds a client should wait before retrying after a `503`.
 pub const RETRY_AFTER_SECONDS: u64 = 1;
 
-/// `503 overloaded` with `Retry-After`.
-pub fn overloaded(message: impl Into<String>) -> ApiError {
-    ApiError::unavailable("overloaded", message, RETRY_AFTER_SECONDS)
-}
+pub use crate::service::{RelocAdmission, RelocSlot};
 
 /// Middleware: the route's handler time limit (see the module doc).
 pub async fn deadline(State(state): State<AppState>, req: Request, next: Next) -> Response {
@@ -126,99 +121,9 @@ pub async fn deadline(State(state): State<AppState>, req: Request, next: Next) -
     }
 }
 
-/// The bounded relocalization queue (see the module doc).
-#[derive(Debug)]
-pub struct RelocAdmission {
-    computing: Semaphore,
-    admitted: Semaphore,
-    queue_wait: Duration,
-    slots: usize,
-    queue: usize,
-}
-
-/// A relocalization's right to compute; frees its slot and queue place when dropped.
-pub struct RelocSlot<'a> {
-    _computing: SemaphorePermit<'a>,
-    _admitted: SemaphorePermit<'a>,
-}
-
-impl RelocAdmission {
-    pub fn new(slots: usize, queue: usize, queue_wait: Duration) -> RelocAdmission {
-        let slots = slots.max(1);
-        RelocAdmission {
-            computing: Semaphore::new(slots),
-            admitted: Semaphore::new(slots + queue),
-            queue_wait,
-            slots,
-            queue,
-        }
-    }
-
-    /// From [`Limits`]: `reloc_slots` 0 means one per core.
-    pub fn from_limits(limits: &Limits) -> RelocAdmission {
-        let slots = match limits.reloc_slots {
-            0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
-            n => n,
-        };
-        RelocAdmission::new(slots, limits.reloc_queue, limits.reloc_queue_wait)
-    }
-
-    /// Relocalizations computing and waiting now.
-    pub fn load(&self) -> (usize, usize) {
-        let computing = self.slots - self.computing.available_permits();
-        let admitted = self.slots + self.queue - self.admitted.available_permits();
-        (computing, admitted.saturating_sub(computing))
-    }
-
-    /// A place in the queue at once, then a slot within `queue_wait`; otherwise `503
-    /// overloaded`.
-    pub async fn admit(&self) -> Result<RelocSlot<'_>, ApiError> {
-        let admitted = self.admitted.try_acquire().map_err(|_| {
-            overloaded(format!(
-                "{} relocalizations are computing and {} waiting; retry shortly",
-                self.slots, self.queue
-            ))
-        })?;
-        match tokio::time::timeout(self.queue_wait, self.computing.acquire()).await {
-            Ok(Ok(computing)) => Ok(RelocSlot { _computing: computing, _admitted: admitted }),
-            Ok(Err(_)) => Err(ApiError::internal("the relocalization queue is closed")),
-            Err(_) => Err(overloaded(format!(
-                "no relocalization slot freed within {:.1} s; retry shortly",
-                self.queue_wait.as_secs_f64()
-            ))),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[tokio::test]
-    async fn a_full_queue_answers_overloaded_at_once_with_retry_after() {
-        let admission = RelocAdmission::new(1, 1, Duration::from_secs(60));
-        let first = admission.admit().await.map_err(|_| ()).expect("a free slot");
-        // The second waits in the queue (its place taken, no slot yet); the third finds it full.
-        let waiting = admission.admit();
-        tokio::pin!(waiting);
-        assert!(futures_poll_once(waiting.as_mut()).await.is_none(), "the second waits");
-        let started = std::time::Instant::now();
-        let Err(e) = admission.admit().await else { panic!("the third must be refused") };
-        assert!(started.elapsed() < Duration::from_secs(30), "refused without waiting");
-        let res = e.into_response();
-        assert_eq!(res.status(), axum::http::StatusCode::SERVICE_UNAVAILABLE);
-        assert_eq!(res.headers()[axum::http::header::RETRY_AFTER], "1");
-        drop(first);
-        assert!(waiting.await.is_ok(), "the queued one gets the freed slot");
-    }
-
-    #[tokio::test(start_paused = true)]
-    async fn waiting_longer_than_the_queue_wait_is_overloaded() {
-        let admission = RelocAdmission::new(1, 4, Duration::from_millis(200));
-        let _busy = admission.admit().await.map_err(|_| ()).expect("a free slot");
-        let Err(e) = admission.admit().await else { panic!("no slot within the wait") };
-        assert_eq!((e.status.as_u16(), e.code), (503, "overloaded"));
-    }
 
     #[test]
     fn routes_get_their_own_time_limits() {
@@ -232,17 +137,5 @@ mod tests {
         assert_eq!(t(Method::PUT, "/v1/maps/{map}/vocabulary"), l.upload_timeout);
         assert_eq!(t(Method::GET, "/v1/maps/{map}/vocabulary"), l.request_timeout);
         assert_eq!(t(Method::GET, ""), l.request_timeout);
-    }
-
-    /// Poll a future once: `Some` if it finished.
-    async fn futures_poll_once<F: std::future::Future + Unpin>(f: F) -> Option<F::Output> {
-        let mut f = f;
-        std::future::poll_fn(|cx| {
-            std::task::Poll::Ready(match std::pin::Pin::new(&mut f).poll(cx) {
-                std::task::Poll::Ready(v) => Some(v),
-                std::task::Poll::Pending => None,
-            })
-        })
-        .await
     }
 }

@@ -207,14 +207,12 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
     out.family("lifemap_posting_entries", "gauge", "Entries of the in-memory inverted index.");
     let mut index_bytes = Vec::new();
     for m in &sizes {
-        let (entries, bytes) = state
-            .engine
-            .map(m.map)
-            .places
+        let engine = state.app.engine.map(m.map);
+        let (entries, bytes) = engine
             .read()
             .ok()
-            .and_then(|p| {
-                p.as_ref()
+            .and_then(|r| {
+                r.places()
                     .map(|p| (p.index.posting_list_lengths().sum::<u64>(), p.index.memory_bytes()))
             })
             .unwrap_or((0, 0));
@@ -243,7 +241,7 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
             );
         }
     }
-    let (queued, running) = state.tasks.counts().active();
+    let (queued, running) = state.app.tasks.counts().active();
     out.family(
         "lifemap_jobs",
         "gauge",
@@ -256,7 +254,7 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
         "counter",
         "Jobs ended since start, by kind and state (done, failed).",
     );
-    for ((kind, end), n) in state.tasks.counts().ended() {
+    for ((kind, end), n) in state.app.tasks.counts().ended() {
         out.sample("lifemap_jobs_ended_total", &[("kind", &kind), ("state", end)], n as f64);
     }
     let fault = state.health.degraded().map(|d| d.fault);

@@ -30,10 +30,7 @@ use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetReques
 use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
 
-use crate::engine::Engine;
-use crate::store::MapStore;
 use crate::store::health::StorageHealth;
-use crate::tasks::TaskQueue;
 pub use error::{ApiError, ApiResult};
 pub use limits::{Limits, RelocAdmission};
 
@@ -81,22 +78,18 @@ impl Default for ApiConfig {
 
 #[derive(Clone)]
 pub struct AppState {
-    pub store: Arc<dyn MapStore>,
+    /// The use cases and what they work on: the store, the in-memory index, the job queue, the
+    /// relocalizer and its admission queue.
+    pub app: crate::service::App,
     /// Tokens, session owners and the audit log (the same database).
     pub access: Arc<dyn crate::store::access::AccessStore>,
     /// The dashboard's read side (the same database).
     pub dashboard: Arc<dyn crate::store::dashboard::DashboardStore>,
     /// Resolves bearer tokens to callers; the per-token rate limits.
     pub auth: Arc<crate::auth::Authenticator>,
-    pub engine: Arc<Engine>,
-    pub tasks: TaskQueue,
     /// Whether the store refuses writes (disk full, read-only); `/readyz` reports it.
     pub health: Arc<StorageHealth>,
     pub config: Arc<ApiConfig>,
-    pub relocalizer: Arc<crate::reloc::Relocalizer>,
-    /// Relocalizations computing at once (one per core) and waiting (bounded; `503 overloaded`
-    /// beyond).
-    pub reloc: Arc<RelocAdmission>,
     /// Handler tasks still running, so shutdown can wait for them.
     pub inflight: Arc<crate::shutdown::InFlight>,
     /// Request latency histograms for `/metrics`.

@@ -1,5 +1,5 @@
 //! Lifelong-bounds endpoints: `POST /cull`, `GET|PUT /settings`, the `GET /stats` dashboard and
-//! `GET /metrics`. Thin: parse, call `crate::upkeep` / the store, shape the JSON.
+//! `GET /metrics`. Thin: parse, call `service::cull` / the store, shape the JSON.
 
 use axum::Json;
 use axum::extract::{Path, State};
@@ -16,6 +16,7 @@ use crate::lifelong::stats::{
 };
 use crate::lifelong::{CullDecision, CullPolicy, KeepReason, MapSettings};
 use crate::model::{KeyframeId, MapId};
+use crate::service::{self, ServiceError};
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -53,17 +54,12 @@ pub async fn cull(
     } else {
         WireBody::<CullRequest>::from_request(req, &state).await?.0
     };
-    let settings = state.store.map_settings(map).await?;
-    let policy = body.policy.unwrap_or(settings.cull);
-    check_cull_policy(&policy)?;
     let candidates = body
         .keyframes
         .map(|ids| ids.iter().map(|k| parse_id::<KeyframeId>(k, "keyframe")).collect())
         .transpose()?;
-    let engine = state.engine.map(map);
-    let plan =
-        crate::upkeep::cull(state.store.as_ref(), &engine, map, candidates, &policy, body.dry_run)
-            .await?;
+    let (plan, policy) =
+        service::cull::cull(&state.app, map, candidates, body.policy, body.dry_run).await?;
     let verdicts: Vec<Value> = plan
         .report
         .iter()
@@ -93,20 +89,7 @@ pub async fn get_settings(
     State(state): State<AppState>,
     Path(map): Path<String>,
 ) -> ApiResult<Json<MapSettings>> {
-    Ok(Json(state.store.map_settings(parse_id(&map, "map")?).await?))
-}
-
-/// A cull policy the store can apply: valid, and `min_point_observers` 1 (the SQLite store keeps
-/// every remaining observation of a point, so it cannot delete points that are still observed).
-fn check_cull_policy(policy: &CullPolicy) -> Result<(), ApiError> {
-    policy.validate().map_err(|e| ApiError::invalid("invalid_settings", e.to_string()))?;
-    if policy.min_point_observers > 1 {
-        return Err(ApiError::invalid(
-            "invalid_settings",
-            "min_point_observers > 1 is not supported by this store (use 1)",
-        ));
-    }
-    Ok(())
+    Ok(Json(state.app.store.map_settings(parse_id(&map, "map")?).await?))
 }
 
 pub async fn put_settings(
@@ -116,8 +99,8 @@ pub async fn put_settings(
 ) -> ApiResult<Json<MapSettings>> {
     let map: MapId = parse_id(&map, "map")?;
     settings.validate().map_err(|e| ApiError::invalid("invalid_settings", e.to_string()))?;
-    check_cull_policy(&settings.cull)?;
-    state.store.set_map_settings(map, &settings).await?;
+    service::cull::check_policy(&settings.cull)?;
+    state.app.store.set_map_settings(map, &settings).await?;
     Ok(Json(settings))
 }
 
@@ -127,15 +110,13 @@ pub async fn map_stats(
     Path(raw): Path<String>,
 ) -> ApiResult<Json<Value>> {
     let map: MapId = parse_id(&raw, "map")?;
-    let c = state.store.map_counts(map).await?;
-    let l = state.store.lifelong_stats(map).await?;
-    let settings = state.store.map_settings(map).await?;
-    let engine = state.engine.map(map);
-    let (postings, index_bytes) = match engine.places.read() {
-        Ok(p) => p.as_ref().map_or((posting_lengths(std::iter::empty()), 0), |p| {
-            (posting_lengths(p.index.posting_list_lengths()), p.index.memory_bytes())
-        }),
-        Err(_) => return Err(ApiError::internal("index lock poisoned")),
+    let c = state.app.store.map_counts(map).await?;
+    let l = state.app.store.lifelong_stats(map).await?;
+    let settings = state.app.store.map_settings(map).await?;
+    let engine = state.app.engine.map(map);
+    let (postings, index_bytes) = match engine.read().map_err(ServiceError::from)?.places() {
+        Some(p) => (posting_lengths(p.index.posting_list_lengths()), p.index.memory_bytes()),
+        None => (posting_lengths(std::iter::empty()), 0),
     };
     let attempts: u64 = l.attempts_by_status.iter().map(|(_, n)| n).sum();
     let localized =

@@ -4,12 +4,15 @@
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 
-use super::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PoseDto, PriorDto, RelocalizeRequest};
+use super::dto::{
+    CameraDto, KeyframeBatch, KeyframeUpload, PoseDto, PriorDto, RelocalizeRequest, RetrieveRequest,
+};
 use super::error::ApiError;
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose, se3};
 use crate::model::{NewBatch, NewKeyframe, PointSource};
 use crate::reloc::PosePrior;
+use crate::service::relocalize::FrameQuery;
 
 /// How far a quaternion's norm may be from 1 before it is rejected rather than normalised.
 pub const QUATERNION_TOLERANCE: f64 = 1e-3;
@@ -207,6 +210,26 @@ pub fn descriptors(b64: &str, n: usize, what: &str) -> Result<Vec<Descriptor>, A
         .ok_or_else(|| ApiError::internal("descriptor bytes of checked length did not split"))
 }
 
+/// A retrieval query's descriptors: `32 × keypoints` bytes, or any multiple of 32 when no
+/// keypoints are sent; either count is capped at `max_keypoints`.
+pub fn retrieval_descriptors(
+    body: &RetrieveRequest,
+    max_keypoints: usize,
+) -> Result<Vec<Descriptor>, ApiError> {
+    // Base64 length × 3/4 bounds the decoded bytes: cap before decoding.
+    let sent = body.keypoints.len().max(body.descriptors.len() / 4 * 3 / 32);
+    keypoint_count(sent, max_keypoints, "query")?;
+    if !body.keypoints.is_empty() {
+        return descriptors(&body.descriptors, body.keypoints.len(), "query");
+    }
+    let bytes = BASE64
+        .decode(body.descriptors.as_bytes())
+        .map_err(|e| ApiError::bad_request("invalid_base64", format!("query.descriptors: {e}")))?;
+    Descriptor::vec_from_bytes(&bytes).ok_or_else(|| {
+        ApiError::invalid("descriptor_length_mismatch", "descriptor bytes are not a multiple of 32")
+    })
+}
+
 fn keyframe(
     k: &KeyframeUpload,
     index: usize,
@@ -329,23 +352,16 @@ pub fn batch(
 }
 
 /// One frame's query for `POST /relocalize`, validated.
-#[derive(Debug, Clone)]
-pub struct RelocalizeQuery {
-    pub camera: Camera,
-    pub keypoints: Vec<Keypoint>,
-    pub descriptors: Vec<Descriptor>,
-    pub prior: Option<PosePrior>,
-}
-
+/// The frame of a relocalization body; its `session` is the caller's to resolve (`None` here).
 pub fn relocalize_query(
     body: &RelocalizeRequest,
     max_keypoints: usize,
-) -> Result<RelocalizeQuery, ApiError> {
+) -> Result<FrameQuery, ApiError> {
     let camera = camera(&body.camera)?;
     let keypoints = keypoints(&body.keypoints, &camera, max_keypoints, "query")?;
     let descriptors = descriptors(&body.descriptors, keypoints.len(), "query")?;
     let prior = body.prior.as_ref().map(prior).transpose()?;
-    Ok(RelocalizeQuery { camera, keypoints, descriptors, prior })
+    Ok(FrameQuery { camera, keypoints, descriptors, prior, session: None })
 }
 
 fn prior(p: &PriorDto) -> Result<PosePrior, ApiError> {

@@ -36,6 +36,22 @@ impl CachedKeyframe {
             *slot = Some((vocabulary, fv));
         }
     }
+
+    /// The feature vector under `places`' vocabulary, computed (`levels_up` above the leaves)
+    /// and kept on first use.
+    pub fn feature_vector_under(
+        &self,
+        places: &super::PlaceIndex,
+        levels_up: u32,
+    ) -> Arc<FeatureVector> {
+        self.feature_vector(places.vocabulary_id).unwrap_or_else(|| {
+            let fv = Arc::new(
+                places.vocabulary.transform_with_features(&self.keyframe.descriptors, levels_up).1,
+            );
+            self.set_feature_vector(places.vocabulary_id, fv.clone());
+            fv
+        })
+    }
 }
 
 struct Entry {

@@ -14,6 +14,7 @@ use crate::model::{KeyframeId, MapId, PointId, VocabularyId, VocabularyInfo};
 use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
 use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{BowVector, Vocabulary};
+use cache::CachedKeyframe;
 
 pub mod cache;
 pub mod reloc_view;
@@ -28,16 +29,44 @@ pub struct PlaceIndex {
     pub index: InvertedIndex,
 }
 
-/// One map's in-memory state.
+/// One map's in-memory state. Readers take [`MapEngine::read`] (both read locks, in one order);
+/// writers call the update methods after the store has committed.
 pub struct MapEngine {
-    pub places: RwLock<Option<PlaceIndex>>,
-    pub covisibility: RwLock<CovisibilityGraph>,
+    places: RwLock<Option<PlaceIndex>>,
+    covisibility: RwLock<CovisibilityGraph>,
     /// Decoded keyframes (with feature vectors) for relocalization.
-    pub keyframes: cache::KeyframeCache,
+    keyframes: cache::KeyframeCache,
     /// Held while the map's vocabulary is swapped and while keyframes missing from its index
     /// are indexed (`tasks::vocabulary::index_missing`): under it, `places` holds the store's
     /// active vocabulary.
-    pub indexing: tokio::sync::Mutex<()>,
+    indexing: tokio::sync::Mutex<()>,
+}
+
+/// The in-memory index failed: a lock poisoned by a panic or an update it refused. A bug of
+/// this process, never a storage fault (the store still holds everything).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IndexError {
+    #[error("an in-memory index lock was poisoned by a panic")]
+    Poisoned,
+    #[error("in-memory index update: {0}")]
+    Update(String),
+}
+
+/// What a query reads, under the read locks: the installed vocabulary and inverted index (none
+/// before the map's first vocabulary) and the covisibility graph.
+pub struct MapRead<'a> {
+    places: std::sync::RwLockReadGuard<'a, Option<PlaceIndex>>,
+    covisibility: std::sync::RwLockReadGuard<'a, CovisibilityGraph>,
+}
+
+impl MapRead<'_> {
+    pub fn places(&self) -> Option<&PlaceIndex> {
+        self.places.as_ref()
+    }
+
+    pub fn covisibility(&self) -> &CovisibilityGraph {
+        &self.covisibility
+    }
 }
 
 impl Default for MapEngine {
@@ -51,8 +80,12 @@ impl Default for MapEngine {
     }
 }
 
-fn poisoned<T>(_: T) -> StoreError {
-    StoreError::Backend("an engine lock was poisoned by a panic".into())
+fn poisoned<T>(_: T) -> IndexError {
+    IndexError::Poisoned
+}
+
+fn refused(e: impl std::fmt::Display) -> IndexError {
+    IndexError::Update(e.to_string())
 }
 
 pub fn bow_from_pairs(pairs: &[(u32, f32)]) -> BowVector {
@@ -70,20 +103,63 @@ impl MapEngine {
         places.as_ref().map(|p| (p.vocabulary_id, p.vocabulary.clone()))
     }
 
+    /// The index and covisibility graph for a query (hold it only inside blocking work).
+    pub fn read(&self) -> Result<MapRead<'_>, IndexError> {
+        let places = self.places.read().map_err(poisoned)?;
+        let covisibility = self.covisibility.read().map_err(poisoned)?;
+        Ok(MapRead { places, covisibility })
+    }
+
+    /// Keyframes in the index (0 without a vocabulary).
+    pub fn indexed_keyframes(&self) -> usize {
+        self.places.read().map_or(0, |p| p.as_ref().map_or(0, |p| p.index.len()))
+    }
+
+    /// Keyframes in the covisibility graph: every stored keyframe of the map.
+    pub fn keyframe_count(&self) -> Result<usize, IndexError> {
+        Ok(self.covisibility.read().map_err(poisoned)?.len())
+    }
+
+    /// Serialise vocabulary swaps and the indexing of missing keyframes (see the field).
+    pub async fn lock_indexing(&self) -> tokio::sync::MutexGuard<'_, ()> {
+        self.indexing.lock().await
+    }
+
+    /// Decoded keyframes `ids`: from the cache, the rest read from the store in one query and
+    /// cached (keyframes culled meanwhile are simply absent).
+    pub async fn load_keyframes(
+        &self,
+        store: &dyn MapStore,
+        map: MapId,
+        ids: &[KeyframeId],
+    ) -> StoreResult<Vec<Arc<CachedKeyframe>>> {
+        let (mut loaded, misses) = self.keyframes.get_many(ids);
+        if !misses.is_empty() {
+            loaded.extend(self.keyframes.insert_many(store.get_keyframes(map, &misses).await?));
+        }
+        Ok(loaded)
+    }
+
+    /// A session's landmarks moved (a batch or a merge changed their positions): its cached
+    /// keyframes are stale.
+    pub fn invalidate_session(&self, session: crate::model::SessionId) {
+        self.keyframes.invalidate_session(session);
+    }
+
     /// Record newly stored keyframes: their points in the covisibility graph and, when they were
     /// indexed under the active vocabulary, their BoW vectors in the inverted index.
     pub fn add_keyframes(
         &self,
         vocabulary: Option<VocabularyId>,
         keyframes: &[(KeyframeId, Vec<PointId>, Option<BowVector>)],
-    ) -> Result<(), StoreError> {
+    ) -> Result<(), IndexError> {
         {
             let mut covis = self.covisibility.write().map_err(poisoned)?;
             for (id, points, _) in keyframes {
                 if !covis.contains(id.0 as u64) {
                     covis
                         .add_keyframe(id.0 as u64, points.iter().map(|&p| p as u64))
-                        .map_err(|e| StoreError::Backend(e.to_string()))?;
+                        .map_err(refused)?;
                 }
             }
         }
@@ -99,7 +175,7 @@ impl MapEngine {
         &self,
         vocabulary: VocabularyId,
         bows: impl IntoIterator<Item = (KeyframeId, &'a BowVector)>,
-    ) -> Result<usize, StoreError> {
+    ) -> Result<usize, IndexError> {
         let mut places = self.places.write().map_err(poisoned)?;
         let Some(p) = places.as_mut().filter(|p| p.vocabulary_id == vocabulary) else {
             return Ok(0);
@@ -107,7 +183,7 @@ impl MapEngine {
         let mut inserted = 0;
         for (id, bow) in bows {
             if !p.index.contains(id.0 as u64) {
-                p.index.insert(id.0 as u64, bow).map_err(|e| StoreError::Backend(e.to_string()))?;
+                p.index.insert(id.0 as u64, bow).map_err(refused)?;
                 inserted += 1;
             }
         }
@@ -128,13 +204,16 @@ impl MapEngine {
                 .await
                 .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
         let indexed = places.as_ref().map_or(0, |p| p.index.len());
-        *self.places.write().map_err(poisoned)? = places;
+        *self
+            .places
+            .write()
+            .map_err(|_| StoreError::Backend(IndexError::Poisoned.to_string()))? = places;
         Ok(indexed)
     }
 
     /// Install a vocabulary and the index built from the stored BoW vectors under it.
     /// (Cached feature vectors carry their vocabulary id, so they need no flush.)
-    pub fn install(&self, index: PlaceIndex) -> Result<(), StoreError> {
+    pub fn install(&self, index: PlaceIndex) -> Result<(), IndexError> {
         *self.places.write().map_err(poisoned)? = Some(index);
         Ok(())
     }
@@ -304,7 +383,7 @@ fn build_places(
 
 impl MapEngine {
     /// Forget culled or deleted keyframes: their postings and their covisibility edges.
-    pub fn remove_keyframes(&self, keyframes: &[KeyframeId]) -> Result<(), StoreError> {
+    pub fn remove_keyframes(&self, keyframes: &[KeyframeId]) -> Result<(), IndexError> {
         if keyframes.is_empty() {
             return Ok(());
         }
@@ -313,9 +392,7 @@ impl MapEngine {
             let mut covis = self.covisibility.write().map_err(poisoned)?;
             for k in keyframes {
                 if covis.contains(k.0 as u64) {
-                    covis
-                        .remove_keyframe(k.0 as u64)
-                        .map_err(|e| StoreError::Backend(e.to_string()))?;
+                    covis.remove_keyframe(k.0 as u64).map_err(refused)?;
                 }
             }
         }
@@ -323,7 +400,7 @@ impl MapEngine {
         if let Some(p) = places.as_mut() {
             for k in keyframes {
                 if p.index.contains(k.0 as u64) {
-                    p.index.remove(k.0 as u64).map_err(|e| StoreError::Backend(e.to_string()))?;
+                    p.index.remove(k.0 as u64).map_err(refused)?;
                 }
             }
         }

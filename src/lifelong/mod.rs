@@ -7,12 +7,15 @@
 //!   last witness of a place; returns a [`CullPlan`] for one transaction.
 //! - [`PlaceGrid`] / [`PlaceKey`]: 2 m floor cells × 8 heading bins of the camera's optical axis.
 //! - [`NoveltyGate`]: Churchill & Newman's experience rule; a verified revisit is not stored.
+//!   [`SessionGate`] runs it over a session's keyframe sequence (own-session rule, hysteresis,
+//!   sparse keyframes, saturation).
 //! - [`stats`]: histograms, break-even size, growth curve, per-region success rates.
 //! - [`patrol`] / [`harness`]: a ~200 m patrol loop from the simulator and the growth harness.
 
 pub mod cull;
 pub mod error;
 pub mod experiences;
+pub mod gate;
 pub mod harness;
 pub mod memory;
 pub mod novelty;
@@ -31,6 +34,7 @@ mod tests;
 pub use cull::{CullDecision, CullPlan, KeepReason, KeyframeVerdict, plan_cull};
 pub use error::LifelongError;
 pub use experiences::ExperienceBook;
+pub use gate::{GateCounts, GateOutcome, GateRules, GateStep, PlaceExperience, SessionGate};
 pub use harness::{
     GrowthOptions, GrowthReport, HarnessError, InsertOutcome, LapReport, LifelongMap, MapSize,
     PatrolKeyframe, ReferenceLifelongMap, run_growth,

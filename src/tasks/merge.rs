@@ -197,7 +197,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
             "merge written back"
         );
         for (session, _) in &write.frames {
-            engine.keyframes.invalidate_session(*session);
+            engine.invalidate_session(*session);
         }
     }
     let write_back_seconds = writing.elapsed().as_secs_f64();

@@ -238,7 +238,9 @@ impl TaskQueue {
         self.record_end(map, job, end).await;
         let engine = self.engine.map(map);
         if let Err(e) = vocabulary::index_missing(self.store.as_ref(), &engine, map).await {
-            self.health.observe(&e);
+            if let vocabulary::IndexingError::Store(e) = &e {
+                self.health.observe(e);
+            }
             tracing::warn!(error = %e, %map, "could not index keyframes after the job");
         }
     }

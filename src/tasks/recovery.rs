@@ -11,9 +11,9 @@
 use std::time::Duration;
 
 use super::TaskQueue;
+use super::vocabulary::IndexingError;
 use super::vocabulary::{self, IMPORT_JOB, TRAIN_JOB, TrainRequest};
 use crate::model::{JobInfo, JobState};
-use crate::store::StoreResult;
 use crate::store::health::StorageHealth;
 
 /// How often a degraded store is probed for space.
@@ -69,7 +69,7 @@ pub struct StartRecovery {
 
 /// Resume or fail interrupted jobs, index every map completely and start due trainings. Call
 /// once, after the engine is loaded and before serving.
-pub async fn recover_at_start(tasks: &TaskQueue) -> StoreResult<StartRecovery> {
+pub async fn recover_at_start(tasks: &TaskQueue) -> Result<StartRecovery, IndexingError> {
     let mut done = StartRecovery::default();
     for job in tasks.store().unfinished_jobs().await? {
         let has_vocabulary = tasks.engine().map(job.map).vocabulary().is_some();
@@ -106,7 +106,7 @@ pub async fn recover_at_start(tasks: &TaskQueue) -> StoreResult<StartRecovery> {
 
 /// Index every map's keyframes missing from its index and start due trainings; returns
 /// `(keyframes indexed, trainings started)`.
-async fn catch_up(tasks: &TaskQueue) -> StoreResult<(usize, usize)> {
+async fn catch_up(tasks: &TaskQueue) -> Result<(usize, usize), IndexingError> {
     let (mut indexed, mut started) = (0, 0);
     for m in tasks.store().list_maps().await? {
         indexed +=
@@ -128,7 +128,9 @@ pub async fn watch_storage(tasks: TaskQueue) {
                 if health.clear() {
                     let unwritten = tasks.record_unrecorded().await;
                     if let Err(e) = catch_up(&tasks).await {
-                        health.observe(&e);
+                        if let IndexingError::Store(e) = &e {
+                            health.observe(e);
+                        }
                         tracing::warn!(error = %e, "catching up after the storage fault failed");
                     }
                     if unwritten > 0 {

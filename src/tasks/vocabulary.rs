@@ -9,10 +9,19 @@
 use std::sync::Arc;
 
 use super::{TaskContext, TaskQueue};
-use crate::engine::{MapEngine, bow_from_pairs, bow_to_pairs};
+use crate::engine::{IndexError, MapEngine, bow_from_pairs, bow_to_pairs};
 use crate::model::{JobId, KeyframeId, MapId, VocabularyId, VocabularySource};
 use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{TrainParams, Vocabulary};
+
+/// Indexing keyframes failed: in the store, or in the in-memory index (a bug of this process).
+#[derive(Debug, thiserror::Error)]
+pub enum IndexingError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Index(#[from] IndexError),
+}
 
 pub const AUTO_TRAIN_MIN_KEYFRAMES: u64 = 50;
 pub const AUTO_TRAIN_MIN_DESCRIPTORS: u64 = 50_000;
@@ -136,7 +145,7 @@ async fn index_pending(
     (id, vocabulary): (VocabularyId, &Arc<Vocabulary>),
     engine: Option<&MapEngine>,
     progress: Option<&Progress<'_>>,
-) -> StoreResult<usize> {
+) -> Result<usize, IndexingError> {
     let mut after = KeyframeId(0);
     let mut done = 0usize;
     loop {
@@ -173,8 +182,8 @@ pub async fn index_missing(
     store: &dyn MapStore,
     engine: &MapEngine,
     map: MapId,
-) -> StoreResult<usize> {
-    let _indexing = engine.indexing.lock().await;
+) -> Result<usize, IndexingError> {
+    let _indexing = engine.lock_indexing().await;
     if engine.vocabulary().map(|(id, _)| id) != store.active_vocabulary_id(map).await? {
         engine.reload_places(store, map).await?;
     }
@@ -204,7 +213,7 @@ async fn reindex(
     // after the activation waits for the lock and is then indexed under the new one
     // (`index_missing`); one committed before is swept here.
     let engine = ctx.engine.map(ctx.map);
-    let _indexing = engine.indexing.lock().await;
+    let _indexing = engine.lock_indexing().await;
     store.activate_vocabulary(ctx.map, id).await.map_err(|e| e.to_string())?;
     indexed += index_pending(store, ctx.map, new, None, None).await.map_err(|e| e.to_string())?;
     engine.reload_places(store, ctx.map).await.map_err(|e| e.to_string())?;

@@ -1,0 +1,177 @@
+//! Relocalization of one camera frame against a map: ask the in-memory index which keyframes
+//! the pipeline will read (every keyframe of a small map without a vocabulary when
+//! `App::verify_all_max_keyframes` allows it), load them (cache, then the store), run the
+//! pipeline on the bounded CPU pool and log the attempt.
+
+use std::time::Instant;
+
+use super::{App, ServiceError, ServiceResult, blocking};
+use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
+use crate::features::{Descriptor, Keypoint};
+use crate::geometry::Camera;
+use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
+use crate::orb::{Features, GrayImage, OrbConfig, OrbExtractor};
+use crate::reloc::{PosePrior, Query, RelocOutcome, RelocScratch, RelocStatus};
+
+/// Widest or tallest image the server decodes (larger ones are refused before any pixel is
+/// allocated).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// One frame's features (validated), and the robot's session when it sent one.
+#[derive(Debug, Clone)]
+pub struct FrameQuery {
+    pub camera: Camera,
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<Descriptor>,
+    pub prior: Option<PosePrior>,
+    pub session: Option<SessionId>,
+}
+
+/// The pipeline's answer and what the attempt changed.
+#[derive(Debug, Clone)]
+pub struct Relocalized {
+    pub outcome: RelocOutcome,
+    /// This fix put the (still empty) session in the map frame.
+    pub anchored: bool,
+    /// From `started` to the answer, µs.
+    pub latency_us: u64,
+}
+
+/// Relocalize `query` against `map`; `started` is when the request arrived (the latency
+/// logged with the attempt counts from it).
+pub async fn relocalize(
+    app: &App,
+    map: MapId,
+    query: FrameQuery,
+    started: Instant,
+) -> ServiceResult<Relocalized> {
+    // 404 for an unknown map, and the region grid its attempts are logged on.
+    let region_size = app.store.map_settings(map).await?.region_size_m;
+    let engine = app.engine.map(map);
+    let vocabulary = engine.vocabulary();
+    // A map without a vocabulary is verified whole up to the size cap; with a vocabulary,
+    // retrieval is cheaper at every size (docs/BENCHMARKS.md, `bench small-maps`).
+    let cap = app.verify_all_max_keyframes;
+    let exhaustive = vocabulary.is_none() && cap > 0 && engine.keyframe_count()? <= cap;
+    if !exhaustive && vocabulary.is_none() {
+        return Err(ServiceError::VocabularyMissing);
+    }
+    let FrameQuery { camera, keypoints, descriptors, prior, session } = query;
+    let prior_pose = prior.as_ref().map(|p| p.t_map_camera);
+
+    // 1. Which keyframes will the pipeline read? All of a small map's, else the retrieved ones
+    //    (cheap: BoW + index lookup).
+    let _slot = app.admission.admit().await?;
+    let (engine1, relocalizer, descriptors1) =
+        (engine.clone(), app.relocalizer.clone(), descriptors.clone());
+    let wanted = blocking("retrieval", move || {
+        let read = engine1.read()?;
+        if exhaustive {
+            return Ok(read.covisibility().keyframes().collect::<Vec<u64>>());
+        }
+        let places = read.places().ok_or(ServiceError::VocabularyMissing)?;
+        let bow = places.vocabulary.transform(&descriptors1);
+        Ok(candidate_keyframes(&places.index, read.covisibility(), &bow, &relocalizer.config))
+    })
+    .await?;
+
+    // 2. Load them (culled meanwhile: simply absent).
+    let ids: Vec<KeyframeId> = wanted.iter().map(|&id| KeyframeId(id as i64)).collect();
+    let loaded = engine.load_keyframes(app.store.as_ref(), map, &ids).await?;
+
+    // 3. The pipeline, off the reactor.
+    let relocalizer = app.relocalizer.clone();
+    let (outcome, map_keyframes) = blocking("relocalization", move || {
+        let read = engine.read()?;
+        let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
+        let invalid =
+            |e: crate::reloc::RelocError| ServiceError::invalid("invalid_query", e.to_string());
+        if exhaustive {
+            // Brute-force matching: no feature vectors needed.
+            let view = StoreMapView::new(
+                loaded.into_iter().map(|k| (k, None)).collect(),
+                read.covisibility(),
+            );
+            let mut scratch = RelocScratch::default();
+            let outcome = relocalizer
+                .relocalize_exhaustive(&view, &wanted, &query, &mut scratch)
+                .map_err(invalid)?;
+            return Ok((outcome, wanted.len() as u64));
+        }
+        let places = read.places().ok_or(ServiceError::VocabularyMissing)?;
+        // Feature vectors under the active vocabulary, computed once per cached keyframe.
+        let levels_up = relocalizer.config.levels_up;
+        let with_fv = loaded
+            .into_iter()
+            .map(|k| {
+                let fv = k.feature_vector_under(places, levels_up);
+                (k, Some(fv))
+            })
+            .collect();
+        let view = StoreMapView::new(with_fv, read.covisibility());
+        let outcome = relocalizer
+            .relocalize(&view, &places.index, &places.vocabulary, &query)
+            .map_err(invalid)?;
+        Ok((outcome, places.index.len() as u64))
+    })
+    .await?;
+    drop(_slot);
+
+    let latency_us = started.elapsed().as_micros() as u64;
+    // The region of the answer, or of the robot's prior when there is no answer.
+    let region = outcome.pose.or(prior_pose).map(|p| {
+        let t = p.translation.vector;
+        ((t.x / region_size).floor() as i64, (t.y / region_size).floor() as i64)
+    });
+    let attempt = RelocAttempt {
+        session,
+        status: outcome.status.as_str().to_owned(),
+        keyframe: outcome.keyframe.map(|k| KeyframeId(k as i64)),
+        region,
+        inliers: outcome.inliers as u64,
+        correspondences: outcome.correspondences as u64,
+        latency_us,
+        map_keyframes,
+        fix: outcome.pose.filter(|_| outcome.status == RelocStatus::Localized),
+    };
+    // The answer stands even when its log entry cannot be written.
+    let anchored = match app.store.log_reloc_attempt(map, &attempt).await {
+        Ok(anchored) => anchored,
+        Err(e) => {
+            tracing::warn!(error = %e, "could not log the relocalization attempt");
+            false
+        }
+    };
+    Ok(Relocalized { outcome, anchored, latency_us })
+}
+
+/// A PNG or JPEG frame's ORB features (the default configuration, what the real-data tests
+/// and `lifemap relocalize` use), extracted on the relocalization CPU pool.
+#[derive(Debug)]
+pub struct Extracted {
+    pub width: u32,
+    pub height: u32,
+    pub features: Features,
+    /// Extraction time including the wait for a CPU slot, µs.
+    pub orb_us: u64,
+}
+
+pub async fn extract_features(
+    app: &App,
+    image: impl AsRef<[u8]> + Send + 'static,
+) -> ServiceResult<Extracted> {
+    let started = Instant::now();
+    let _slot = app.admission.admit().await?;
+    let (width, height, features) = blocking("feature extraction", move || {
+        let image = GrayImage::decode(image.as_ref(), MAX_IMAGE_SIDE).map_err(|e| {
+            ServiceError::Malformed { code: "invalid_image", message: e.to_string() }
+        })?;
+        let extractor = OrbExtractor::new(OrbConfig::default())
+            .map_err(|e| ServiceError::Worker(format!("ORB configuration: {e}")))?;
+        // Both sides are at most MAX_IMAGE_SIDE.
+        let (width, height) = (image.width() as u32, image.height() as u32);
+        Ok((width, height, extractor.extract(&image)))
+    })
+    .await?;
+    Ok(Extracted { width, height, features, orb_us: started.elapsed().as_micros() as u64 })
+}
