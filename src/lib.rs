@@ -15,6 +15,7 @@ pub mod dashboard;
 pub mod demo;
 pub mod engine;
 pub mod export;
+pub mod fixtures;
 pub mod lifelong;
 pub mod merge;
 pub mod model;

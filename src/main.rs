@@ -698,26 +698,30 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
         }
         BenchCommand::Reloc { sizes } => {
             let config =
-                lifemap::reloc::bench::RelocBenchConfig { map_sizes: sizes, ..Default::default() };
+                lifemap::bench::reloc::RelocBenchConfig { map_sizes: sizes, ..Default::default() };
             let report =
-                tokio::task::spawn_blocking(move || lifemap::reloc::bench::bench_reloc(&config))
+                tokio::task::spawn_blocking(move || lifemap::bench::reloc::bench_reloc(&config))
                     .await?
                     .map_err(anyhow::Error::msg)?;
             println!("{report}");
         }
         BenchCommand::SmallMaps { sizes, queries, preset } => {
-            let mut config =
-                lifemap::reloc::SmallMapsConfig { map_sizes: sizes, queries, ..Default::default() };
+            let mut config = lifemap::bench::reloc::SmallMapsConfig {
+                map_sizes: sizes,
+                queries,
+                ..Default::default()
+            };
             match preset.as_str() {
                 "default" => {}
                 "small" => config.sim = lifemap::sim::SimConfig::small(),
                 other => anyhow::bail!("unknown preset {other:?} (default, small)"),
             }
             config.sim.queries.count = config.sim.queries.count.max(queries);
-            let report =
-                tokio::task::spawn_blocking(move || lifemap::reloc::bench_small_maps(&config))
-                    .await?
-                    .map_err(anyhow::Error::msg)?;
+            let report = tokio::task::spawn_blocking(move || {
+                lifemap::bench::reloc::bench_small_maps(&config)
+            })
+            .await?
+            .map_err(anyhow::Error::msg)?;
             println!("{report}");
         }
         BenchCommand::Rebuild { keyframes, words, per_transaction } => {
@@ -817,10 +821,12 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&report)?);
         }
         BenchCommand::Merge { http: false } => {
-            let config = lifemap::merge::BenchMergeConfig::default();
-            let report = tokio::task::spawn_blocking(move || lifemap::merge::bench_merge(&config))
-                .await?
-                .map_err(anyhow::Error::msg)?;
+            let config = lifemap::bench::merge_in_memory::BenchMergeConfig::default();
+            let report = tokio::task::spawn_blocking(move || {
+                lifemap::bench::merge_in_memory::bench_merge(&config)
+            })
+            .await?
+            .map_err(anyhow::Error::msg)?;
             println!("{report}");
         }
         BenchCommand::Soak {

@@ -3,6 +3,7 @@
 
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
+use serde::{Deserialize, Serialize};
 
 macro_rules! id_type {
     ($(#[$m:meta])* $name:ident) => {
@@ -116,8 +117,21 @@ pub struct SessionInfo {
     pub gate_lineage: Option<GateLineage>,
 }
 
+/// A place: floor cell `(cell_x, cell_y)` (cell `i` covers `[i·s, (i+1)·s)`) and heading bin
+/// (`lifelong::PlaceGrid` assigns them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct PlaceKey {
+    pub cell_x: i32,
+    pub cell_y: i32,
+    pub heading_bin: u16,
+}
+
+/// An experience (one appearance of a place), unique within its map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct ExperienceId(pub u64);
+
 /// Where a session's keyframe sequence stands for the novelty gate's hysteresis
-/// (`upkeep::novelty`): the session whose experience last verified one of its keyframes, and
+/// (`lifelong::SessionGate`): the session whose experience last verified one of its keyframes, and
 /// how many unverified keyframes have followed. Stored with the session (written in each
 /// batch's transaction), so a session's keyframes are judged the same however the client splits
 /// them into batches, and across a server restart.
@@ -170,18 +184,18 @@ pub struct NewKeyframe {
 }
 
 /// Which experience of its place a new keyframe joins, decided by the novelty gate before the
-/// write (`crate::upkeep::novelty`).
+/// write (`crate::service::novelty`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ExperienceSlot {
     /// An experience already stored.
-    Existing(crate::lifelong::ExperienceId),
+    Existing(ExperienceId),
     /// The n-th entry of [`NewBatch::new_experiences`]: created by this batch's transaction.
     New(usize),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PlaceAssignment {
-    pub place: crate::lifelong::PlaceKey,
+    pub place: PlaceKey,
     pub experience: ExperienceSlot,
 }
 
@@ -218,10 +232,10 @@ pub struct NewBatch {
     /// the rest).
     pub vocabulary: Option<VocabularyId>,
     /// Experiences this batch creates, by place (referenced by [`ExperienceSlot::New`]).
-    pub new_experiences: Vec<crate::lifelong::PlaceKey>,
+    pub new_experiences: Vec<PlaceKey>,
     /// Stored experiences that verified a keyframe the gate then dropped (a revisit): one visit
     /// each is recorded.
-    pub visits: Vec<crate::lifelong::ExperienceId>,
+    pub visits: Vec<ExperienceId>,
     /// `(client_id, position in the session frame)` of every keyframe the client sent, stored
     /// or not, in order: the distance the session drove (duplicates of stored keyframes are
     /// skipped by the store, so a retry adds no distance).
@@ -276,7 +290,7 @@ pub struct StoredKeyframe {
     pub depth: Vec<Option<f32>>,
     pub points: Vec<StoredPoint>,
     /// The experience of its place this keyframe witnesses (novelty gate), if any.
-    pub experience: Option<crate::lifelong::ExperienceId>,
+    pub experience: Option<ExperienceId>,
 }
 
 impl StoredKeyframe {

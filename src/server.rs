@@ -76,7 +76,11 @@ impl Server {
         }
         let storage_watch = tokio::spawn(recovery::watch_storage(tasks.clone()));
         let inflight = Arc::new(InFlight::default());
-        let reloc = Arc::new(RelocAdmission::from_limits(&limits));
+        let reloc = Arc::new(RelocAdmission::per_core(
+            limits.reloc_slots,
+            limits.reloc_queue,
+            limits.reloc_queue_wait,
+        ));
         let access: Arc<dyn crate::store::access::AccessStore> = store.clone();
         let auth =
             Arc::new(crate::auth::Authenticator::new(config.api.auth.clone(), access.clone()));

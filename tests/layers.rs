@@ -109,3 +109,139 @@ fn every_core_crate_is_checked() {
     listed.sort();
     assert_eq!(dirs, listed, "a crate under crates/ is missing from CORE or CLIENT_SIDE");
 }
+
+/// The root package's modules by layer: a module may import only modules of a lower layer, so
+/// the modules form no cycle. `auth` and `export` are split into their pure parts (policy,
+/// secrets, rate buckets; the format writers) and their adapters (`auth`: token lookup in the
+/// store; `export::service`: the store scan), which sit above `store`.
+const LAYERS: &[&[&str]] = &[
+    // Workspace crates re-exported under their old paths: the core and the client.
+    &[
+        "features",
+        "geometry",
+        "rng",
+        "estimation",
+        "matching",
+        "orb",
+        "retrieval",
+        "vocab",
+        "graph",
+        "loop_detection",
+        "client",
+    ],
+    // `sim` adds the simulator's upload files to `lifemap-sim`.
+    &["model", "sim"],
+    &["lifelong", "reloc"],
+    &["merge"],
+    &["codec", "auth::policy", "auth::secret", "auth::rate", "export", "background", "shutdown"],
+    &["store"],
+    &["engine", "auth"],
+    &["tasks"],
+    &["service", "export::service"],
+    &["dashboard"],
+    &["api"],
+    &["server"],
+    &["cli", "transfer", "demo", "fixtures"],
+    &["bench"],
+];
+
+/// Modules split into nodes by submodule (see [`LAYERS`]).
+const SPLIT: &[(&str, &[&str])] =
+    &[("auth", &["policy", "secret", "rate"]), ("export", &["service"])];
+
+fn node(module: &str, sub: Option<&str>) -> String {
+    match (SPLIT.iter().find(|(m, _)| *m == module), sub) {
+        (Some((_, subs)), Some(s)) if subs.contains(&s) => format!("{module}::{s}"),
+        _ => module.to_string(),
+    }
+}
+
+fn layer(node: &str) -> Option<usize> {
+    LAYERS.iter().position(|l| l.contains(&node))
+}
+
+/// `(file, importing node, imported node)` for every `crate::…` path outside comments and
+/// test code (a `#[cfg(test)]` item runs to the end of its file by this code's convention;
+/// `tests.rs` files are test code).
+fn crate_imports(src: &Path) -> Vec<(String, String, String)> {
+    let mut out = Vec::new();
+    let mut stack = vec![src.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).expect("src dir").filter_map(|e| e.ok()) {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            let rel = path.strip_prefix(src).expect("under src").to_string_lossy().into_owned();
+            if !rel.ends_with(".rs") || rel.ends_with("tests.rs") || rel == "main.rs" {
+                continue;
+            }
+            let parts: Vec<&str> = rel.trim_end_matches(".rs").split('/').collect();
+            if parts[0] == "lib" {
+                continue;
+            }
+            let from = node(parts[0], parts.get(1).copied().filter(|s| *s != "mod"));
+            let text = std::fs::read_to_string(&path).expect("source file");
+            let code = text.split("#[cfg(test)]").next().unwrap_or("");
+            for line in code.lines().filter(|l| !l.trim_start().starts_with("//")) {
+                for path in crate_paths(line) {
+                    let mut segs = path.split("::");
+                    let module = segs.next().unwrap_or("");
+                    let to = node(module, segs.next());
+                    if module != parts[0] {
+                        out.push((rel.clone(), from.clone(), to));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The paths after each `crate::` in `line` (`crate::{a::b, c}` gives `a::b` and `c`).
+fn crate_paths(line: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for (i, _) in line.match_indices("crate::") {
+        let rest = &line[i + "crate::".len()..];
+        if let Some(group) = rest.strip_prefix('{') {
+            let inner = group.split('}').next().unwrap_or("");
+            out.extend(inner.split(',').map(|p| p.trim().to_string()).filter(|p| !p.is_empty()));
+        } else {
+            let end = rest.find(|c: char| !(c.is_alphanumeric() || c == '_' || c == ':'));
+            out.push(rest[..end.unwrap_or(rest.len())].trim_end_matches(':').to_string());
+        }
+    }
+    out
+}
+
+#[test]
+fn the_crate_path_scanner_sees_grouped_and_nested_paths() {
+    assert_eq!(crate_paths("use crate::store::{MapStore, StoreError};"), ["store"]);
+    assert_eq!(crate_paths("use crate::{model::SessionId, reloc};"), ["model::SessionId", "reloc"]);
+    assert_eq!(crate_paths("let x = crate::auth::policy::decide(a);"), ["auth::policy::decide"]);
+    assert_eq!(node("auth", Some("policy")), "auth::policy");
+    assert_eq!(node("auth", Some("Caller")), "auth");
+    assert_eq!(node("store", Some("sqlite")), "store");
+    assert!(layer("api") > layer("service") && layer("service") > layer("store"));
+    assert_eq!(layer("a_module_nobody_ranked"), None);
+}
+
+#[test]
+fn root_modules_import_only_lower_layers() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let imports = crate_imports(&src);
+    assert!(imports.len() > 100, "the scanner found only {} imports", imports.len());
+    let mut upward = Vec::new();
+    for (file, from, to) in &imports {
+        let (Some(a), Some(b)) = (layer(from), layer(to)) else {
+            panic!("src/{file}: `{from}` or `{to}` is in no layer of LAYERS");
+        };
+        if b >= a && from != to {
+            upward.push(format!("src/{file}: {from} (layer {a}) imports {to} (layer {b})"));
+        }
+    }
+    upward.sort();
+    upward.dedup();
+    assert!(upward.is_empty(), "imports that are not downwards:\n{}", upward.join("\n"));
+}

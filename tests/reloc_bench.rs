@@ -1,7 +1,7 @@
 //! Runs the relocalization benchmark (`lifemap bench reloc` calls the same function):
 //! `cargo test --release --test reloc_bench -- --ignored --nocapture`.
 
-use lifemap::reloc::{RelocBenchConfig, bench_reloc};
+use lifemap::bench::reloc::{RelocBenchConfig, bench_reloc};
 
 #[test]
 #[ignore = "benchmark: minutes in release, run by hand"]

@@ -27,8 +27,8 @@ use super::plot::{LineChart, Series};
 use crate::api::ApiConfig;
 use crate::client::{Client, WireFormat};
 use crate::features::Descriptor;
+use crate::fixtures::patrol::{PatrolConfig, PatrolLoop};
 use crate::geometry::{Pose, se3};
-use crate::lifelong::{PatrolConfig, PatrolLoop};
 use crate::server::{RunningServer, ServerConfig};
 
 #[derive(Debug, Clone)]

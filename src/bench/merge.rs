@@ -33,7 +33,7 @@ pub struct HttpMergeConfig {
 impl Default for HttpMergeConfig {
     fn default() -> Self {
         HttpMergeConfig {
-            sim: crate::merge::BenchMergeConfig::default().sim,
+            sim: super::merge_in_memory::BenchMergeConfig::default().sim,
             probe_interval: Duration::from_millis(200),
         }
     }

@@ -6,11 +6,13 @@ pub mod crash;
 pub mod dashboard;
 pub mod lifelong;
 pub mod merge;
+pub mod merge_in_memory;
 pub mod orb;
 pub mod plot;
 pub mod pnp;
 pub mod rebuild;
 pub mod recall;
+pub mod reloc;
 pub mod soak;
 pub mod upload;
 

@@ -2,7 +2,6 @@
 //! adapters map a single enum onto their responses.
 
 use crate::model::{KeyframeId, PointId};
-use crate::sim::SimError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LifelongError {
@@ -28,6 +27,4 @@ pub enum LifelongError {
     /// Numeric input to a statistics helper is not finite or not positive where it must be.
     #[error("invalid input: {0}")]
     InvalidInput(String),
-    #[error(transparent)]
-    Sim(#[from] SimError),
 }

@@ -1,5 +1,5 @@
 //! Lifelong map bounds: keyframe culling, places and the experience novelty gate, map-size
-//! statistics, and the patrol-growth harness. Pure logic over small trait views of the map, so
+//! statistics. Pure logic over small trait views of the map, so
 //! the SQLite adapter and the in-memory reference ([`InMemoryMap`]) run the same decisions.
 //!
 //! - [`plan_cull`]: ORB-SLAM's redundancy rule (≥ 90 % of a keyframe's points seen by ≥ 3 other
@@ -10,16 +10,15 @@
 //!   [`SessionGate`] runs it over a session's keyframe sequence (own-session rule, hysteresis,
 //!   sparse keyframes, saturation).
 //! - [`stats`]: histograms, break-even size, growth curve, per-region success rates.
-//! - [`patrol`] / [`harness`]: a ~200 m patrol loop from the simulator and the growth harness.
+//! - The patrol loop and the growth harness that drive these from the simulator are
+//!   `crate::fixtures::{patrol, growth}`.
 
 pub mod cull;
 pub mod error;
 pub mod experiences;
 pub mod gate;
-pub mod harness;
 pub mod memory;
 pub mod novelty;
-pub mod patrol;
 pub mod place;
 pub mod points;
 pub mod policy;
@@ -35,16 +34,11 @@ pub use cull::{CullDecision, CullPlan, KeepReason, KeyframeVerdict, plan_cull};
 pub use error::LifelongError;
 pub use experiences::ExperienceBook;
 pub use gate::{GateCounts, GateOutcome, GateRules, GateStep, PlaceExperience, SessionGate};
-pub use harness::{
-    GrowthOptions, GrowthReport, HarnessError, InsertOutcome, LapReport, LifelongMap, MapSize,
-    PatrolKeyframe, ReferenceLifelongMap, run_growth,
-};
 pub use memory::InMemoryMap;
 pub use novelty::{
     Experience, ExperienceId, ExperienceVerifier, NoveltyDecision, NoveltyGate, NoveltyPolicy,
     Verification,
 };
-pub use patrol::{PatrolConfig, PatrolLap, PatrolLoop};
 pub use place::{PlaceGrid, PlaceKey};
 pub use points::{NO_POINT, ObserverCounts, PointSet};
 pub use policy::CullPolicy;

@@ -16,9 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::error::LifelongError;
 use crate::model::KeyframeId;
 
-/// An experience, unique within its map.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-pub struct ExperienceId(pub u64);
+pub use crate::model::ExperienceId;
 
 /// One appearance of a place and the keyframes that represent it.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,7 +36,7 @@ pub struct Verification {
     pub false_accept_probability: f64,
 }
 
-/// The relocalization pipeline, as the gate sees it (`upkeep::novelty` supplies it). `K` is whatever the
+/// The relocalization pipeline, as the gate sees it (`service::novelty` supplies it). `K` is whatever the
 /// pipeline needs of the new keyframe (features, camera, prior pose).
 pub trait ExperienceVerifier<K: ?Sized> {
     type Error;

@@ -19,13 +19,7 @@ use serde::{Deserialize, Serialize};
 use super::error::LifelongError;
 use crate::geometry::Pose;
 
-/// A place: floor cell `(cell_x, cell_y)` (cell `i` covers `[i·s, (i+1)·s)`) and heading bin.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-pub struct PlaceKey {
-    pub cell_x: i32,
-    pub cell_y: i32,
-    pub heading_bin: u16,
-}
+pub use crate::model::PlaceKey;
 
 /// How the floor plan and the headings are divided into places (a per-map setting).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -93,35 +93,32 @@ impl MapSettings {
         }
         Ok(())
     }
-
-    /// Parse stored or submitted settings (`{}` gives the defaults) and validate them.
-    pub fn from_json(text: &str) -> Result<MapSettings, LifelongError> {
-        let s: MapSettings = serde_json::from_str(text)
-            .map_err(|e| LifelongError::InvalidParameter(format!("settings: {e}")))?;
-        s.validate()?;
-        Ok(s)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// Parse settings as the store and the API do (`{}` gives the defaults), then validate.
+    fn from_json(text: &str) -> Result<MapSettings, String> {
+        let s: MapSettings = serde_json::from_str(text).map_err(|e| e.to_string())?;
+        s.validate().map_err(|e| e.to_string())?;
+        Ok(s)
+    }
+
     #[test]
     fn empty_object_gives_defaults_and_round_trips() {
-        let s = MapSettings::from_json("{}").unwrap();
+        let s = from_json("{}").unwrap();
         assert_eq!(s, MapSettings::default());
         let text = serde_json::to_string(&s).unwrap();
-        assert_eq!(MapSettings::from_json(&text).unwrap(), s);
+        assert_eq!(from_json(&text).unwrap(), s);
     }
 
     #[test]
     fn bad_values_are_rejected() {
-        assert!(MapSettings::from_json(r#"{"cull": {"redundancy_threshold": 1.5}}"#).is_err());
-        assert!(MapSettings::from_json(r#"{"query_budget_seconds": 0}"#).is_err());
-        assert!(
-            MapSettings::from_json(r#"{"places": {"cell_size": -1, "heading_bins": 8}}"#).is_err()
-        );
-        assert!(MapSettings::from_json(r#"{"no_such_field": 1}"#).is_err());
+        assert!(from_json(r#"{"cull": {"redundancy_threshold": 1.5}}"#).is_err());
+        assert!(from_json(r#"{"query_budget_seconds": 0}"#).is_err());
+        assert!(from_json(r#"{"places": {"cell_size": -1, "heading_bins": 8}}"#).is_err());
+        assert!(from_json(r#"{"no_such_field": 1}"#).is_err());
     }
 }

@@ -7,6 +7,8 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vect
 use proptest::prelude::*;
 
 use super::*;
+use crate::fixtures::growth::{GrowthOptions, ReferenceLifelongMap, run_growth};
+use crate::fixtures::patrol::{PatrolConfig, PatrolLoop};
 use crate::geometry::Pose;
 use crate::model::KeyframeId;
 use crate::sim::Appearance;

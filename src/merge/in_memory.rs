@@ -15,7 +15,7 @@
 //! holds one index per thread).
 //!
 //! Ids: keyframe `i` of session `s` is `s << 32 | i`, point `p` is `s << 40 | p`
-//! ([`crate::reloc::sim_map`]), so a session id must be in `0..2²⁴`.
+//! ([`crate::reloc::keyframe_id`]), so a session id must be in `0..2²⁴`.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Mutex;
@@ -25,15 +25,25 @@ use nalgebra::Point3;
 use super::closure::{ClosureFinder, ClosureQuery, ClosureTarget, FoundClosure};
 use super::error::FinderError;
 use super::input::{MergeKeyframe, MergeSession, SessionRole};
+use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
 use crate::model::SessionId;
-use crate::reloc::sim_map::{keyframe_id, point_id};
 use crate::reloc::{
-    InMemoryMap, KeyframeInput, KeyframeView, MapView, Query, RelocConfig, RelocStatus, Relocalizer,
+    InMemoryMap, KeyframeInput, KeyframeView, MapView, Query, RelocConfig, RelocStatus,
+    Relocalizer, keyframe_id, point_id,
 };
 use crate::retrieval::{Covisibility, InvertedIndex, KeyframeId, MapPointId, Scoring};
-use crate::sim::SimSession;
 use crate::vocab::{BowVector, Vocabulary};
+
+/// One keyframe of [`InMemoryClosureFinder::add_recorded_session`]: its reported
+/// `T_session←camera` and, per keypoint, the session-local landmark it observes.
+#[derive(Debug, Clone, Copy)]
+pub struct RecordedKeyframe<'a> {
+    pub pose: Pose,
+    pub keypoints: &'a [Keypoint],
+    pub descriptors: &'a [Descriptor],
+    pub landmarks: &'a [Option<u64>],
+}
 
 /// An index over exactly `members`.
 struct PooledIndex {
@@ -83,12 +93,14 @@ impl InMemoryClosureFinder {
         })
     }
 
-    /// Adds a simulated session under `id` with its reported (drifting) poses and points and
-    /// returns it as merge input; `role` says whether it is in the map frame.
-    pub fn add_sim_session(
+    /// Adds a session recorded in memory under `id` (`points`: landmarks by session-local id in
+    /// the session frame; keyframes in temporal order with their reported poses) and returns it
+    /// as merge input; `role` says whether it is in the map frame.
+    pub fn add_recorded_session<'a>(
         &mut self,
         id: SessionId,
-        session: &SimSession,
+        points: impl IntoIterator<Item = (u64, Point3<f64>)>,
+        keyframes: impl IntoIterator<Item = RecordedKeyframe<'a>>,
         role: SessionRole,
     ) -> Result<MergeSession, FinderError> {
         if !(0..1 << 24).contains(&id.0) {
@@ -96,20 +108,20 @@ impl InMemoryClosureFinder {
         }
         let s = id.0 as usize;
         let handle = self.map.add_session(Some(Pose::identity()));
-        for p in &session.points {
-            self.map.add_point(handle, point_id(s, p.id), p.position)?;
+        for (local, position) in points {
+            self.map.add_point(handle, point_id(s, local), position)?;
         }
-        let mut keyframes = Vec::with_capacity(session.keyframes.len());
-        for (i, kf) in session.keyframes.iter().enumerate() {
+        let mut out = Vec::new();
+        for (i, kf) in keyframes.into_iter().enumerate() {
             let kid = keyframe_id(s, i);
-            let bow = self.vocab.transform(&kf.descriptors);
+            let bow = self.vocab.transform(kf.descriptors);
             self.map.add_keyframe(
                 handle,
                 KeyframeInput {
                     id: kid,
                     t_session_keyframe: kf.pose,
-                    keypoints: kf.keypoints.clone(),
-                    descriptors: kf.descriptors.clone(),
+                    keypoints: kf.keypoints.to_vec(),
+                    descriptors: kf.descriptors.to_vec(),
                     points: kf.landmarks.iter().map(|l| l.map(|p| point_id(s, p))).collect(),
                 },
                 &self.vocab,
@@ -118,12 +130,12 @@ impl InMemoryClosureFinder {
                 self.map_index.insert(kid, &bow)?;
             }
             self.bows.insert(kid, bow);
-            keyframes.push(MergeKeyframe { id: kid, t_session_camera: kf.pose });
+            out.push(MergeKeyframe { id: kid, t_session_camera: kf.pose });
         }
         if let SessionRole::InMap { t_map_session } = role {
             self.map_frames.insert(id, t_map_session);
         }
-        Ok(MergeSession { id, role, keyframes })
+        Ok(MergeSession { id, role, keyframes: out })
     }
 
     /// Adds a session as the store holds it (keyframes in temporal order, with their landmarks'

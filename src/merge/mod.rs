@@ -17,7 +17,6 @@
 //! or (in tests) corrupted on purpose.
 
 mod ate;
-pub mod bench;
 mod closure;
 mod config;
 mod consensus;
@@ -26,14 +25,12 @@ mod error;
 mod in_memory;
 mod input;
 mod report;
-mod sim_fixture;
 mod solve;
 
 #[cfg(test)]
 mod tests;
 
 pub use ate::{aligned_errors, ate_rmse, rigid_alignment};
-pub use bench::{BenchMergeConfig, BenchMergeReport, bench_merge};
 pub use closure::{
     Closure, ClosureFinder, ClosureKind, ClosureQuery, ClosureSet, ClosureTarget, FoundClosure,
     search_closures,
@@ -43,7 +40,7 @@ pub use engine::{
     KeyframeUpdate, MergeOutcome, SessionUpdate, merge_sessions, merge_with_closures,
 };
 pub use error::{FinderError, MergeError};
-pub use in_memory::InMemoryClosureFinder;
+pub use in_memory::{InMemoryClosureFinder, RecordedKeyframe};
 pub use input::{MergeInput, MergeKeyframe, MergeSession, SessionRole};
 pub use report::{
     AteReport, ClosureCounts, DownWeightedLoop, GraphReport, MergeReport, MergeTimings, PoseRecord,

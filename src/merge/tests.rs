@@ -3,9 +3,9 @@
 
 use std::sync::OnceLock;
 
-use super::sim_fixture::{SimMerge, sim_merge, train_vocabulary};
 use super::*;
 use crate::estimation::SplitMix64;
+use crate::fixtures::merge::{SimMerge, sim_merge, train_vocabulary};
 use crate::geometry::{Pose, se3};
 use crate::model::SessionId;
 use crate::reloc::RelocConfig;
@@ -408,8 +408,8 @@ fn all_keyframes_gauge_keeps_the_map_session_fixed() {
 /// offset from the world is removed.
 #[test]
 fn merged_map_relocalizes_other_sessions_in_one_frame() {
-    use crate::reloc::sim_map::{keyframe_id, point_id};
     use crate::reloc::{InMemoryMap, KeyframeInput, Query, RelocStatus, Relocalizer};
+    use crate::reloc::{keyframe_id, point_id};
     use crate::retrieval::Scoring;
     let f = fixture();
     let m = build(&[1]);
@@ -496,7 +496,7 @@ fn same_landmark_spread(
     sim: &SimOutput,
     updates: &std::collections::HashMap<u64, &KeyframeUpdate>,
 ) -> Vec<f64> {
-    use crate::reloc::sim_map::keyframe_id;
+    use crate::reloc::keyframe_id;
     let mut by_landmark: std::collections::HashMap<u32, [Vec<nalgebra::Point3<f64>>; 2]> =
         Default::default();
     for s in [0usize, 1] {

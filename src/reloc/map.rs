@@ -383,3 +383,14 @@ impl MapView for InMemoryMap {
         Some(t_map_session * p.position_session)
     }
 }
+
+/// Id packing of sessions recorded in memory (the simulator's, the merge finder's): keyframe
+/// `i` of session `s` is `s << 32 | i`.
+pub fn keyframe_id(session: usize, index: usize) -> KeyframeId {
+    ((session as u64) << 32) | index as u64
+}
+
+/// Point `p` of session `s` is `s << 40 | p`, so sessions never collide.
+pub fn point_id(session: usize, local: u64) -> MapPointId {
+    ((session as u64) << 40) | local
+}

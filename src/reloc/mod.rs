@@ -48,26 +48,20 @@
 //! session is in the map frame (`KeyframeView::t_map_keyframe` is `Some`) may answer or
 //! contribute points.
 
-pub mod bench;
 mod config;
 mod group;
 mod hash;
 mod map;
 mod outcome;
 mod pipeline;
-pub mod sim_map;
 
 #[cfg(test)]
 mod tests;
 
-pub use bench::{
-    ClassCounts, PathReport, RelocBenchConfig, RelocBenchReport, SizeReport, SmallMapSize,
-    SmallMapsConfig, SmallMapsReport, bench_reloc, bench_small_maps,
-};
 pub use config::{RelocConfig, RelocError};
 pub use map::{
     COVISIBILITY_MIN_SHARED, InMemoryMap, KeyframeInput, KeyframeView, MapError, MapView,
-    SessionHandle,
+    SessionHandle, keyframe_id, point_id,
 };
 pub use outcome::{RansacSummary, RelocOutcome, RelocStatus, RetrievalSummary, StageTimings};
 pub use pipeline::{PosePrior, Query, RelocScratch, Relocalizer};

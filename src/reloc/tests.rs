@@ -5,10 +5,10 @@ use std::sync::OnceLock;
 
 use nalgebra::{Matrix6, Point3, Vector6};
 
-use super::sim_map::{add_sim_session, keyframe_id};
 use super::*;
 use crate::estimation::SplitMix64;
 use crate::features::{Descriptor, Keypoint};
+use crate::fixtures::reloc::add_sim_session;
 use crate::geometry::{Camera, Pose, se3};
 use crate::retrieval::{InvertedIndex, Scoring};
 use crate::sim::route::camera_mount;

@@ -8,7 +8,6 @@ use std::time::Duration;
 use tokio::sync::{Semaphore, SemaphorePermit};
 
 use super::ServiceError;
-use crate::api::Limits;
 
 /// Seconds a refused relocalization is told to wait.
 pub const RETRY_AFTER_SECONDS: u64 = 1;
@@ -45,13 +44,13 @@ impl RelocAdmission {
         }
     }
 
-    /// From [`Limits`]: `reloc_slots` 0 means one per core.
-    pub fn from_limits(limits: &Limits) -> RelocAdmission {
-        let slots = match limits.reloc_slots {
+    /// `slots` 0 means one per core.
+    pub fn per_core(slots: usize, queue: usize, queue_wait: Duration) -> RelocAdmission {
+        let slots = match slots {
             0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
             n => n,
         };
-        RelocAdmission::new(slots, limits.reloc_queue, limits.reloc_queue_wait)
+        RelocAdmission::new(slots, queue, queue_wait)
     }
 
     /// Relocalizations computing and waiting now.

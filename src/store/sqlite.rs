@@ -1342,8 +1342,13 @@ impl MapStore for SqliteStore {
             .fetch_optional(&self.pool)
             .await?;
         let text = text.ok_or(StoreError::NotFound { what: "map" })?;
-        MapSettings::from_json(&text)
-            .map_err(|e| StoreError::Backend(format!("stored settings of map {map}: {e}")))
+        // `{}` gives the defaults; a setting added later takes its default in older rows.
+        let settings: MapSettings = serde_json::from_str(&text)
+            .map_err(|e| StoreError::Backend(format!("stored settings of map {map}: {e}")))?;
+        settings
+            .validate()
+            .map_err(|e| StoreError::Backend(format!("stored settings of map {map}: {e}")))?;
+        Ok(settings)
     }
 
     async fn set_map_settings(&self, map: MapId, settings: &MapSettings) -> StoreResult<()> {

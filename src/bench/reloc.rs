@@ -19,15 +19,15 @@ use std::collections::HashMap;
 use std::fmt;
 use std::time::Instant;
 
-use super::config::RelocConfig;
-use super::map::{InMemoryMap, KeyframeInput};
-use super::outcome::{RelocStatus, StageTimings};
-use super::pipeline::{Query, RelocScratch, Relocalizer};
-use super::sim_map::{add_sim_session, keyframe_id, point_id};
-use crate::bench::thread_cpu_ns;
+use super::thread_cpu_ns;
 use crate::estimation::SplitMix64;
 use crate::features::Descriptor;
+use crate::fixtures::reloc::add_sim_session;
 use crate::geometry::{Pose, se3};
+use crate::reloc::{
+    InMemoryMap, KeyframeInput, Query, RelocConfig, RelocScratch, RelocStatus, Relocalizer,
+    StageTimings, keyframe_id, point_id,
+};
 use crate::retrieval::{KeyframeId, Scoring};
 use crate::sim::{Appearance, SimConfig, simulate};
 use crate::vocab::{TrainParams, Vocabulary, train};

@@ -4,13 +4,9 @@
 use std::fmt;
 use std::time::Instant;
 
-use super::closure::search_closures;
-use super::config::MergeConfig;
-use super::engine::merge_with_closures;
-use super::input::SessionRole;
-use super::report::MergeReport;
-use super::sim_fixture::{sim_merge, train_vocabulary};
+use crate::fixtures::merge::{sim_merge, train_vocabulary};
 use crate::geometry::Pose;
+use crate::merge::{MergeConfig, MergeReport, SessionRole, merge_with_closures, search_closures};
 use crate::model::SessionId;
 use crate::reloc::RelocConfig;
 use crate::sim::{Appearance, SimConfig, simulate};
