@@ -2,6 +2,7 @@
 
 pub use lifemap_geometry::{features, geometry, rng};
 pub use lifemap_graph as graph;
+pub use lifemap_pipeline::{fixtures, lifelong, merge, reloc};
 pub use lifemap_vision::{estimation, loop_detection, matching, orb, retrieval, vocab};
 
 pub mod api;
@@ -15,11 +16,7 @@ pub mod dashboard;
 pub mod demo;
 pub mod engine;
 pub mod export;
-pub mod fixtures;
-pub mod lifelong;
-pub mod merge;
 pub mod model;
-pub mod reloc;
 pub mod server;
 pub mod service;
 pub mod shutdown;

@@ -11,6 +11,8 @@ const CORE: &[(&str, &[&str])] = &[
     ("vision", &["lifemap-geometry"]),
     ("graph", &["lifemap-geometry"]),
     ("sim", &["lifemap-geometry"]),
+    // The simulator only behind the `fixtures` feature (checked below).
+    ("pipeline", &["lifemap-geometry", "lifemap-vision", "lifemap-graph", "lifemap-sim"]),
 ];
 
 /// The crates a client builds from, and every crate each may depend on: a robot's client pulls
@@ -74,6 +76,20 @@ fn core_crates_depend_only_downwards_and_on_no_adapter_crate() {
 }
 
 #[test]
+fn the_pipeline_sees_the_simulator_only_behind_its_fixtures_feature() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/pipeline/Cargo.toml");
+    let manifest = std::fs::read_to_string(path).expect("pipeline manifest");
+    let sim = manifest
+        .lines()
+        .skip_while(|l| l.trim() != "[dependencies]")
+        .take_while(|l| !l.starts_with("[features]") && !l.starts_with("[dev-"))
+        .find(|l| l.starts_with("lifemap-sim"))
+        .expect("lifemap-sim among the dependencies");
+    assert!(sim.contains("optional = true"), "lifemap-sim must be optional: {sim}");
+    assert!(manifest.contains("fixtures = [\"dep:lifemap-sim\"]"));
+}
+
+#[test]
 fn client_side_crates_depend_only_on_what_they_list() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     for (dir, allowed) in CLIENT_SIDE {
@@ -111,28 +127,18 @@ fn every_core_crate_is_checked() {
 }
 
 /// The root package's modules by layer: a module may import only modules of a lower layer, so
-/// the modules form no cycle. `auth` and `export` are split into their pure parts (policy,
+/// the modules form no cycle (and the workspace crates none either: cargo refuses cycles). `auth` and `export` are split into their pure parts (policy,
 /// secrets, rate buckets; the format writers) and their adapters (`auth`: token lookup in the
 /// store; `export::service`: the store scan), which sit above `store`.
+#[rustfmt::skip]
 const LAYERS: &[&[&str]] = &[
-    // Workspace crates re-exported under their old paths: the core and the client.
+    // Workspace crates re-exported under their old paths: the core, the pipelines, the client.
     &[
-        "features",
-        "geometry",
-        "rng",
-        "estimation",
-        "matching",
-        "orb",
-        "retrieval",
-        "vocab",
-        "graph",
-        "loop_detection",
-        "client",
+        "features", "geometry", "rng", "estimation", "matching", "orb", "retrieval", "vocab",
+        "graph", "loop_detection", "lifelong", "reloc", "merge", "fixtures", "client",
     ],
-    // `sim` adds the simulator's upload files to `lifemap-sim`.
+    // `model` adds the job rows to the pipeline's model; `sim` the simulator's upload files.
     &["model", "sim"],
-    &["lifelong", "reloc"],
-    &["merge"],
     &["codec", "auth::policy", "auth::secret", "auth::rate", "export", "background", "shutdown"],
     &["store"],
     &["engine", "auth"],
@@ -141,7 +147,7 @@ const LAYERS: &[&[&str]] = &[
     &["dashboard"],
     &["api"],
     &["server"],
-    &["cli", "transfer", "demo", "fixtures"],
+    &["cli", "transfer", "demo"],
     &["bench"],
 ];
 
@@ -156,8 +162,21 @@ fn node(module: &str, sub: Option<&str>) -> String {
     }
 }
 
+/// The pipeline crate's modules by layer, as [`LAYERS`].
+const PIPELINE_LAYERS: &[&[&str]] = &[
+    &["features", "geometry", "estimation", "matching", "retrieval", "vocab", "graph", "sim"],
+    &["model"],
+    &["lifelong", "reloc"],
+    &["merge"],
+    &["fixtures"],
+];
+
 fn layer(node: &str) -> Option<usize> {
-    LAYERS.iter().position(|l| l.contains(&node))
+    layer_in(LAYERS, node)
+}
+
+fn layer_in(layers: &[&[&str]], node: &str) -> Option<usize> {
+    layers.iter().position(|l| l.contains(&node))
 }
 
 /// `(file, importing node, imported node)` for every `crate::…` path outside comments and
@@ -227,21 +246,33 @@ fn the_crate_path_scanner_sees_grouped_and_nested_paths() {
     assert_eq!(layer("a_module_nobody_ranked"), None);
 }
 
-#[test]
-fn root_modules_import_only_lower_layers() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let imports = crate_imports(&src);
-    assert!(imports.len() > 100, "the scanner found only {} imports", imports.len());
+/// Every import of the sources under `src` that does not go to a lower layer.
+fn imports_not_downwards(src: &Path, layers: &[&[&str]]) -> Vec<String> {
+    let imports = crate_imports(src);
+    assert!(imports.len() > 50, "the scanner found only {} imports", imports.len());
     let mut upward = Vec::new();
     for (file, from, to) in &imports {
-        let (Some(a), Some(b)) = (layer(from), layer(to)) else {
-            panic!("src/{file}: `{from}` or `{to}` is in no layer of LAYERS");
+        let (Some(a), Some(b)) = (layer_in(layers, from), layer_in(layers, to)) else {
+            panic!("{}/{file}: `{from}` or `{to}` is in no layer", src.display());
         };
         if b >= a && from != to {
-            upward.push(format!("src/{file}: {from} (layer {a}) imports {to} (layer {b})"));
+            upward.push(format!("{file}: {from} (layer {a}) imports {to} (layer {b})"));
         }
     }
     upward.sort();
     upward.dedup();
+    upward
+}
+
+#[test]
+fn root_modules_import_only_lower_layers() {
+    let upward = imports_not_downwards(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"), LAYERS);
+    assert!(upward.is_empty(), "imports that are not downwards:\n{}", upward.join("\n"));
+}
+
+#[test]
+fn pipeline_modules_import_only_lower_layers() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/pipeline/src");
+    let upward = imports_not_downwards(&src, PIPELINE_LAYERS);
     assert!(upward.is_empty(), "imports that are not downwards:\n{}", upward.join("\n"));
 }
