@@ -17,9 +17,7 @@ use crate::features::Descriptor;
 use crate::geometry::{Pose, se3};
 use crate::model::{JobState, KeyframeId, MapId, MapInfo, SessionId, SessionInfo, StoredKeyframe};
 use crate::service;
-use crate::tasks::vocabulary::{self as vocab_tasks, TrainRequest};
 use crate::tasks::{job_ref, parse_job_ref};
-use crate::vocab::Vocabulary;
 
 pub fn pose_dto(t: &Pose) -> PoseDto {
     let (position, orientation) = se3::to_position_quaternion(t);
@@ -260,15 +258,16 @@ pub async fn trajectory(
         }
         return Ok(([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], out).into_response());
     }
-    let body = serde_json::json!({
-        "session": session.to_string(),
-        "in_map_frame": info.map_from_session.is_some(),
-        "poses": poses.iter().map(|p| serde_json::json!({
-            "keyframe": p.keyframe.to_string(),
-            "timestamp": p.timestamp,
-            "pose": pose_dto(&(frame * p.pose)),
-        })).collect::<Vec<_>>(),
+    let poses = poses.iter().map(|p| TrajectoryPoseDto {
+        keyframe: p.keyframe.to_string(),
+        timestamp: p.timestamp,
+        pose: pose_dto(&(frame * p.pose)),
     });
+    let body = TrajectoryDto {
+        session: session.to_string(),
+        in_map_frame: info.map_from_session.is_some(),
+        poses: poses.collect(),
+    };
     Ok(Json(body).into_response())
 }
 
@@ -301,7 +300,6 @@ pub async fn train_vocabulary(
     req: axum::extract::Request,
 ) -> ApiResult<(StatusCode, Json<JobAccepted>)> {
     let map = map_id(&map)?;
-    state.app.store.get_map(map).await?;
     let body = super::extract::read_limited(req, state.config.body_limit).await?;
     // Both fields are optional, and so is the body.
     let body: TrainVocabulary = if body.iter().all(u8::is_ascii_whitespace) {
@@ -310,16 +308,7 @@ pub async fn train_vocabulary(
         super::extract::decode_json(&body)?
     };
     let k = body.k.unwrap_or(10);
-    if !(2..=64).contains(&k) {
-        return Err(ApiError::invalid("invalid_vocabulary_shape", "k must be within 2–64"));
-    }
-    if let Some(l) = body.levels
-        && !(1..=8).contains(&l)
-    {
-        return Err(ApiError::invalid("invalid_vocabulary_shape", "levels must be within 1–8"));
-    }
-    let req = TrainRequest { k, levels: body.levels };
-    let job = vocab_tasks::spawn_training(&state.app.tasks, map, req).await?;
+    let job = service::vocabulary::train(&state.app, map, k, body.levels).await?;
     Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
 }
 
@@ -341,32 +330,10 @@ pub async fn import_vocabulary(
             "send the vocabulary as text/plain in the DBoW2 / ORB-SLAM text format",
         ));
     }
+    // 404 before a body of up to the vocabulary limit is read.
     state.app.store.get_map(map).await?;
-    let bytes = super::extract::read_limited(req, state.config.vocabulary_limit).await?;
-    // Parse before queueing, so a bad file is a 4xx now rather than a failed job later.
-    let vocabulary = crate::background::spawn(move || {
-        let text = std::str::from_utf8(&bytes).map_err(|_| {
-            ApiError::bad_request("invalid_utf8", "the vocabulary is not UTF-8 text")
-        })?;
-        let vocabulary = Vocabulary::from_dbow2_text(text).map_err(|e| {
-            ApiError::invalid("invalid_vocabulary", format!("DBoW2 text vocabulary: {e}"))
-        })?;
-        if !vocabulary.has_discriminative_weights() {
-            return Err(ApiError::invalid(
-                "degenerate_vocabulary",
-                "every word's weight is 0 under TF-IDF / IDF weighting (a vocabulary trained on \
-                 one image): it cannot rank keyframes",
-            ));
-        }
-        Ok(vocabulary)
-    })
-    .await
-    .map_err(|e| ApiError::internal(format!("vocabulary parsing failed: {e}")))??;
-    let job = state
-        .app
-        .tasks
-        .spawn(map, vocab_tasks::IMPORT_JOB, move |ctx| vocab_tasks::import(ctx, vocabulary))
-        .await?;
+    let text = super::extract::read_limited(req, state.config.vocabulary_limit).await?;
+    let job = service::vocabulary::import(&state.app, map, text).await?;
     Ok((StatusCode::ACCEPTED, Json(JobAccepted { job: job_ref(map, job) })))
 }
 

@@ -175,8 +175,10 @@ impl RequestMetrics {
     }
 }
 
+use crate::store::dashboard::MapSizes;
+
 /// Reads one per-map gauge off a map's sizes.
-type SizeOf = fn(&crate::store::dashboard::MapSizes) -> f64;
+type SizeOf = fn(&MapSizes) -> f64;
 
 /// `GET /metrics`.
 pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiResult<Response> {
@@ -185,6 +187,17 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
     let mut out = Exposition::default();
     out.family("lifemap_build_info", "gauge", "The running build (always 1).");
     out.sample("lifemap_build_info", &[("version", env!("CARGO_PKG_VERSION"))], 1.0);
+    render_map_sizes(&mut out, &sizes);
+    render_indexes(&mut out, &state.app.engine, &sizes);
+    render_jobs_and_storage(&mut out, &state);
+    state.metrics.render(&mut out);
+    render_process(&mut out);
+    Ok(([(axum::http::header::CONTENT_TYPE, "text/plain; version=0.0.4")], out.finish())
+        .into_response())
+}
+
+/// The store's per-map counters (one row per map, kept by triggers: no table scan).
+fn render_map_sizes(out: &mut Exposition, sizes: &[MapSizes]) {
     let per_map: [(&str, &str, SizeOf); 7] = [
         ("lifemap_keyframes", "Stored keyframes.", |m| m.keyframes as f64),
         ("lifemap_keyframe_bytes", "Bytes of the stored keyframe rows.", |m| {
@@ -200,39 +213,16 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
     ];
     for (name, help, value) in per_map {
         out.family(name, "gauge", help);
-        for m in &sizes {
+        for m in sizes {
             out.sample(name, &[("map", &m.map.to_string())], value(m));
         }
-    }
-    out.family("lifemap_posting_entries", "gauge", "Entries of the in-memory inverted index.");
-    let mut index_bytes = Vec::new();
-    for m in &sizes {
-        let engine = state.app.engine.map(m.map);
-        let (entries, bytes) = engine
-            .read()
-            .ok()
-            .and_then(|r| {
-                r.places()
-                    .map(|p| (p.index.posting_list_lengths().sum::<u64>(), p.index.memory_bytes()))
-            })
-            .unwrap_or((0, 0));
-        out.sample("lifemap_posting_entries", &[("map", &m.map.to_string())], entries as f64);
-        index_bytes.push((m.map, bytes));
-    }
-    out.family(
-        "lifemap_index_memory_bytes",
-        "gauge",
-        "Heap bytes of the in-memory inverted index.",
-    );
-    for (map, bytes) in index_bytes {
-        out.sample("lifemap_index_memory_bytes", &[("map", &map.to_string())], bytes as f64);
     }
     out.family(
         "lifemap_relocalizations_total",
         "counter",
         "Relocalization attempts by outcome (all time, from the map's log).",
     );
-    for m in &sizes {
+    for m in sizes {
         for (status, n) in &m.attempts {
             out.sample(
                 "lifemap_relocalizations_total",
@@ -241,6 +231,36 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
             );
         }
     }
+}
+
+/// The in-memory inverted indexes' entries and heap bytes per map.
+fn render_indexes(out: &mut Exposition, engine: &crate::engine::Engine, sizes: &[MapSizes]) {
+    let per_map: Vec<(String, (u64, usize))> = sizes
+        .iter()
+        .map(|m| {
+            let index = engine.map(m.map).read().ok().and_then(|r| {
+                r.places()
+                    .map(|p| (p.index.posting_list_lengths().sum::<u64>(), p.index.memory_bytes()))
+            });
+            (m.map.to_string(), index.unwrap_or((0, 0)))
+        })
+        .collect();
+    out.family("lifemap_posting_entries", "gauge", "Entries of the in-memory inverted index.");
+    for (map, (entries, _)) in &per_map {
+        out.sample("lifemap_posting_entries", &[("map", map)], *entries as f64);
+    }
+    out.family(
+        "lifemap_index_memory_bytes",
+        "gauge",
+        "Heap bytes of the in-memory inverted index.",
+    );
+    for (map, (_, bytes)) in &per_map {
+        out.sample("lifemap_index_memory_bytes", &[("map", map)], *bytes as f64);
+    }
+}
+
+/// Job gauges and counters, and the storage fault gauge.
+fn render_jobs_and_storage(out: &mut Exposition, state: &super::AppState) {
     let (queued, running) = state.app.tasks.counts().active();
     out.family(
         "lifemap_jobs",
@@ -270,10 +290,6 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
             f64::from(u8::from(fault == Some(f))),
         );
     }
-    state.metrics.render(&mut out);
-    render_process(&mut out);
-    Ok(([(axum::http::header::CONTENT_TYPE, "text/plain; version=0.0.4")], out.finish())
-        .into_response())
 }
 
 /// Records every request, routed or not (a `Router::layer`, so 404 and 405 are seen too).

@@ -22,6 +22,8 @@ pub mod merge;
 pub mod novelty;
 pub mod relocalize;
 pub mod retrieve;
+pub mod stats;
+pub mod vocabulary;
 
 use std::sync::Arc;
 

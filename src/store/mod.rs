@@ -10,6 +10,7 @@ pub mod access;
 pub mod dashboard;
 pub mod export;
 pub mod health;
+pub mod plan;
 pub mod sqlite;
 
 use async_trait::async_trait;

@@ -20,6 +20,7 @@ use sqlx::sqlite::{
 use sqlx::{AssertSqlSafe, Row, Sqlite, Transaction};
 use tokio::sync::Mutex;
 
+use super::plan::{self, BatchPlan};
 use super::{
     LifelongCounts, MapStore, MergeWrite, StoreError, StoreResult, StoredExperience, TrajectoryPose,
 };
@@ -419,12 +420,57 @@ fn depth_blob(points: &[PointSource]) -> Option<Vec<u8>> {
     depth.iter().any(Option::is_some).then(|| codec::depth_to_blob(&depth))
 }
 
-/// A map point row to insert.
-struct PointRow {
-    id: PointId,
-    local_id: Option<u64>,
-    position: [f64; 3],
-    observers: i64,
+/// The plan's map points: new rows, moved positions, observer increments (in the batch's
+/// transaction).
+async fn apply_points(
+    tx: &mut Transaction<'_, Sqlite>,
+    map: MapId,
+    session: SessionId,
+    plan: &BatchPlan,
+) -> StoreResult<()> {
+    for chunk in plan.new_points.chunks(JSON_ROWS_PER_STATEMENT) {
+        let mut json = JsonRows::new();
+        for p in chunk {
+            let pos = hex(&codec::position_to_blob(&p.position));
+            json.row(format_args!("{},{},\"{}\",{}", p.id, p.local_id, pos, p.observers));
+        }
+        sqlx::query(
+            "INSERT INTO map_points (map_id, point_id, session_id, local_id, position, \
+             observers) SELECT ?, j.value ->> 0, ?, j.value ->> 1, unhex(j.value ->> 2), \
+             j.value ->> 3 FROM json_each(?) AS j",
+        )
+        .bind(map.0)
+        .bind(session.0)
+        .bind(json.finish())
+        .execute(&mut **tx)
+        .await?;
+    }
+    let positions: Vec<_> = plan
+        .moved_points
+        .iter()
+        .map(|(id, p)| (i64::from(*id), codec::position_to_blob(p)))
+        .collect();
+    if !positions.is_empty() {
+        stage_by_key(tx, KeyedColumn::PointPosition, &positions).await?;
+        apply_staged(tx, map, KeyedColumn::PointPosition).await?;
+    }
+    // One statement per distinct increment (at most the batch size).
+    for (n, ids) in &plan.observer_increments {
+        for chunk in ids.chunks(JSON_ROWS_PER_STATEMENT) {
+            let list =
+                format!("[{}]", chunk.iter().map(u32::to_string).collect::<Vec<_>>().join(","));
+            sqlx::query(
+                "UPDATE map_points SET observers = observers + ? WHERE map_id = ? \
+                 AND point_id IN (SELECT value FROM json_each(?))",
+            )
+            .bind(n)
+            .bind(map.0)
+            .bind(list)
+            .execute(&mut **tx)
+            .await?;
+        }
+    }
+    Ok(())
 }
 
 #[async_trait]
@@ -596,7 +642,7 @@ impl MapStore for SqliteStore {
     ) -> StoreResult<BatchOutcome> {
         let _w = self.writer.lock().await;
         let mut tx = self.begin_write().await?;
-        let (_, mut next_keyframe, mut next_point) = Self::require_map(&mut tx, map).await?;
+        let (_, next_keyframe, next_point) = Self::require_map(&mut tx, map).await?;
         let state: Option<String> =
             sqlx::query_scalar("SELECT state FROM sessions WHERE map_id = ? AND session_id = ?")
                 .bind(map.0)
@@ -620,157 +666,26 @@ impl MapStore for SqliteStore {
             .chain(batch.dropped.iter().map(|(c, _)| c.as_str()))
             .collect();
         let stored_ids = select_known_client_ids(&mut tx, map, session, &client_ids).await?;
-        let mut outcome = BatchOutcome::default();
-        let mut fresh = Vec::with_capacity(batch.keyframes.len());
-        for kf in batch.keyframes {
-            if stored_ids.contains(&kf.client_id) {
-                outcome.duplicates.push(kf.client_id);
-            } else {
-                fresh.push(kf);
-            }
-        }
-
-        // Resolve the client's landmark ids to map points: existing ones, ones this batch gives
-        // positions for, and nothing else (a landmark without a position is an error).
-        let batch_points: HashMap<u64, [f64; 3]> = batch.points.iter().copied().collect();
-        let mut wanted: Vec<u64> = batch_points.keys().copied().collect();
-        for kf in &fresh {
-            for p in &kf.points {
-                if let PointSource::Landmark(id) = p {
-                    wanted.push(*id);
-                }
-            }
-        }
-        wanted.sort_unstable();
-        wanted.dedup();
-        let mut local_to_point =
-            Self::existing_local_points(&mut tx, map, session, &wanted).await?;
-        let existing_updates: Vec<(PointId, [f64; 3])> = batch_points
-            .iter()
-            .filter_map(|(local, pos)| local_to_point.get(local).map(|id| (*id, *pos)))
-            .collect();
-        outcome.moved_points = existing_updates.len();
-        let mut new_points: Vec<PointRow> = Vec::new();
-        let mut new_index: HashMap<PointId, usize> = HashMap::new();
-        let alloc = |next_point: &mut i64| -> StoreResult<PointId> {
-            let id = PointId::try_from(*next_point).map_err(|_| StoreError::Conflict {
-                code: "map_full",
-                message: "the map has used all 2^32 point ids".into(),
-            })?;
-            *next_point += 1;
-            Ok(id)
+        let (fresh, duplicates) = plan::split_duplicates(batch.keyframes, &stored_ids);
+        // Landmarks resolve to the session's stored points or to points this batch positions.
+        let wanted = plan::wanted_landmarks(&batch.points, &fresh);
+        let existing = Self::existing_local_points(&mut tx, map, session, &wanted).await?;
+        let plan = BatchPlan::new(&fresh, &batch.points, existing, next_keyframe, next_point)?;
+        let mut outcome = BatchOutcome {
+            accepted: plan.keyframes.iter().map(|k| k.id).collect(),
+            observed: plan.keyframes.iter().map(|k| k.observed.clone()).collect(),
+            duplicates,
+            moved_points: plan.moved_points.len(),
+            ..BatchOutcome::default()
         };
-        let mut sorted_batch: Vec<(&u64, &[f64; 3])> = batch_points.iter().collect();
-        sorted_batch.sort_unstable_by_key(|(k, _)| **k);
-        for (local, pos) in sorted_batch {
-            if !local_to_point.contains_key(local) {
-                let id = alloc(&mut next_point)?;
-                local_to_point.insert(*local, id);
-                new_index.insert(id, new_points.len());
-                new_points.push(PointRow {
-                    id,
-                    local_id: Some(*local),
-                    position: *pos,
-                    observers: 0,
-                });
-            }
-        }
-
-        // Per keyframe: observations, depth-made points, and observer increments.
-        let mut observer_delta: HashMap<PointId, i64> = HashMap::new();
-        let mut keyframe_rows = Vec::with_capacity(fresh.len());
-        for kf in &fresh {
-            let mut obs = Vec::with_capacity(kf.points.len());
-            for p in &kf.points {
-                obs.push(match p {
-                    PointSource::None => None,
-                    PointSource::Landmark(local) => {
-                        Some(*local_to_point.get(local).ok_or_else(|| StoreError::Invalid {
-                            code: "unknown_landmark",
-                            message: format!(
-                                "keyframe {:?} observes landmark {local}, which has no position \
-                                 in this batch's `points` nor in the session",
-                                kf.client_id
-                            ),
-                        })?)
-                    }
-                    // Depth points stay in the keyframe row (see `PointSource::Depth`).
-                    PointSource::Depth(_) => None,
-                });
-            }
-            let mut distinct: Vec<PointId> = obs.iter().flatten().copied().collect();
-            distinct.sort_unstable();
-            distinct.dedup();
-            for id in &distinct {
-                match new_index.get(id) {
-                    Some(&i) => new_points[i].observers += 1,
-                    None => *observer_delta.entry(*id).or_insert(0) += 1,
-                }
-            }
-            outcome.observed.push(distinct);
-            let id = next_keyframe;
-            next_keyframe += 1;
-            outcome.accepted.push(KeyframeId(id));
-            keyframe_rows.push((id, obs));
-        }
-
-        for chunk in new_points.chunks(JSON_ROWS_PER_STATEMENT) {
-            let mut json = JsonRows::new();
-            for p in chunk {
-                let local = p.local_id.map_or_else(|| "null".to_owned(), |l| l.to_string());
-                let pos = hex(&codec::position_to_blob(&p.position));
-                json.row(format_args!("{},{},\"{}\",{}", p.id, local, pos, p.observers));
-            }
-            sqlx::query(
-                "INSERT INTO map_points (map_id, point_id, session_id, local_id, position, \
-                 observers) SELECT ?, j.value ->> 0, ?, j.value ->> 1, unhex(j.value ->> 2), \
-                 j.value ->> 3 FROM json_each(?) AS j",
-            )
-            .bind(map.0)
-            .bind(session.0)
-            .bind(json.finish())
-            .execute(&mut *tx)
-            .await?;
-        }
-        // Positions of existing points.
-        let positions: Vec<_> = existing_updates
-            .iter()
-            .map(|(id, p)| (i64::from(*id), codec::position_to_blob(p)))
-            .collect();
-        if !positions.is_empty() {
-            stage_by_key(&mut tx, KeyedColumn::PointPosition, &positions).await?;
-            apply_staged(&mut tx, map, KeyedColumn::PointPosition).await?;
-        }
-        // Observer increments, one statement per distinct increment (at most the batch size).
-        let mut by_increment: HashMap<i64, Vec<PointId>> = HashMap::new();
-        for (id, n) in observer_delta {
-            by_increment.entry(n).or_default().push(id);
-        }
-        let mut increments: Vec<(i64, Vec<PointId>)> = by_increment.into_iter().collect();
-        increments.sort_unstable_by_key(|(n, _)| *n);
-        for (n, mut ids) in increments {
-            ids.sort_unstable();
-            for chunk in ids.chunks(JSON_ROWS_PER_STATEMENT) {
-                let list =
-                    format!("[{}]", chunk.iter().map(u32::to_string).collect::<Vec<_>>().join(","));
-                sqlx::query(
-                    "UPDATE map_points SET observers = observers + ? WHERE map_id = ? \
-                     AND point_id IN (SELECT value FROM json_each(?))",
-                )
-                .bind(n)
-                .bind(map.0)
-                .bind(list)
-                .execute(&mut *tx)
-                .await?;
-            }
-        }
+        apply_points(&mut tx, map, session, &plan).await?;
         // Places and experiences the novelty gate assigned: a batch's new experiences are
         // created by their first stored keyframe (a duplicate retry creates none).
         let at = now();
         let mut place_ids = lifelong::PlaceIds::default();
         let mut created: HashMap<usize, crate::lifelong::ExperienceId> = HashMap::new();
         let mut assigned: Vec<(Option<i64>, Option<i64>)> = Vec::with_capacity(fresh.len());
-        for (kf, (id, _)) in fresh.iter().zip(&keyframe_rows) {
+        for (kf, row) in fresh.iter().zip(&plan.keyframes) {
             let Some(a) = kf.place else {
                 assigned.push((None, None));
                 continue;
@@ -781,9 +696,10 @@ impl MapStore for SqliteStore {
                 crate::model::ExperienceSlot::New(n) => match created.get(&n) {
                     Some(e) => *e,
                     None => {
-                        let e =
-                            lifelong::create_experience(&mut tx, map, place_id, *id, session, at)
-                                .await?;
+                        let e = lifelong::create_experience(
+                            &mut tx, map, place_id, row.id.0, session, at,
+                        )
+                        .await?;
                         created.insert(n, e);
                         e
                     }
@@ -793,8 +709,8 @@ impl MapStore for SqliteStore {
         }
         outcome.novel_experiences = created.len() as u64;
         lifelong::record_visits(&mut tx, map, &batch.visits).await?;
-        for ((kf, (id, obs)), (place_id, experience_id)) in
-            fresh.iter().zip(&keyframe_rows).zip(&assigned)
+        for ((kf, row), (place_id, experience_id)) in
+            fresh.iter().zip(&plan.keyframes).zip(&assigned)
         {
             sqlx::query(
                 "INSERT INTO keyframes (map_id, keyframe_id, session_id, client_id, timestamp, \
@@ -802,7 +718,7 @@ impl MapStore for SqliteStore {
                  place_id, experience_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             )
             .bind(map.0)
-            .bind(*id)
+            .bind(row.id.0)
             .bind(session.0)
             .bind(&kf.client_id)
             .bind(kf.timestamp)
@@ -811,7 +727,7 @@ impl MapStore for SqliteStore {
             .bind(kf.keypoints.len() as i64)
             .bind(codec::keypoints_to_blob(&kf.keypoints))
             .bind(crate::features::Descriptor::slice_to_bytes(&kf.descriptors))
-            .bind(codec::observations_to_blob(obs))
+            .bind(codec::observations_to_blob(&row.observations))
             .bind(depth_blob(&kf.points))
             .bind(place_id)
             .bind(experience_id)
@@ -823,8 +739,8 @@ impl MapStore for SqliteStore {
         {
             let rows: Vec<(KeyframeId, &[(u32, f32)])> = fresh
                 .iter()
-                .zip(&keyframe_rows)
-                .filter_map(|(kf, (id, _))| kf.bow.as_deref().map(|b| (KeyframeId(*id), b)))
+                .zip(&plan.keyframes)
+                .filter_map(|(kf, row)| kf.bow.as_deref().map(|b| (row.id, b)))
                 .collect();
             insert_bows(&mut tx, map, vocabulary, &rows).await?;
             outcome.indexed = rows.len() == fresh.len();
@@ -850,8 +766,8 @@ impl MapStore for SqliteStore {
             }
         }
         sqlx::query("UPDATE maps SET next_keyframe = ?, next_point = ? WHERE map_id = ?")
-            .bind(next_keyframe)
-            .bind(next_point)
+            .bind(plan.next_keyframe)
+            .bind(plan.next_point)
             .bind(map.0)
             .execute(&mut *tx)
             .await?;

@@ -22,10 +22,12 @@ use std::sync::{Arc, Mutex};
 
 use super::TaskContext;
 use crate::geometry::Pose;
+use crate::lifelong::PlaceGrid;
 use crate::merge::{
-    InMemoryClosureFinder, MergeConfig, MergeInput, SessionRole, SessionStatus, merge_sessions,
+    InMemoryClosureFinder, MergeConfig, MergeInput, MergeOutcome, SessionRole, SessionStatus,
+    merge_sessions,
 };
-use crate::model::{KeyframeId, PointId, SessionId};
+use crate::model::{KeyframeId, PointId, SessionId, StoredKeyframe};
 use crate::reloc::RelocConfig;
 use crate::store::MergeWrite;
 
@@ -48,26 +50,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
     let Some((_, vocabulary)) = engine.vocabulary() else {
         return Err("the map has no vocabulary yet: train or import one first".into());
     };
-    // Every session in the map frame takes part (the target), plus the requested ones.
-    let mut involved: Vec<(SessionId, Option<Pose>)> = Vec::new();
-    for s in ctx.store.list_sessions(map).await.map_err(err)? {
-        if s.map_from_session.is_some() || req.sessions.contains(&s.id) {
-            involved.push((s.id, s.map_from_session));
-        }
-    }
-    let mut loaded = Vec::with_capacity(involved.len());
-    for (session, frame) in &involved {
-        let ids: Vec<KeyframeId> = ctx
-            .store
-            .trajectory(map, *session)
-            .await
-            .map_err(err)?
-            .into_iter()
-            .map(|t| t.keyframe)
-            .collect();
-        let keyframes = ctx.store.get_keyframes(map, &ids).await.map_err(err)?;
-        loaded.push((*session, *frame, keyframes));
-    }
+    let loaded = load_sessions(&ctx, &req.sessions).await.map_err(err)?;
     let grid = ctx.store.map_settings(map).await.map_err(err)?.places;
     ctx.progress(0.05).await;
 
@@ -116,60 +99,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
         let outcome = merge_sessions(&input, &finder, &config, &mut report_progress)
             .map_err(|e| e.to_string())?;
 
-        // Write-back: frames, keyframe poses, landmark positions (by reference keyframe).
-        let frames: HashMap<SessionId, Pose> =
-            outcome.sessions.iter().map(|s| (s.session, s.t_map_session)).collect();
-        let mut write = MergeWrite::default();
-        let mut point_moves: HashMap<PointId, (KeyframeId, Pose)> = HashMap::new();
-        for u in &outcome.keyframes {
-            let (Some(stored), Some(frame)) = (to_store.get(&u.id), frames.get(&u.session)) else {
-                continue;
-            };
-            write.keyframes.push((*stored, frame.inverse() * u.t_map_camera));
-            let Some(&(si, ki)) = by_store.get(stored) else { continue };
-            let to_session = frame.inverse() * u.point_transform();
-            for p in &loaded[si].2[ki].points {
-                point_moves
-                    .entry(p.id)
-                    .and_modify(|e| {
-                        if *stored < e.0 {
-                            *e = (*stored, to_session);
-                        }
-                    })
-                    .or_insert((*stored, to_session));
-            }
-        }
-        let positions: HashMap<PointId, [f64; 3]> = loaded
-            .iter()
-            .flat_map(|(_, _, k)| k.iter().flat_map(|k| k.points.iter()))
-            .map(|p| (p.id, p.position))
-            .collect();
-        for (id, (_, t)) in &point_moves {
-            if let Some(p) = positions.get(id) {
-                let q = t * nalgebra::Point3::from(*p);
-                write.points.push((*id, [q.x, q.y, q.z]));
-            }
-        }
-        write.points.sort_unstable_by_key(|(id, _)| *id);
-        write.frames = outcome.sessions.iter().map(|s| (s.session, s.t_map_session)).collect();
-        write.merged = outcome
-            .report
-            .sessions
-            .iter()
-            .filter(|s| matches!(s.status, SessionStatus::Merged))
-            .map(|s| SessionId(s.session))
-            .collect();
-        // Newly merged keyframes get their place (and one experience per place and session).
-        for u in &outcome.keyframes {
-            let Some(stored) = to_store.get(&u.id) else { continue };
-            let Some(&(si, ki)) = by_store.get(stored) else { continue };
-            if !write.merged.contains(&u.session) || loaded[si].2[ki].experience.is_some() {
-                continue;
-            }
-            if let Ok(key) = grid.place_of(&u.t_map_camera) {
-                write.places.push((*stored, u.session, key));
-            }
-        }
+        let write = write_back(&outcome, &loaded, &to_store, &by_store, grid);
         let mut report = serde_json::to_value(&outcome.report).map_err(|e| e.to_string())?;
         name_stored_keyframes(&mut report, &to_store);
         if let Some(r) = report.as_object_mut() {
@@ -213,6 +143,94 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
         "write_back_seconds": write_back_seconds,
         "merge": report,
     }))
+}
+
+/// A session taking part in the merge: its frame (`None` until merged) and its keyframes.
+type LoadedSession = (SessionId, Option<Pose>, Vec<StoredKeyframe>);
+
+/// Every session in the map frame (the target) plus the requested ones, with their keyframes
+/// in temporal order.
+async fn load_sessions(
+    ctx: &TaskContext,
+    requested: &[SessionId],
+) -> Result<Vec<LoadedSession>, crate::store::StoreError> {
+    let map = ctx.map;
+    let mut loaded = Vec::new();
+    for s in ctx.store.list_sessions(map).await? {
+        if s.map_from_session.is_none() && !requested.contains(&s.id) {
+            continue;
+        }
+        let trajectory = ctx.store.trajectory(map, s.id).await?;
+        let ids: Vec<KeyframeId> = trajectory.into_iter().map(|t| t.keyframe).collect();
+        let keyframes = ctx.store.get_keyframes(map, &ids).await?;
+        loaded.push((s.id, s.map_from_session, keyframes));
+    }
+    Ok(loaded)
+}
+
+/// What the merge writes back: session frames, keyframe poses, landmark positions (moved with
+/// the lowest-id keyframe observing them) and the places of newly merged keyframes.
+fn write_back(
+    outcome: &MergeOutcome,
+    loaded: &[LoadedSession],
+    to_store: &HashMap<u64, KeyframeId>,
+    by_store: &HashMap<KeyframeId, (usize, usize)>,
+    grid: PlaceGrid,
+) -> MergeWrite {
+    let frames: HashMap<SessionId, Pose> =
+        outcome.sessions.iter().map(|s| (s.session, s.t_map_session)).collect();
+    let mut write = MergeWrite::default();
+    let mut point_moves: HashMap<PointId, (KeyframeId, Pose)> = HashMap::new();
+    for u in &outcome.keyframes {
+        let (Some(stored), Some(frame)) = (to_store.get(&u.id), frames.get(&u.session)) else {
+            continue;
+        };
+        write.keyframes.push((*stored, frame.inverse() * u.t_map_camera));
+        let Some(&(si, ki)) = by_store.get(stored) else { continue };
+        let to_session = frame.inverse() * u.point_transform();
+        for p in &loaded[si].2[ki].points {
+            point_moves
+                .entry(p.id)
+                .and_modify(|e| {
+                    if *stored < e.0 {
+                        *e = (*stored, to_session);
+                    }
+                })
+                .or_insert((*stored, to_session));
+        }
+    }
+    let positions: HashMap<PointId, [f64; 3]> = loaded
+        .iter()
+        .flat_map(|(_, _, k)| k.iter().flat_map(|k| k.points.iter()))
+        .map(|p| (p.id, p.position))
+        .collect();
+    for (id, (_, t)) in &point_moves {
+        if let Some(p) = positions.get(id) {
+            let q = t * nalgebra::Point3::from(*p);
+            write.points.push((*id, [q.x, q.y, q.z]));
+        }
+    }
+    write.points.sort_unstable_by_key(|(id, _)| *id);
+    write.frames = outcome.sessions.iter().map(|s| (s.session, s.t_map_session)).collect();
+    write.merged = outcome
+        .report
+        .sessions
+        .iter()
+        .filter(|s| matches!(s.status, SessionStatus::Merged))
+        .map(|s| SessionId(s.session))
+        .collect();
+    // Newly merged keyframes get their place (and one experience per place and session).
+    for u in &outcome.keyframes {
+        let Some(stored) = to_store.get(&u.id) else { continue };
+        let Some(&(si, ki)) = by_store.get(stored) else { continue };
+        if !write.merged.contains(&u.session) || loaded[si].2[ki].experience.is_some() {
+            continue;
+        }
+        if let Ok(key) = grid.place_of(&u.t_map_camera) {
+            write.places.push((*stored, u.session, key));
+        }
+    }
+    write
 }
 
 /// Floor positions `[x, y]` of each session in the graph before (given frames and consensus

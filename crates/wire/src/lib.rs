@@ -225,6 +225,22 @@ pub struct PlaceDto {
     pub group_size: usize,
 }
 
+/// `GET …/sessions/{session}/trajectory` as JSON: keyframe poses in the map frame (the
+/// session frame while `in_map_frame` is false).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryDto {
+    pub session: String,
+    pub in_map_frame: bool,
+    pub poses: Vec<TrajectoryPoseDto>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryPoseDto {
+    pub keyframe: String,
+    pub timestamp: f64,
+    pub pose: PoseDto,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RetrieveResponse {
     pub candidates: Vec<CandidateDto>,
