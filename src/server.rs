@@ -16,7 +16,7 @@ use tokio::task::JoinSet;
 use tokio::time::Instant;
 
 use crate::api::{self, ApiConfig, AppState, Limits, RelocAdmission};
-use crate::engine::Engine;
+use crate::indexes::Indexes;
 use crate::shutdown::InFlight;
 use crate::store::health::StorageHealth;
 use crate::store::{MapStore, SqliteStore, StoreError};
@@ -64,12 +64,12 @@ impl Server {
         let limits = config.api.limits.clone();
         let max_connections = connection_cap(limits.max_connections, fd_limit);
         let store = Arc::new(SqliteStore::open_capped(&config.db, config.db_max_bytes).await?);
-        let (engine, loaded) = Engine::load(store.as_ref()).await?;
+        let (indexes, loaded) = Indexes::load(store.as_ref()).await?;
         tracing::info!(?loaded, "in-memory indexes rebuilt from the store");
-        let engine = Arc::new(engine);
+        let indexes = Arc::new(indexes);
         let shared: Arc<dyn MapStore> = store.clone();
         let health = Arc::new(StorageHealth::default());
-        let tasks = TaskQueue::new(shared.clone(), engine.clone(), health.clone());
+        let tasks = TaskQueue::new(shared.clone(), indexes.clone(), health.clone());
         let recovered = recovery::recover_at_start(&tasks).await?;
         if recovered != recovery::StartRecovery::default() {
             tracing::warn!(?recovered, "recovered what the previous process left unfinished");
@@ -89,7 +89,7 @@ impl Server {
         }
         let app = crate::service::App {
             store: shared.clone(),
-            engine: engine.clone(),
+            indexes: indexes.clone(),
             tasks: tasks.clone(),
             relocalizer: Arc::new(crate::reloc::Relocalizer::new(
                 crate::reloc::RelocConfig::default(),

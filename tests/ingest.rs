@@ -668,8 +668,8 @@ async fn interrupted_jobs_are_failed_with_progress_zero() {
     let map = store.create_map("jobs").await.unwrap().id;
     let job = store.create_job(map, "merge").await.unwrap();
     store.update_job(map, job, JobState::Running, 0.95, None).await.unwrap();
-    let (engine, _) = lifemap::engine::Engine::load(store.as_ref()).await.unwrap();
-    let tasks = lifemap::tasks::TaskQueue::new(store.clone(), Arc::new(engine), Arc::default());
+    let (indexes, _) = lifemap::indexes::Indexes::load(store.as_ref()).await.unwrap();
+    let tasks = lifemap::tasks::TaskQueue::new(store.clone(), Arc::new(indexes), Arc::default());
     let recovered = lifemap::tasks::recovery::recover_at_start(&tasks).await.unwrap();
     assert_eq!(recovered.failed, 1);
     let failed = store.get_job(map, job).await.unwrap();

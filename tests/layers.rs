@@ -141,7 +141,7 @@ const LAYERS: &[&[&str]] = &[
     &["model", "sim"],
     &["codec", "auth::policy", "auth::secret", "auth::rate", "export", "background", "shutdown"],
     &["store"],
-    &["engine", "auth"],
+    &["indexes", "auth"],
     &["tasks"],
     &["service", "export::service"],
     &["dashboard"],

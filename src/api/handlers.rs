@@ -145,7 +145,7 @@ pub async fn delete_map(
 ) -> ApiResult<StatusCode> {
     let map = map_id(&map)?;
     state.app.store.delete_map(map).await?;
-    state.app.engine.drop_map(map);
+    state.app.indexes.drop_map(map);
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -282,7 +282,7 @@ pub async fn get_vocabulary(
         .active_vocabulary(map)
         .await?
         .ok_or_else(|| ApiError::not_found("vocabulary"))?;
-    let indexed = state.app.engine.map(map).indexed_keyframes() as u64;
+    let indexed = state.app.indexes.map(map).indexed_keyframes() as u64;
     Ok(Json(VocabularyDto {
         id: info.id.to_string(),
         k: info.k,

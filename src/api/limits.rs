@@ -3,7 +3,7 @@
 //!
 //! - [`Limits`]: every setting (connection-level ones are applied by `crate::server`).
 //! - [`deadline`]: the per-route handler time limit. The handler runs as its own task, so a
-//!   timed-out write still finishes whole (engine and store stay in step; a retry is idempotent)
+//!   timed-out write still finishes whole (in-memory index and store stay in step; a retry is idempotent)
 //!   and a timed-out relocalization keeps its CPU slot until its RANSAC ends; the client gets
 //!   `503 timeout` with `Retry-After` at the limit.
 //! - The relocalization queue is `crate::service::RelocAdmission` (re-exported here); its

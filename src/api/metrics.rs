@@ -188,7 +188,7 @@ pub async fn scrape(State(state): State<super::AppState>) -> super::error::ApiRe
     out.family("lifemap_build_info", "gauge", "The running build (always 1).");
     out.sample("lifemap_build_info", &[("version", env!("CARGO_PKG_VERSION"))], 1.0);
     render_map_sizes(&mut out, &sizes);
-    render_indexes(&mut out, &state.app.engine, &sizes);
+    render_indexes(&mut out, &state.app.indexes, &sizes);
     render_jobs_and_storage(&mut out, &state);
     state.metrics.render(&mut out);
     render_process(&mut out);
@@ -234,12 +234,12 @@ fn render_map_sizes(out: &mut Exposition, sizes: &[MapSizes]) {
 }
 
 /// The in-memory inverted indexes' entries and heap bytes per map.
-fn render_indexes(out: &mut Exposition, engine: &crate::engine::Engine, sizes: &[MapSizes]) {
+fn render_indexes(out: &mut Exposition, indexes: &crate::indexes::Indexes, sizes: &[MapSizes]) {
     let per_map: Vec<(String, (u64, usize))> = sizes
         .iter()
         .map(|m| {
-            let index = engine.map(m.map).read().ok().and_then(|r| {
-                r.places()
+            let index = indexes.map(m.map).read().ok().and_then(|r| {
+                r.vocabulary_index()
                     .map(|p| (p.index.posting_list_lengths().sum::<u64>(), p.index.memory_bytes()))
             });
             (m.map.to_string(), index.unwrap_or((0, 0)))

@@ -11,8 +11,8 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::engine::Engine;
 use crate::geometry::{Camera, Pose};
+use crate::indexes::Indexes;
 use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularySource};
 use crate::sim::rng::SimRng;
 use crate::store::{MapStore, SqliteStore};
@@ -27,7 +27,7 @@ pub struct RebuildReport {
     pub rebuild_seconds_per_100k: f64,
     pub database_bytes: u64,
     /// Where the rebuild's time went.
-    pub phases: crate::engine::LoadPhases,
+    pub phases: crate::indexes::LoadPhases,
 }
 
 pub async fn run(
@@ -97,7 +97,7 @@ pub async fn run(
     store.checkpoint().await?;
     let database_bytes = store.database_bytes().await?;
     let t = Instant::now();
-    let (_engine, report) = Engine::load(store.as_ref() as &dyn MapStore).await?;
+    let (_engine, report) = Indexes::load(store.as_ref() as &dyn MapStore).await?;
     let rebuild_seconds = t.elapsed().as_secs_f64();
     anyhow::ensure!(report.indexed_keyframes == keyframes, "rebuilt {report:?}");
     Ok(RebuildReport {

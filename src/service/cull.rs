@@ -1,11 +1,11 @@
 //! The redundancy cull (`POST /cull`, and after every upload over the batch's covisible
 //! neighbours): the store plans and applies it in one write transaction with
-//! `crate::lifelong`'s pure rules, then the engine forgets the culled keyframes.
+//! `crate::lifelong`'s pure rules, then the in-memory index forgets the culled keyframes.
 
 use std::collections::BTreeSet;
 
 use super::{App, ServiceError, ServiceResult};
-use crate::engine::MapEngine;
+use crate::indexes::MapIndex;
 use crate::lifelong::{CullPlan, CullPolicy};
 use crate::model::{KeyframeId, MapId};
 use crate::retrieval::Covisibility;
@@ -16,18 +16,20 @@ pub const CULL_NEIGHBOURS: usize = 10;
 
 /// The cull candidates after an upload: the best covisible neighbours of the accepted keyframes,
 /// not the accepted keyframes themselves (the newest keyframes are the robot's local map).
-pub fn upload_cull_candidates(engine: &MapEngine, accepted: &[KeyframeId]) -> Vec<KeyframeId> {
-    let Ok(read) = engine.read() else { return Vec::new() };
+pub fn upload_cull_candidates(map_index: &MapIndex, accepted: &[KeyframeId]) -> Vec<KeyframeId> {
+    let Ok(read) = map_index.read() else { return Vec::new() };
     let covis = read.covisibility();
-    let fresh: BTreeSet<i64> = accepted.iter().map(|k| k.0).collect();
+    let fresh: BTreeSet<KeyframeId> = accepted.iter().copied().collect();
     let mut out = BTreeSet::new();
     let mut neighbours = Vec::new();
     for kf in accepted {
         neighbours.clear();
-        covis.best_covisible(kf.0 as u64, CULL_NEIGHBOURS, &mut neighbours);
-        out.extend(neighbours.iter().map(|&n| n as i64).filter(|n| !fresh.contains(n)));
+        covis.best_covisible(kf.key(), CULL_NEIGHBOURS, &mut neighbours);
+        out.extend(
+            neighbours.iter().map(|&n| KeyframeId::from_key(n)).filter(|n| !fresh.contains(n)),
+        );
     }
-    out.into_iter().map(KeyframeId).collect()
+    out.into_iter().collect()
 }
 
 /// A cull pass over `candidates` (every keyframe of the map when `None`) with `policy` (the
@@ -45,14 +47,14 @@ pub async fn cull(
         None => app.store.map_settings(map).await?.cull,
     };
     check_policy(&policy)?;
-    let plan = apply(app, &app.engine.map(map), map, candidates, &policy, dry_run).await?;
+    let plan = apply(app, &app.indexes.map(map), map, candidates, &policy, dry_run).await?;
     Ok((plan, policy))
 }
 
-/// Plan and apply in the store, then update the engine.
+/// Plan and apply in the store, then update the in-memory index.
 pub(super) async fn apply(
     app: &App,
-    engine: &MapEngine,
+    map_index: &MapIndex,
     map: MapId,
     candidates: Option<Vec<KeyframeId>>,
     policy: &CullPolicy,
@@ -60,7 +62,7 @@ pub(super) async fn apply(
 ) -> ServiceResult<CullPlan> {
     let plan = app.store.cull(map, candidates, policy, dry_run).await?;
     if !dry_run {
-        engine.remove_keyframes(&plan.remove)?;
+        map_index.remove_keyframes(&plan.remove)?;
     }
     Ok(plan)
 }

@@ -3,7 +3,7 @@
 //! vocabulary, the automatic training rule.
 
 use super::{App, ServiceResult, cull, novelty};
-use crate::engine::{bow_from_pairs, bow_to_pairs};
+use crate::indexes::{bow_from_pairs, bow_to_pairs};
 use crate::model::{KeyframeId, MapId, NewBatch, SessionId};
 use crate::tasks::vocabulary as vocab_tasks;
 
@@ -25,7 +25,7 @@ pub struct Uploaded {
 
 /// Store `batch` (validated: `api::validate::batch`) for `session` of `map`.
 ///
-/// The batch's transaction is the only write that matters: what follows it (engine update,
+/// The batch's transaction is the only write that matters: what follows it (in-memory index update,
 /// indexing, cull, training) can fail without losing anything the client sent, and is logged.
 pub async fn upload(
     app: &App,
@@ -33,9 +33,9 @@ pub async fn upload(
     session: SessionId,
     batch: NewBatch,
 ) -> ServiceResult<Uploaded> {
-    let engine = app.engine.map(map);
+    let map_index = app.indexes.map(map);
     // The BoW transform is CPU work: off the reactor, at low priority.
-    let active = engine.vocabulary();
+    let active = map_index.vocabulary();
     let mut batch = super::background("BoW transform", move || {
         let mut batch = batch;
         if let Some((id, vocab)) = active {
@@ -69,9 +69,9 @@ pub async fn upload(
         Some(frame) => {
             novelty::gate_batch(
                 app.store.as_ref(),
-                engine.clone(),
+                map_index.clone(),
                 app.relocalizer.clone(),
-                engine.vocabulary().map(|(_, v)| v),
+                map_index.vocabulary().map(|(_, v)| v),
                 map,
                 session,
                 frame,
@@ -95,7 +95,7 @@ pub async fn upload(
         batch.keyframes.iter().map(|k| (k.client_id.clone(), k.bow.clone())).collect();
     let outcome = app.store.insert_keyframes(map, session, batch).await?;
 
-    // Committed. The engine learns the accepted keyframes (the non-duplicates, in order).
+    // Committed. The in-memory index learns the accepted keyframes (the non-duplicates, in order).
     let fresh = bows.into_iter().filter(|(c, _)| !outcome.duplicates.contains(c));
     let added: Vec<_> = outcome
         .accepted
@@ -108,25 +108,25 @@ pub async fn upload(
         })
         .collect();
     if outcome.moved_points > 0 {
-        engine.invalidate_session(session);
+        map_index.invalidate_session(session);
     }
-    if let Err(e) = engine.add_keyframes(vocabulary, &added) {
-        tracing::error!(error = %e, "engine update failed after commit; reload the map");
+    if let Err(e) = map_index.add_keyframes(vocabulary, &added) {
+        tracing::error!(error = %e, "map_index update failed after commit; reload the map");
     }
     // Not indexed at commit (no vocabulary yet, or one swapped in since the BoW transform):
     // index under whatever vocabulary is active once any swap in progress is done.
     if !outcome.indexed
         && !outcome.accepted.is_empty()
-        && let Err(e) = vocab_tasks::index_missing(app.store.as_ref(), &engine, map).await
+        && let Err(e) = vocab_tasks::index_missing(app.store.as_ref(), &map_index, map).await
     {
         tracing::warn!(error = %e, "indexing after upload failed; indexed after the next job or restart");
     }
     // The cull pass over the batch's covisible neighbours: its own transaction.
     let mut culled = outcome.culled;
     if settings.cull_on_upload && !outcome.accepted.is_empty() {
-        let candidates = cull::upload_cull_candidates(&engine, &outcome.accepted);
+        let candidates = cull::upload_cull_candidates(&map_index, &outcome.accepted);
         if !candidates.is_empty() {
-            match cull::apply(app, &engine, map, Some(candidates), &settings.cull, false).await {
+            match cull::apply(app, &map_index, map, Some(candidates), &settings.cull, false).await {
                 Ok(plan) => culled = plan.remove,
                 Err(e) => tracing::warn!(error = %e, "cull after upload failed"),
             }

@@ -36,7 +36,7 @@ pub async fn submit(
             ));
         }
     }
-    if app.engine.map(map).vocabulary().is_none() {
+    if app.indexes.map(map).vocabulary().is_none() {
         return Err(ServiceError::VocabularyMissing);
     }
     let req = MergeRequest { sessions, ground_truth, dry_run };

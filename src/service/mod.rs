@@ -1,17 +1,17 @@
 //! The use cases, between the HTTP adapter (`api`) and the store + in-memory index: what the
 //! server does, callable and testable without HTTP.
 //!
-//! Each use case loads what it needs from the store and the engine, runs the pure pipeline off
-//! the reactor, writes through the store (one transaction per write) and updates the engine
-//! after the commit. Handlers parse and validate the wire form, call one function here and map
+//! Each use case loads what it needs from the store and the in-memory index, runs the pure
+//! pipeline off the reactor, writes through the store (one transaction per write) and updates
+//! the in-memory index after the commit. Handlers parse and validate the wire form, call one function here and map
 //! its result to a DTO; reads that are one store call (a map, a session) call the store
 //! directly.
 //!
 //! ```text
-//! ingest:      validated batch ─► BoW ─► novelty gate ─► store: insert ─► engine ─► cull ─► training due?
-//! relocalize:  query ─► retrieval (engine) ─► load candidates (cache, store) ─► reloc pipeline ─► log attempt
+//! ingest:      validated batch ─► BoW ─► novelty gate ─► store: insert ─► index ─► cull ─► training due?
+//! relocalize:  query ─► retrieval (in-memory index) ─► load candidates (cache, store) ─► reloc pipeline ─► log attempt
 //! retrieve:    descriptors ─► BoW ─► inverted index (flat and grouped by covisibility)
-//! cull:        policy ─► store: plan + apply in one transaction ─► engine: drop culled keyframes
+//! cull:        policy ─► store: plan + apply in one transaction ─► indexes: drop culled keyframes
 //! merge:       sessions checked ─► merge job queued (`tasks::merge`)
 //! ```
 
@@ -29,7 +29,7 @@ use std::sync::Arc;
 
 pub use admission::{RelocAdmission, RelocSlot};
 
-use crate::engine::{Engine, IndexError};
+use crate::indexes::{IndexError, Indexes};
 use crate::reloc::Relocalizer;
 use crate::store::{MapStore, StoreError};
 use crate::tasks::TaskQueue;
@@ -39,7 +39,7 @@ use crate::tasks::TaskQueue;
 pub struct App {
     pub store: Arc<dyn MapStore>,
     /// Per map, the in-memory vocabulary, inverted index, covisibility graph and keyframe cache.
-    pub engine: Arc<Engine>,
+    pub indexes: Arc<Indexes>,
     pub tasks: TaskQueue,
     pub relocalizer: Arc<Relocalizer>,
     /// Relocalizations computing at once and waiting (bounded).

@@ -24,11 +24,11 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use super::{ServiceError, ServiceResult};
-use crate::engine::cache::CachedKeyframe;
-use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
-use crate::engine::{IndexError, MapEngine, PlaceIndex};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
+use crate::indexes::cache::CachedKeyframe;
+use crate::indexes::reloc_view::{StoreMapView, candidate_keyframes};
+use crate::indexes::{IndexError, MapIndex, VocabularyIndex};
 use crate::lifelong::{
     Experience, ExperienceId, ExperienceVerifier, GateCounts, GateRules, GateStep, MapSettings,
     NoveltyGate, PlaceExperience, PlaceKey, SessionGate, Verification,
@@ -120,8 +120,8 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
             return Ok(fail);
         }
         self.tried.set(self.tried.get() + 1);
-        let group = ExperienceGroup(loaded.iter().map(|k| k.id.0 as u64).collect());
-        let bows = loaded.iter().map(|k| (k.id.0 as u64, vocabulary.transform(&k.descriptors)));
+        let group = ExperienceGroup(loaded.iter().map(|k| k.id.key()).collect());
+        let bows = loaded.iter().map(|k| (k.id.key(), vocabulary.transform(&k.descriptors)));
         let index = InvertedIndex::rebuild(Scoring::L1, bows.collect::<Vec<_>>())
             .map_err(|e| IndexError::Update(e.to_string()))?;
         let view = StoreMapView::from_stored(loaded, &group);
@@ -163,7 +163,7 @@ impl ExperienceVerifier<GateKeyframe<'_>> for PipelineVerifier<'_> {
 #[allow(clippy::too_many_arguments)]
 pub async fn gate_batch(
     store: &dyn MapStore,
-    engine: Arc<MapEngine>,
+    map_index: Arc<MapIndex>,
     relocalizer: Arc<Relocalizer>,
     vocabulary: Option<Arc<Vocabulary>>,
     map: MapId,
@@ -227,7 +227,7 @@ pub async fn gate_batch(
         .collect();
     let second = second_chance_candidates(
         store,
-        &engine,
+        &map_index,
         &relocalizer,
         map,
         session,
@@ -238,11 +238,11 @@ pub async fn gate_batch(
 
     // Phase 2 (CPU): the decisions, in upload order, each seeing the ones before it.
     super::background("novelty gate", move || {
-        let read = engine.read()?;
-        let map_wide = match (read.places(), &vocabulary) {
+        let read = map_index.read()?;
+        let map_wide = match (read.vocabulary_index(), &vocabulary) {
             (Some(p), Some(v)) if Some(p.vocabulary_id) == second.vocabulary => Some(MapWide {
                 relocalizer: &relocalizer,
-                places: p,
+                vindex: p,
                 vocabulary: v,
                 covisibility: read.covisibility(),
                 candidates: &second,
@@ -304,7 +304,7 @@ struct SecondChance {
 
 async fn second_chance_candidates(
     store: &dyn MapStore,
-    engine: &Arc<MapEngine>,
+    map_index: &Arc<MapIndex>,
     relocalizer: &Arc<Relocalizer>,
     map: MapId,
     session: SessionId,
@@ -316,17 +316,17 @@ async fn second_chance_candidates(
     if !needed.iter().any(|n| *n) {
         return Ok(out);
     }
-    let (engine2, relocalizer2) = (engine.clone(), relocalizer.clone());
+    let (map_index2, relocalizer2) = (map_index.clone(), relocalizer.clone());
     let bows: Vec<Option<BowVector>> = batch
         .keyframes
         .iter()
         .zip(needed)
-        .map(|(k, n)| k.bow.as_deref().filter(|_| *n).map(crate::engine::bow_from_pairs))
+        .map(|(k, n)| k.bow.as_deref().filter(|_| *n).map(crate::indexes::bow_from_pairs))
         .collect();
     let wanted = super::background("novelty retrieval", move || {
-        let read = engine2.read()?;
+        let read = map_index2.read()?;
         let covis = read.covisibility();
-        let Some(p) = read.places().filter(|p| p.vocabulary_id == vocabulary) else {
+        let Some(p) = read.vocabulary_index().filter(|p| p.vocabulary_id == vocabulary) else {
             return Ok(Vec::new());
         };
         Ok(bows
@@ -334,7 +334,7 @@ async fn second_chance_candidates(
             .map(|bow| match bow {
                 Some(bow) => candidate_keyframes(&p.index, covis, bow, &relocalizer2.config)
                     .into_iter()
-                    .map(|k| KeyframeId(k as i64))
+                    .map(KeyframeId::from_key)
                     .collect(),
                 None => Vec::new(),
             })
@@ -347,7 +347,7 @@ async fn second_chance_candidates(
     let mut union: Vec<KeyframeId> = wanted.iter().flatten().copied().collect();
     union.sort_unstable();
     union.dedup();
-    let loaded = engine.load_keyframes(store, map, &union).await?;
+    let loaded = map_index.load_keyframes(store, map, &union).await?;
     let by_id: HashMap<KeyframeId, Arc<CachedKeyframe>> =
         loaded.into_iter().map(|k| (k.keyframe.id, k)).collect();
     out.vocabulary = Some(vocabulary);
@@ -366,7 +366,7 @@ async fn second_chance_candidates(
 /// Relocalization of a batch keyframe against the whole map, for the second chance.
 struct MapWide<'a> {
     relocalizer: &'a Relocalizer,
-    places: &'a PlaceIndex,
+    vindex: &'a VocabularyIndex,
     vocabulary: &'a Vocabulary,
     covisibility: &'a CovisibilityGraph,
     candidates: &'a SecondChance,
@@ -394,7 +394,7 @@ impl MapWide<'_> {
         let levels_up = self.relocalizer.config.levels_up;
         let with_fv = candidates
             .iter()
-            .map(|k| (k.clone(), Some(k.feature_vector_under(self.places, levels_up))))
+            .map(|k| (k.clone(), Some(k.feature_vector_under(self.vindex, levels_up))))
             .collect();
         let view = StoreMapView::new(with_fv, self.covisibility);
         let query = Query {
@@ -404,7 +404,7 @@ impl MapWide<'_> {
             prior: None,
         };
         let outcome =
-            self.relocalizer.relocalize(&view, &self.places.index, self.vocabulary, &query).ok()?;
+            self.relocalizer.relocalize(&view, &self.vindex.index, self.vocabulary, &query).ok()?;
         let fraction = outcome.inliers as f64 / kf.keypoints.len().max(1) as f64;
         tracing::debug!(
             client_id = %kf.client_id,
@@ -425,7 +425,7 @@ impl MapWide<'_> {
             return None;
         }
         let answering =
-            candidates.iter().find(|k| Some(k.keyframe.id.0 as u64) == outcome.keyframe)?;
+            candidates.iter().find(|k| Some(k.keyframe.id.key()) == outcome.keyframe)?;
         if answering.keyframe.session == session {
             return None;
         }

@@ -6,9 +6,9 @@
 use std::time::Instant;
 
 use super::{App, ServiceError, ServiceResult, blocking};
-use crate::engine::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::Camera;
+use crate::indexes::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
 use crate::orb::{Features, GrayImage, OrbConfig, OrbExtractor};
 use crate::reloc::{PosePrior, Query, RelocOutcome, RelocScratch, RelocStatus};
@@ -47,12 +47,12 @@ pub async fn relocalize(
 ) -> ServiceResult<Relocalized> {
     // 404 for an unknown map, and the region grid its attempts are logged on.
     let region_size = app.store.map_settings(map).await?.region_size_m;
-    let engine = app.engine.map(map);
-    let vocabulary = engine.vocabulary();
+    let map_index = app.indexes.map(map);
+    let vocabulary = map_index.vocabulary();
     // A map without a vocabulary is verified whole up to the size cap; with a vocabulary,
     // retrieval is cheaper at every size (docs/BENCHMARKS.md, `bench small-maps`).
     let cap = app.verify_all_max_keyframes;
-    let exhaustive = vocabulary.is_none() && cap > 0 && engine.keyframe_count()? <= cap;
+    let exhaustive = vocabulary.is_none() && cap > 0 && map_index.keyframe_count()? <= cap;
     if !exhaustive && vocabulary.is_none() {
         return Err(ServiceError::VocabularyMissing);
     }
@@ -62,27 +62,27 @@ pub async fn relocalize(
     // 1. Which keyframes will the pipeline read? All of a small map's, else the retrieved ones
     //    (cheap: BoW + index lookup).
     let _slot = app.admission.admit().await?;
-    let (engine1, relocalizer, descriptors1) =
-        (engine.clone(), app.relocalizer.clone(), descriptors.clone());
+    let (map_index1, relocalizer, descriptors1) =
+        (map_index.clone(), app.relocalizer.clone(), descriptors.clone());
     let wanted = blocking("retrieval", move || {
-        let read = engine1.read()?;
+        let read = map_index1.read()?;
         if exhaustive {
             return Ok(read.covisibility().keyframes().collect::<Vec<u64>>());
         }
-        let places = read.places().ok_or(ServiceError::VocabularyMissing)?;
-        let bow = places.vocabulary.transform(&descriptors1);
-        Ok(candidate_keyframes(&places.index, read.covisibility(), &bow, &relocalizer.config))
+        let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
+        let bow = vindex.vocabulary.transform(&descriptors1);
+        Ok(candidate_keyframes(&vindex.index, read.covisibility(), &bow, &relocalizer.config))
     })
     .await?;
 
     // 2. Load them (culled meanwhile: simply absent).
-    let ids: Vec<KeyframeId> = wanted.iter().map(|&id| KeyframeId(id as i64)).collect();
-    let loaded = engine.load_keyframes(app.store.as_ref(), map, &ids).await?;
+    let ids: Vec<KeyframeId> = wanted.iter().map(|&id| KeyframeId::from_key(id)).collect();
+    let loaded = map_index.load_keyframes(app.store.as_ref(), map, &ids).await?;
 
     // 3. The pipeline, off the reactor.
     let relocalizer = app.relocalizer.clone();
     let (outcome, map_keyframes) = blocking("relocalization", move || {
-        let read = engine.read()?;
+        let read = map_index.read()?;
         let query = Query { camera, keypoints: &keypoints, descriptors: &descriptors, prior };
         let invalid =
             |e: crate::reloc::RelocError| ServiceError::invalid("invalid_query", e.to_string());
@@ -98,21 +98,21 @@ pub async fn relocalize(
                 .map_err(invalid)?;
             return Ok((outcome, wanted.len() as u64));
         }
-        let places = read.places().ok_or(ServiceError::VocabularyMissing)?;
+        let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
         // Feature vectors under the active vocabulary, computed once per cached keyframe.
         let levels_up = relocalizer.config.levels_up;
         let with_fv = loaded
             .into_iter()
             .map(|k| {
-                let fv = k.feature_vector_under(places, levels_up);
+                let fv = k.feature_vector_under(vindex, levels_up);
                 (k, Some(fv))
             })
             .collect();
         let view = StoreMapView::new(with_fv, read.covisibility());
         let outcome = relocalizer
-            .relocalize(&view, &places.index, &places.vocabulary, &query)
+            .relocalize(&view, &vindex.index, &vindex.vocabulary, &query)
             .map_err(invalid)?;
-        Ok((outcome, places.index.len() as u64))
+        Ok((outcome, vindex.index.len() as u64))
     })
     .await?;
     drop(_slot);
@@ -126,7 +126,7 @@ pub async fn relocalize(
     let attempt = RelocAttempt {
         session,
         status: outcome.status.as_str().to_owned(),
-        keyframe: outcome.keyframe.map(|k| KeyframeId(k as i64)),
+        keyframe: outcome.keyframe.map(KeyframeId::from_key),
         region,
         inliers: outcome.inliers as u64,
         correspondences: outcome.correspondences as u64,

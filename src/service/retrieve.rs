@@ -25,17 +25,17 @@ pub async fn retrieve(
     top: usize,
 ) -> ServiceResult<Retrieved> {
     app.store.get_map(map).await?;
-    let engine = app.engine.map(map);
+    let map_index = app.indexes.map(map);
     blocking("retrieval", move || {
         let started = Instant::now();
-        let read = engine.read()?;
-        let places = read.places().ok_or(ServiceError::VocabularyMissing)?;
-        let bow = places.vocabulary.transform(&descriptors);
+        let read = map_index.read()?;
+        let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
+        let bow = vindex.vocabulary.transform(&descriptors);
         let bow_us = started.elapsed().as_micros() as u64;
         let mut scratch = QueryScratch::default();
         let params = QueryParams { top_k: top, ..QueryParams::default() };
-        let flat = places.index.query(&bow, &params, &mut scratch);
-        let grouped = places.index.query_grouped(
+        let flat = vindex.index.query(&bow, &params, &mut scratch);
+        let grouped = vindex.index.query_grouped(
             &bow,
             &GroupingParams::default(),
             read.covisibility(),

@@ -72,7 +72,7 @@ pub async fn map_stats(app: &App, map: MapId) -> ServiceResult<MapStats> {
     let c = app.store.map_counts(map).await?;
     let l = app.store.lifelong_stats(map).await?;
     let settings = app.store.map_settings(map).await?;
-    let (postings, index_memory) = match app.engine.map(map).read()?.places() {
+    let (postings, index_memory) = match app.indexes.map(map).read()?.vocabulary_index() {
         Some(p) => (posting_lengths(p.index.posting_list_lengths()), p.index.memory_bytes()),
         None => (posting_lengths(std::iter::empty()), 0),
     };

@@ -12,7 +12,7 @@
 //!
 //! **Re-indexing.** Bag-of-words vectors and the inverted index do not depend on poses, so they
 //! stay; what the merge invalidates is every decoded keyframe of the involved sessions in the
-//! engine's cache (their map-frame points moved).
+//! in-memory keyframe cache (their map-frame points moved).
 //!
 //! Sessions are loaded whole into memory for the closure search (≈ 60 KB per 1000-feature
 //! keyframe: two 2000-keyframe sessions take ≈ 250 MB while the job runs).
@@ -46,8 +46,8 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
     let err = |e: crate::store::StoreError| e.to_string();
     let map = ctx.map;
     let dry_run = req.dry_run;
-    let engine = ctx.engine.map(map);
-    let Some((_, vocabulary)) = engine.vocabulary() else {
+    let map_index = ctx.indexes.map(map);
+    let Some((_, vocabulary)) = map_index.vocabulary() else {
         return Err("the map has no vocabulary yet: train or import one first".into());
     };
     let loaded = load_sessions(&ctx, &req.sessions).await.map_err(err)?;
@@ -127,7 +127,7 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> Result<serde_json::Va
             "merge written back"
         );
         for (session, _) in &write.frames {
-            engine.invalidate_session(*session);
+            map_index.invalidate_session(*session);
         }
     }
     let write_back_seconds = writing.elapsed().as_secs_f64();

@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 
 use tokio::sync::{Semaphore, watch};
 
-use crate::engine::Engine;
+use crate::indexes::Indexes;
 use crate::model::{JobId, JobState, MapId};
 use crate::shutdown::{InFlight, Phase};
 use crate::store::health::StorageHealth;
@@ -27,7 +27,7 @@ use crate::store::{MapStore, StoreResult};
 #[derive(Clone)]
 pub struct TaskContext {
     pub store: Arc<dyn MapStore>,
-    pub engine: Arc<Engine>,
+    pub indexes: Arc<Indexes>,
     pub map: MapId,
     pub job: JobId,
 }
@@ -55,7 +55,7 @@ pub struct JobEnd {
 #[derive(Clone)]
 pub struct TaskQueue {
     store: Arc<dyn MapStore>,
-    engine: Arc<Engine>,
+    indexes: Arc<Indexes>,
     health: Arc<StorageHealth>,
     slots: Arc<Semaphore>,
     /// Job ends the store refused to record (a storage fault): reported from here and written
@@ -102,10 +102,14 @@ impl TaskQueue {
         &self.counts
     }
 
-    pub fn new(store: Arc<dyn MapStore>, engine: Arc<Engine>, health: Arc<StorageHealth>) -> Self {
+    pub fn new(
+        store: Arc<dyn MapStore>,
+        indexes: Arc<Indexes>,
+        health: Arc<StorageHealth>,
+    ) -> Self {
         TaskQueue {
             store,
-            engine,
+            indexes,
             health,
             slots: Arc::new(Semaphore::new(1)),
             unrecorded: Arc::default(),
@@ -132,8 +136,8 @@ impl TaskQueue {
         self.store.as_ref()
     }
 
-    pub fn engine(&self) -> &Engine {
-        &self.engine
+    pub fn indexes(&self) -> &Indexes {
+        &self.indexes
     }
 
     pub fn health(&self) -> &Arc<StorageHealth> {
@@ -177,7 +181,8 @@ impl TaskQueue {
         F: FnOnce(TaskContext) -> Fut + Send + 'static,
         Fut: Future<Output = Result<serde_json::Value, String>> + Send + 'static,
     {
-        let ctx = TaskContext { store: self.store.clone(), engine: self.engine.clone(), map, job };
+        let ctx =
+            TaskContext { store: self.store.clone(), indexes: self.indexes.clone(), map, job };
         let queue = self.clone();
         let kind = kind.to_owned();
         let guard = self.jobs.enter();
@@ -236,8 +241,8 @@ impl TaskQueue {
             self.health.observe(&e);
         }
         self.record_end(map, job, end).await;
-        let engine = self.engine.map(map);
-        if let Err(e) = vocabulary::index_missing(self.store.as_ref(), &engine, map).await {
+        let map_index = self.indexes.map(map);
+        if let Err(e) = vocabulary::index_missing(self.store.as_ref(), &map_index, map).await {
             if let vocabulary::IndexingError::Store(e) = &e {
                 self.health.observe(e);
             }
@@ -314,9 +319,9 @@ mod tests {
     async fn shutdown_lets_go_of_a_job_that_outlives_the_grace_period() {
         let dir = tempfile::tempdir().expect("tempdir");
         let store = Arc::new(SqliteStore::open(&dir.path().join("t.db")).await.expect("store"));
-        let (engine, _) = Engine::load(store.as_ref()).await.expect("engine");
+        let (indexes, _) = Indexes::load(store.as_ref()).await.expect("indexes");
         let map = store.create_map("m").await.expect("map").id;
-        let queue = TaskQueue::new(store.clone(), Arc::new(engine), Arc::default());
+        let queue = TaskQueue::new(store.clone(), Arc::new(indexes), Arc::default());
         let stuck = queue.spawn(map, "test", |_| std::future::pending()).await.expect("spawn");
         let queued =
             queue.spawn(map, "test", |_| async { Ok(serde_json::json!({})) }).await.expect("spawn");
@@ -335,9 +340,9 @@ mod tests {
     async fn shutdown_waits_for_a_job_that_ends_within_the_grace_period() {
         let dir = tempfile::tempdir().expect("tempdir");
         let store = Arc::new(SqliteStore::open(&dir.path().join("t.db")).await.expect("store"));
-        let (engine, _) = Engine::load(store.as_ref()).await.expect("engine");
+        let (indexes, _) = Indexes::load(store.as_ref()).await.expect("indexes");
         let map = store.create_map("m").await.expect("map").id;
-        let queue = TaskQueue::new(store.clone(), Arc::new(engine), Arc::default());
+        let queue = TaskQueue::new(store.clone(), Arc::new(indexes), Arc::default());
         let (release, released) = tokio::sync::oneshot::channel::<()>();
         let job = queue
             .spawn(map, "test", |_| async move {

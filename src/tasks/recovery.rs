@@ -68,11 +68,11 @@ pub struct StartRecovery {
 }
 
 /// Resume or fail interrupted jobs, index every map completely and start due trainings. Call
-/// once, after the engine is loaded and before serving.
+/// once, after the in-memory indexes are loaded and before serving.
 pub async fn recover_at_start(tasks: &TaskQueue) -> Result<StartRecovery, IndexingError> {
     let mut done = StartRecovery::default();
     for job in tasks.store().unfinished_jobs().await? {
-        let has_vocabulary = tasks.engine().map(job.map).vocabulary().is_some();
+        let has_vocabulary = tasks.indexes().map(job.map).vocabulary().is_some();
         match resume_decision(&job, has_vocabulary) {
             Resume::Requeue(req) => {
                 let report = serde_json::json!({
@@ -110,7 +110,7 @@ async fn catch_up(tasks: &TaskQueue) -> Result<(usize, usize), IndexingError> {
     let (mut indexed, mut started) = (0, 0);
     for m in tasks.store().list_maps().await? {
         indexed +=
-            vocabulary::index_missing(tasks.store(), &tasks.engine().map(m.id), m.id).await?;
+            vocabulary::index_missing(tasks.store(), &tasks.indexes().map(m.id), m.id).await?;
         started += usize::from(vocabulary::auto_train_if_due(tasks, m.id).await?.is_some());
     }
     Ok((indexed, started))

@@ -9,7 +9,7 @@
 use std::sync::Arc;
 
 use super::{TaskContext, TaskQueue};
-use crate::engine::{IndexError, MapEngine, bow_from_pairs, bow_to_pairs};
+use crate::indexes::{IndexError, MapIndex, bow_from_pairs, bow_to_pairs};
 use crate::model::{JobId, KeyframeId, MapId, VocabularyId, VocabularySource};
 use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{TrainParams, Vocabulary};
@@ -137,13 +137,13 @@ struct Progress<'a> {
 }
 
 /// Index every keyframe lacking a BoW vector under `id` in the store; returns how many. With
-/// `engine` the vectors also go into that map engine's inverted index (when `id` is installed
+/// `map_index` the vectors also go into that map's in-memory inverted index (when `id` is installed
 /// there).
 async fn index_pending(
     store: &dyn MapStore,
     map: MapId,
     (id, vocabulary): (VocabularyId, &Arc<Vocabulary>),
-    engine: Option<&MapEngine>,
+    map_index: Option<&MapIndex>,
     progress: Option<&Progress<'_>>,
 ) -> Result<usize, IndexingError> {
     let mut after = KeyframeId(0);
@@ -162,9 +162,9 @@ async fn index_pending(
         .await
         .map_err(|e| StoreError::Backend(format!("BoW transform failed: {e}")))?;
         done += store.write_bows(map, id, &rows).await?;
-        if let Some(engine) = engine {
+        if let Some(map_index) = map_index {
             let bows: Vec<_> = rows.iter().map(|(k, b)| (*k, bow_from_pairs(b))).collect();
-            engine.index_bows(id, bows.iter().map(|(k, b)| (*k, b)))?;
+            map_index.index_bows(id, bows.iter().map(|(k, b)| (*k, b)))?;
         }
         if let Some(p) = progress {
             let f = (done as f64 / p.total.max(1) as f64).min(1.0);
@@ -175,20 +175,20 @@ async fn index_pending(
 }
 
 /// Index every keyframe of `map` that has no BoW vector under the active vocabulary, in the
-/// store and in the engine's index; returns how many. Safe to call at any time: it waits for a
-/// vocabulary swap in progress, reloads the engine's index if a failed swap left it behind
+/// store and in the in-memory index; returns how many. Safe to call at any time: it waits for a
+/// vocabulary swap in progress, reloads the in-memory index if a failed swap left it behind
 /// the store, and skips keyframes already indexed.
 pub async fn index_missing(
     store: &dyn MapStore,
-    engine: &MapEngine,
+    map_index: &MapIndex,
     map: MapId,
 ) -> Result<usize, IndexingError> {
-    let _indexing = engine.lock_indexing().await;
-    if engine.vocabulary().map(|(id, _)| id) != store.active_vocabulary_id(map).await? {
-        engine.reload_places(store, map).await?;
+    let _indexing = map_index.lock_indexing().await;
+    if map_index.vocabulary().map(|(id, _)| id) != store.active_vocabulary_id(map).await? {
+        map_index.reload_places(store, map).await?;
     }
-    let Some((id, vocabulary)) = engine.vocabulary() else { return Ok(0) };
-    let indexed = index_pending(store, map, (id, &vocabulary), Some(engine), None).await?;
+    let Some((id, vocabulary)) = map_index.vocabulary() else { return Ok(0) };
+    let indexed = index_pending(store, map, (id, &vocabulary), Some(map_index), None).await?;
     if indexed > 0 {
         tracing::info!(%map, indexed, "keyframes missing from the index indexed");
     }
@@ -212,11 +212,11 @@ async fn reindex(
     // The swap, under the map's indexing lock: an upload committed under the old vocabulary
     // after the activation waits for the lock and is then indexed under the new one
     // (`index_missing`); one committed before is swept here.
-    let engine = ctx.engine.map(ctx.map);
-    let _indexing = engine.lock_indexing().await;
+    let map_index = ctx.indexes.map(ctx.map);
+    let _indexing = map_index.lock_indexing().await;
     store.activate_vocabulary(ctx.map, id).await.map_err(|e| e.to_string())?;
     indexed += index_pending(store, ctx.map, new, None, None).await.map_err(|e| e.to_string())?;
-    engine.reload_places(store, ctx.map).await.map_err(|e| e.to_string())?;
+    map_index.reload_places(store, ctx.map).await.map_err(|e| e.to_string())?;
     Ok(indexed)
 }
 
@@ -227,7 +227,7 @@ pub async fn auto_train_if_due(tasks: &TaskQueue, map: MapId) -> StoreResult<Opt
     let counts = store.map_counts(map).await?;
     if counts.keyframes < AUTO_TRAIN_MIN_KEYFRAMES
         || counts.descriptors < AUTO_TRAIN_MIN_DESCRIPTORS
-        || tasks.engine().map(map).vocabulary().is_some()
+        || tasks.indexes().map(map).vocabulary().is_some()
         || store.job_active(map, TRAIN_JOB).await?
     {
         return Ok(None);

@@ -54,6 +54,19 @@ id_type!(
     KeyframeId
 );
 
+impl KeyframeId {
+    /// Its key in the inverted index and the covisibility graph (`retrieval::KeyframeId`):
+    /// the same number (stored ids are positive).
+    pub fn key(self) -> u64 {
+        self.0 as u64
+    }
+
+    /// The keyframe of an index key.
+    pub fn from_key(key: u64) -> KeyframeId {
+        KeyframeId(key as i64)
+    }
+}
+
 id_type!(
     /// A vocabulary of a map (vocabularies are versioned per map).
     VocabularyId

@@ -1,9 +1,9 @@
-//! The in-memory map engine: per map, the active vocabulary, the inverted index and the
+//! The in-memory map indexes: per map, the active vocabulary, the inverted index and the
 //! covisibility graph — what queries read. Kept apart from HTTP (`api`) and from the job queue
-//! (`tasks`), as Meilisearch keeps its index engine apart.
+//! (`tasks`), as Meilisearch keeps its index engine (milli) apart.
 //!
 //! The store is the source of truth; this is a cache rebuilt from it at start
-//! ([`Engine::load`]) and updated after every committed write. Locks are `std::sync::RwLock`:
+//! ([`Indexes::load`]) and updated after every committed write. Locks are `std::sync::RwLock`:
 //! readers are CPU work in blocking threads, never held across an `.await`.
 
 use std::collections::HashMap;
@@ -23,21 +23,21 @@ pub mod reloc_view;
 pub const MIN_SHARED_POINTS: u32 = 15;
 
 /// A vocabulary with the inverted index built under it.
-pub struct PlaceIndex {
+pub struct VocabularyIndex {
     pub vocabulary_id: VocabularyId,
     pub vocabulary: Arc<Vocabulary>,
     pub index: InvertedIndex,
 }
 
-/// One map's in-memory state. Readers take [`MapEngine::read`] (both read locks, in one order);
+/// One map's in-memory state. Readers take [`MapIndex::read`] (both read locks, in one order);
 /// writers call the update methods after the store has committed.
-pub struct MapEngine {
-    places: RwLock<Option<PlaceIndex>>,
+pub struct MapIndex {
+    vocabulary_index: RwLock<Option<VocabularyIndex>>,
     covisibility: RwLock<CovisibilityGraph>,
     /// Decoded keyframes (with feature vectors) for relocalization.
     keyframes: cache::KeyframeCache,
     /// Held while the map's vocabulary is swapped and while keyframes missing from its index
-    /// are indexed (`tasks::vocabulary::index_missing`): under it, `places` holds the store's
+    /// are indexed (`tasks::vocabulary::index_missing`): under it, `vocabulary_index` holds the store's
     /// active vocabulary.
     indexing: tokio::sync::Mutex<()>,
 }
@@ -55,13 +55,13 @@ pub enum IndexError {
 /// What a query reads, under the read locks: the installed vocabulary and inverted index (none
 /// before the map's first vocabulary) and the covisibility graph.
 pub struct MapRead<'a> {
-    places: std::sync::RwLockReadGuard<'a, Option<PlaceIndex>>,
+    vocabulary_index: std::sync::RwLockReadGuard<'a, Option<VocabularyIndex>>,
     covisibility: std::sync::RwLockReadGuard<'a, CovisibilityGraph>,
 }
 
 impl MapRead<'_> {
-    pub fn places(&self) -> Option<&PlaceIndex> {
-        self.places.as_ref()
+    pub fn vocabulary_index(&self) -> Option<&VocabularyIndex> {
+        self.vocabulary_index.as_ref()
     }
 
     pub fn covisibility(&self) -> &CovisibilityGraph {
@@ -69,10 +69,10 @@ impl MapRead<'_> {
     }
 }
 
-impl Default for MapEngine {
+impl Default for MapIndex {
     fn default() -> Self {
-        MapEngine {
-            places: RwLock::new(None),
+        MapIndex {
+            vocabulary_index: RwLock::new(None),
             covisibility: RwLock::new(CovisibilityGraph::new(MIN_SHARED_POINTS)),
             keyframes: cache::KeyframeCache::default(),
             indexing: tokio::sync::Mutex::new(()),
@@ -96,23 +96,23 @@ pub fn bow_to_pairs(bow: &BowVector) -> Vec<(u32, f32)> {
     bow.entries().iter().map(|&(w, v)| (w, v as f32)).collect()
 }
 
-impl MapEngine {
+impl MapIndex {
     /// The active vocabulary, if the map has one.
     pub fn vocabulary(&self) -> Option<(VocabularyId, Arc<Vocabulary>)> {
-        let places = self.places.read().ok()?;
-        places.as_ref().map(|p| (p.vocabulary_id, p.vocabulary.clone()))
+        let vindex = self.vocabulary_index.read().ok()?;
+        vindex.as_ref().map(|p| (p.vocabulary_id, p.vocabulary.clone()))
     }
 
     /// The index and covisibility graph for a query (hold it only inside blocking work).
     pub fn read(&self) -> Result<MapRead<'_>, IndexError> {
-        let places = self.places.read().map_err(poisoned)?;
+        let vocabulary_index = self.vocabulary_index.read().map_err(poisoned)?;
         let covisibility = self.covisibility.read().map_err(poisoned)?;
-        Ok(MapRead { places, covisibility })
+        Ok(MapRead { vocabulary_index, covisibility })
     }
 
     /// Keyframes in the index (0 without a vocabulary).
     pub fn indexed_keyframes(&self) -> usize {
-        self.places.read().map_or(0, |p| p.as_ref().map_or(0, |p| p.index.len()))
+        self.vocabulary_index.read().map_or(0, |p| p.as_ref().map_or(0, |p| p.index.len()))
     }
 
     /// Keyframes in the covisibility graph: every stored keyframe of the map.
@@ -156,9 +156,9 @@ impl MapEngine {
         {
             let mut covis = self.covisibility.write().map_err(poisoned)?;
             for (id, points, _) in keyframes {
-                if !covis.contains(id.0 as u64) {
+                if !covis.contains(id.key()) {
                     covis
-                        .add_keyframe(id.0 as u64, points.iter().map(|&p| p as u64))
+                        .add_keyframe(id.key(), points.iter().map(|&p| p as u64))
                         .map_err(refused)?;
                 }
             }
@@ -176,14 +176,14 @@ impl MapEngine {
         vocabulary: VocabularyId,
         bows: impl IntoIterator<Item = (KeyframeId, &'a BowVector)>,
     ) -> Result<usize, IndexError> {
-        let mut places = self.places.write().map_err(poisoned)?;
-        let Some(p) = places.as_mut().filter(|p| p.vocabulary_id == vocabulary) else {
+        let mut vindex = self.vocabulary_index.write().map_err(poisoned)?;
+        let Some(p) = vindex.as_mut().filter(|p| p.vocabulary_id == vocabulary) else {
             return Ok(0);
         };
         let mut inserted = 0;
         for (id, bow) in bows {
-            if !p.index.contains(id.0 as u64) {
-                p.index.insert(id.0 as u64, bow).map_err(refused)?;
+            if !p.index.contains(id.key()) {
+                p.index.insert(id.key(), bow).map_err(refused)?;
                 inserted += 1;
             }
         }
@@ -199,30 +199,31 @@ impl MapEngine {
             Some((info, _)) => store.load_bows(map, info.id).await?,
             None => Vec::new(),
         };
-        let (places, _) =
-            tokio::task::spawn_blocking(move || build_places(active, bows, LoadPhases::default()))
-                .await
-                .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
-        let indexed = places.as_ref().map_or(0, |p| p.index.len());
+        let (vindex, _) = tokio::task::spawn_blocking(move || {
+            build_vocabulary_index(active, bows, LoadPhases::default())
+        })
+        .await
+        .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
+        let indexed = vindex.as_ref().map_or(0, |p| p.index.len());
         *self
-            .places
+            .vocabulary_index
             .write()
-            .map_err(|_| StoreError::Backend(IndexError::Poisoned.to_string()))? = places;
+            .map_err(|_| StoreError::Backend(IndexError::Poisoned.to_string()))? = vindex;
         Ok(indexed)
     }
 
     /// Install a vocabulary and the index built from the stored BoW vectors under it.
     /// (Cached feature vectors carry their vocabulary id, so they need no flush.)
-    pub fn install(&self, index: PlaceIndex) -> Result<(), IndexError> {
-        *self.places.write().map_err(poisoned)? = Some(index);
+    pub fn install(&self, index: VocabularyIndex) -> Result<(), IndexError> {
+        *self.vocabulary_index.write().map_err(poisoned)? = Some(index);
         Ok(())
     }
 }
 
-/// Every map's engine.
+/// Every map's in-memory index.
 #[derive(Default)]
-pub struct Engine {
-    maps: RwLock<HashMap<MapId, Arc<MapEngine>>>,
+pub struct Indexes {
+    maps: RwLock<HashMap<MapId, Arc<MapIndex>>>,
 }
 
 /// What loading took, for the start-up log and the rebuild benchmark.
@@ -236,7 +237,7 @@ pub struct LoadReport {
     pub phases: LoadPhases,
 }
 
-/// Seconds per phase of [`Engine::load_map`].
+/// Seconds per phase of [`Indexes::load_map`].
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct LoadPhases {
     /// Reading and decoding the keyframes' observations.
@@ -269,8 +270,8 @@ pub struct MapLoad {
     pub phases: LoadPhases,
 }
 
-impl Engine {
-    pub fn map(&self, map: MapId) -> Arc<MapEngine> {
+impl Indexes {
+    pub fn map(&self, map: MapId) -> Arc<MapIndex> {
         if let Ok(maps) = self.maps.read()
             && let Some(m) = maps.get(&map)
         {
@@ -278,8 +279,8 @@ impl Engine {
         }
         match self.maps.write() {
             Ok(mut maps) => maps.entry(map).or_default().clone(),
-            // A poisoned registry still serves a fresh, empty engine rather than panicking.
-            Err(_) => Arc::new(MapEngine::default()),
+            // A poisoned registry still serves a fresh, empty index rather than panicking.
+            Err(_) => Arc::new(MapIndex::default()),
         }
     }
 
@@ -307,7 +308,7 @@ impl Engine {
                 MIN_SHARED_POINTS,
                 observations
                     .into_iter()
-                    .map(|(id, points)| (id.0 as u64, points.into_iter().map(u64::from))),
+                    .map(|(id, points)| (id.key(), points.into_iter().map(u64::from))),
             )
             .map_err(|e| StoreError::Backend(e.to_string()));
             (graph, t.elapsed().as_secs_f64())
@@ -325,46 +326,46 @@ impl Engine {
             .map_err(|e| StoreError::Backend(format!("covisibility rebuild failed: {e}")))?;
         phases.covisibility = seconds;
         let (active, bows, graph) = (active?, bows?, graph?);
-        let (places, phases) =
-            tokio::task::spawn_blocking(move || build_places(active, bows, phases))
+        let (vindex, phases) =
+            tokio::task::spawn_blocking(move || build_vocabulary_index(active, bows, phases))
                 .await
                 .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
-        let indexed = places.as_ref().map_or(0, |p| p.index.len());
-        let engine = Arc::new(MapEngine {
-            places: RwLock::new(places),
+        let indexed = vindex.as_ref().map_or(0, |p| p.index.len());
+        let map_index = Arc::new(MapIndex {
+            vocabulary_index: RwLock::new(vindex),
             covisibility: RwLock::new(graph),
-            ..MapEngine::default()
+            ..MapIndex::default()
         });
         if let Ok(mut maps) = self.maps.write() {
-            maps.insert(map, engine);
+            maps.insert(map, map_index);
         }
         Ok(MapLoad { keyframes, indexed, phases })
     }
 
     /// Rebuild every map's in-memory state from the store (at start).
-    pub async fn load(store: &dyn MapStore) -> Result<(Engine, LoadReport), StoreError> {
+    pub async fn load(store: &dyn MapStore) -> Result<(Indexes, LoadReport), StoreError> {
         let started = Instant::now();
-        let engine = Engine::default();
+        let indexes = Indexes::default();
         let mut report = LoadReport::default();
         for m in store.list_maps().await? {
-            let loaded = engine.load_map(store, m.id).await?;
+            let loaded = indexes.load_map(store, m.id).await?;
             report.maps += 1;
             report.keyframes += loaded.keyframes;
             report.indexed_keyframes += loaded.indexed;
             report.phases.add(&loaded.phases);
         }
         report.seconds = started.elapsed().as_secs_f64();
-        Ok((engine, report))
+        Ok((indexes, report))
     }
 }
 
 /// The vocabulary parsed from its stored text and the inverted index built in bulk from the
 /// BoW vectors stored under it (timed into `phases`).
-fn build_places(
+fn build_vocabulary_index(
     active: Option<(VocabularyInfo, String)>,
     bows: Vec<(KeyframeId, Vec<(u32, f32)>)>,
     mut phases: LoadPhases,
-) -> StoreResult<(Option<PlaceIndex>, LoadPhases)> {
+) -> StoreResult<(Option<VocabularyIndex>, LoadPhases)> {
     let Some((info, text)) = active else { return Ok((None, phases)) };
     let t = Instant::now();
     let vocabulary = Vocabulary::from_dbow2_text(&text)
@@ -373,15 +374,16 @@ fn build_places(
     let t = Instant::now();
     let index = InvertedIndex::rebuild(
         Scoring::L1,
-        bows.into_iter().map(|(id, pairs)| (id.0 as u64, bow_from_pairs(&pairs))),
+        bows.into_iter().map(|(id, pairs)| (id.key(), bow_from_pairs(&pairs))),
     )
     .map_err(|e| StoreError::Backend(e.to_string()))?;
     phases.index = t.elapsed().as_secs_f64();
-    let places = PlaceIndex { vocabulary_id: info.id, vocabulary: Arc::new(vocabulary), index };
-    Ok((Some(places), phases))
+    let vindex =
+        VocabularyIndex { vocabulary_id: info.id, vocabulary: Arc::new(vocabulary), index };
+    Ok((Some(vindex), phases))
 }
 
-impl MapEngine {
+impl MapIndex {
     /// Forget culled or deleted keyframes: their postings and their covisibility edges.
     pub fn remove_keyframes(&self, keyframes: &[KeyframeId]) -> Result<(), IndexError> {
         if keyframes.is_empty() {
@@ -391,16 +393,16 @@ impl MapEngine {
         {
             let mut covis = self.covisibility.write().map_err(poisoned)?;
             for k in keyframes {
-                if covis.contains(k.0 as u64) {
-                    covis.remove_keyframe(k.0 as u64).map_err(refused)?;
+                if covis.contains(k.key()) {
+                    covis.remove_keyframe(k.key()).map_err(refused)?;
                 }
             }
         }
-        let mut places = self.places.write().map_err(poisoned)?;
-        if let Some(p) = places.as_mut() {
+        let mut vindex = self.vocabulary_index.write().map_err(poisoned)?;
+        if let Some(p) = vindex.as_mut() {
             for k in keyframes {
-                if p.index.contains(k.0 as u64) {
-                    p.index.remove(k.0 as u64).map_err(refused)?;
+                if p.index.contains(k.key()) {
+                    p.index.remove(k.key()).map_err(refused)?;
                 }
             }
         }
@@ -437,9 +439,9 @@ mod tests {
             .await
             .expect("save");
         store.activate_vocabulary(map, v.id).await.expect("activate");
-        let incremental = MapEngine::default();
+        let incremental = MapIndex::default();
         incremental
-            .install(PlaceIndex {
+            .install(VocabularyIndex {
                 vocabulary_id: v.id,
                 vocabulary: Arc::new(vocab),
                 index: InvertedIndex::new(Scoring::L1),
@@ -495,11 +497,14 @@ mod tests {
                 .collect();
             incremental.add_keyframes(Some(v.id), &added).expect("add");
         }
-        let (engine, report) = Engine::load(&store).await.expect("load");
+        let (indexes, report) = Indexes::load(&store).await.expect("load");
         assert_eq!((report.keyframes, report.indexed_keyframes), (100, 100));
-        let loaded = engine.map(map);
-        let same = |a: &MapEngine, b: &MapEngine| {
-            let (pa, pb) = (a.places.read().expect("lock"), b.places.read().expect("lock"));
+        let loaded = indexes.map(map);
+        let same = |a: &MapIndex, b: &MapIndex| {
+            let (pa, pb) = (
+                a.vocabulary_index.read().expect("lock"),
+                b.vocabulary_index.read().expect("lock"),
+            );
             let (pa, pb) = (pa.as_ref().expect("index"), pb.as_ref().expect("index"));
             assert_eq!(pa.vocabulary_id, pb.vocabulary_id);
             assert!(pa.index == pb.index, "inverted indexes differ");

@@ -1,6 +1,6 @@
 //! Decoded keyframes kept in memory for relocalization: a query reads 50–170 keyframes, and
 //! reading them from SQLite (≈ 50 KB of BLOBs each) and recomputing their feature vectors
-//! (≈ 0.3 ms each) costs several times the pipeline itself. Hot keyframes — the places robots
+//! (≈ 0.3 ms each) costs several times the pipeline itself. Hot keyframes — the vindex robots
 //! keep relocalizing in — stay decoded here with their feature vector.
 //!
 //! Bounded by a keyframe count (least recently used out, in amortised batches). It is a cache:
@@ -37,18 +37,18 @@ impl CachedKeyframe {
         }
     }
 
-    /// The feature vector under `places`' vocabulary, computed (`levels_up` above the leaves)
+    /// The feature vector under `vindex`' vocabulary, computed (`levels_up` above the leaves)
     /// and kept on first use.
     pub fn feature_vector_under(
         &self,
-        places: &super::PlaceIndex,
+        vindex: &super::VocabularyIndex,
         levels_up: u32,
     ) -> Arc<FeatureVector> {
-        self.feature_vector(places.vocabulary_id).unwrap_or_else(|| {
+        self.feature_vector(vindex.vocabulary_id).unwrap_or_else(|| {
             let fv = Arc::new(
-                places.vocabulary.transform_with_features(&self.keyframe.descriptors, levels_up).1,
+                vindex.vocabulary.transform_with_features(&self.keyframe.descriptors, levels_up).1,
             );
-            self.set_feature_vector(places.vocabulary_id, fv.clone());
+            self.set_feature_vector(vindex.vocabulary_id, fv.clone());
             fv
         })
     }
