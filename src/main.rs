@@ -357,9 +357,9 @@ enum BenchCommand {
         sizes: Vec<usize>,
         #[arg(long, default_value_t = 300)]
         queries: usize,
-        /// Simulator preset: `default` (1000 features per keyframe) or `small` (300).
-        #[arg(long, default_value = "default")]
-        preset: String,
+        /// Simulator preset: `full` (also `default`: 1000 features per keyframe) or `small` (300).
+        #[arg(long, value_enum, default_value_t = lifemap::sim::Preset::Full)]
+        preset: lifemap::sim::Preset,
     },
     /// Start-up rebuild of the in-memory index from SQLite (time per 100 k keyframes).
     Rebuild {
@@ -711,10 +711,9 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 queries,
                 ..Default::default()
             };
-            match preset.as_str() {
-                "default" => {}
-                "small" => config.sim = lifemap::sim::SimConfig::small(),
-                other => anyhow::bail!("unknown preset {other:?} (default, small)"),
+            // The full preset keeps the bench's own default (one lap, its query count).
+            if preset == lifemap::sim::Preset::Small {
+                config.sim = lifemap::sim::SimConfig::small();
             }
             config.sim.queries.count = config.sim.queries.count.max(queries);
             let report = tokio::task::spawn_blocking(move || {

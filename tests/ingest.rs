@@ -7,6 +7,7 @@ use common::{TestServer, batch, map_and_session};
 use lifemap::api::ApiConfig;
 use lifemap::api::dto::{KeyframeBatch, KeyframeDto};
 use lifemap::client::WireFormat;
+use lifemap::store::prelude::*;
 use serde_json::{Value, json};
 
 fn assert_keyframe_matches(
@@ -661,7 +662,7 @@ async fn the_server_accepts_what_the_spec_allows_and_only_canonical_ids() {
 #[tokio::test]
 async fn interrupted_jobs_are_failed_with_progress_zero() {
     use lifemap::model::JobState;
-    use lifemap::store::{MapStore, SqliteStore};
+    use lifemap::store::SqliteStore;
     use std::sync::Arc;
     let dir = tempfile::tempdir().unwrap();
     let store = Arc::new(SqliteStore::open(&dir.path().join("jobs.db")).await.unwrap());

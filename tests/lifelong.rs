@@ -11,7 +11,8 @@ use lifemap::client::{SessionFile, WireFormat};
 use lifemap::geometry::Pose;
 use lifemap::model::MapId;
 use lifemap::sim::{self, Appearance, SimConfig};
-use lifemap::store::{MapStore, SqliteStore};
+use lifemap::store::SqliteStore;
+use lifemap::store::prelude::*;
 use serde_json::{Value, json};
 
 /// A keyframe observing exactly `landmarks` (one keypoint each) at a pose looking along +x.

@@ -31,7 +31,8 @@ use serde_json::{Value, json};
 use crate::api::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PointDto, PoseDto};
 use crate::model::MapId;
 use crate::rng::SplitMix64;
-use crate::store::{MapStore, SqliteStore};
+use crate::store::SqliteStore;
+use crate::store::prelude::*;
 
 #[derive(Debug, Clone)]
 pub struct CrashConfig {

@@ -15,6 +15,7 @@ use crate::geometry::{Camera, Pose};
 use crate::indexes::Indexes;
 use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularySource};
 use crate::sim::rng::SimRng;
+use crate::store::prelude::*;
 use crate::store::{MapStore, SqliteStore};
 
 #[derive(Debug, Clone, serde::Serialize)]

@@ -418,6 +418,7 @@ mod tests {
     use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularySource};
     use crate::sim::rng::SimRng;
     use crate::store::SqliteStore;
+    use crate::store::prelude::*;
 
     /// What start-up rebuilds from SQLite is exactly what uploads built incrementally: the same
     /// inverted index (slots, lists, weights) and the same covisibility graph — and both stay

@@ -18,6 +18,7 @@ use super::simulate;
 pub enum Preset {
     /// [`SimConfig::default`]: 4 aisles × 20 bays, 2 laps, 1000 features per frame.
     #[default]
+    #[value(alias = "default")]
     Full,
     /// [`SimConfig::small`]: for tests and demos.
     Small,

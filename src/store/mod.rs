@@ -149,13 +149,13 @@ pub struct TrajectoryPose {
     pub pose: Pose,
 }
 
+/// Maps, their sessions and settings.
 #[async_trait]
-pub trait MapStore: Send + Sync + 'static {
+pub trait CatalogStore: Send + Sync {
     async fn create_map(&self, name: &str) -> StoreResult<MapInfo>;
     async fn list_maps(&self) -> StoreResult<Vec<MapInfo>>;
     async fn get_map(&self, map: MapId) -> StoreResult<MapInfo>;
     async fn delete_map(&self, map: MapId) -> StoreResult<()>;
-
     /// The first session of a map defines the map frame (`T_map←session` = identity).
     /// A new open session. It lives in the map frame when it is the map's first session or when
     /// `in_map_frame` (a robot that relocalized on boot and uploads map-frame poses).
@@ -181,7 +181,15 @@ pub trait MapStore: Send + Sync + 'static {
     async fn list_sessions(&self, map: MapId) -> StoreResult<Vec<SessionInfo>>;
     async fn get_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
     async fn close_session(&self, map: MapId, session: SessionId) -> StoreResult<SessionInfo>;
+    /// The map's lifelong settings (`{}` in the row gives the defaults).
+    async fn map_settings(&self, map: MapId) -> StoreResult<MapSettings>;
+    async fn set_map_settings(&self, map: MapId, settings: &MapSettings) -> StoreResult<()>;
+    async fn map_counts(&self, map: MapId) -> StoreResult<MapCounts>;
+}
 
+/// Upload batches: one transaction per batch (`store::plan` says what it writes).
+#[async_trait]
+pub trait IngestStore: Send + Sync {
     /// Store a batch in one transaction. Keyframes whose `client_id` the session already used
     /// (see [`MapStore::known_client_ids`]) are reported as duplicates and not stored again
     /// (idempotent retry); the gate's dropped client ids are remembered with the batch.
@@ -199,10 +207,33 @@ pub trait MapStore: Send + Sync + 'static {
         session: SessionId,
         client_ids: &[&str],
     ) -> StoreResult<std::collections::HashSet<String>>;
-    async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe>;
-    async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>>;
-    async fn map_counts(&self, map: MapId) -> StoreResult<MapCounts>;
+}
 
+/// Reading stored keyframes.
+#[async_trait]
+pub trait KeyframeStore: Send + Sync {
+    async fn get_keyframe(&self, map: MapId, keyframe: KeyframeId) -> StoreResult<StoredKeyframe>;
+    /// Several keyframes as stored, in the order asked for; unknown ids are left out (two
+    /// statements however many: what a relocalization's candidate set needs).
+    async fn get_keyframes(
+        &self,
+        map: MapId,
+        keyframes: &[KeyframeId],
+    ) -> StoreResult<Vec<StoredKeyframe>>;
+    async fn trajectory(&self, map: MapId, session: SessionId) -> StoreResult<Vec<TrajectoryPose>>;
+    /// Every keyframe's distinct observed map points (for the covisibility graph).
+    async fn load_observations(&self, map: MapId) -> StoreResult<Vec<(KeyframeId, Vec<PointId>)>>;
+    /// Descriptor sets of up to `max_keyframes` keyframes spread evenly over the map, for training.
+    async fn training_documents(
+        &self,
+        map: MapId,
+        max_keyframes: usize,
+    ) -> StoreResult<Vec<Vec<Descriptor>>>;
+}
+
+/// Vocabularies, BoW vectors and posting lists.
+#[async_trait]
+pub trait VocabularyStore: Send + Sync {
     // --- place recognition: vocabularies, BoW vectors and postings
     /// Store a vocabulary (as DBoW2 text), inactive until [`MapStore::activate_vocabulary`].
     async fn save_vocabulary(
@@ -243,26 +274,11 @@ pub trait MapStore: Send + Sync + 'static {
         map: MapId,
         vocabulary: VocabularyId,
     ) -> StoreResult<Vec<(KeyframeId, Vec<(u32, f32)>)>>;
-    /// Every keyframe's distinct observed map points (for the covisibility graph).
-    async fn load_observations(&self, map: MapId) -> StoreResult<Vec<(KeyframeId, Vec<PointId>)>>;
-    /// Descriptor sets of up to `max_keyframes` keyframes spread evenly over the map, for training.
-    async fn training_documents(
-        &self,
-        map: MapId,
-        max_keyframes: usize,
-    ) -> StoreResult<Vec<Vec<Descriptor>>>;
+}
 
-    /// Several keyframes as stored, in the order asked for; unknown ids are left out (two
-    /// statements however many: what a relocalization's candidate set needs).
-    async fn get_keyframes(
-        &self,
-        map: MapId,
-        keyframes: &[KeyframeId],
-    ) -> StoreResult<Vec<StoredKeyframe>>;
-
-    /// The map's lifelong settings (`{}` in the row gives the defaults).
-    async fn map_settings(&self, map: MapId) -> StoreResult<MapSettings>;
-    async fn set_map_settings(&self, map: MapId, settings: &MapSettings) -> StoreResult<()>;
+/// Places, experiences, the cull, relocalization attempts and the lifelong statistics.
+#[async_trait]
+pub trait LifelongStore: Send + Sync {
     /// The stored experiences of one place, each with the keyframes that witness it.
     async fn place_experiences(
         &self,
@@ -283,17 +299,24 @@ pub trait MapStore: Send + Sync + 'static {
     /// Points whose stored `observers` differs from a recount over every keyframe's
     /// observations: `(point, stored, recounted)`. Empty when the invariant holds.
     async fn observer_audit(&self, map: MapId) -> StoreResult<Vec<(PointId, u32, u32)>>;
-
-    /// Write a merge's result in one transaction: each session's new `T_map←session` (sessions
-    /// listed in `merged` also change state to `merged`), keyframes' new `T_session←camera`
-    /// and landmarks' new session-frame positions.
-    async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()>;
-
     /// Append to the relocalization attempt log.
     /// Log an attempt and, in the same transaction, anchor its session from the fix (see
     /// [`RelocAttempt::fix`]). Returns whether the session was anchored by this attempt.
     async fn log_reloc_attempt(&self, map: MapId, attempt: &RelocAttempt) -> StoreResult<bool>;
+}
 
+/// A merge's write-back.
+#[async_trait]
+pub trait MergeStore: Send + Sync {
+    /// Write a merge's result in one transaction: each session's new `T_map←session` (sessions
+    /// listed in `merged` also change state to `merged`), keyframes' new `T_session←camera`
+    /// and landmarks' new session-frame positions.
+    async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()>;
+}
+
+/// The job table.
+#[async_trait]
+pub trait JobStore: Send + Sync {
     // --- jobs
     async fn create_job(&self, map: MapId, kind: &str) -> StoreResult<JobId>;
     async fn update_job(
@@ -309,10 +332,35 @@ pub trait MapStore: Send + Sync + 'static {
     async fn job_active(&self, map: MapId, kind: &str) -> StoreResult<bool>;
     /// Jobs left queued or running (at start: by a previous process), oldest first.
     async fn unfinished_jobs(&self) -> StoreResult<Vec<JobInfo>>;
+}
+
+/// The whole store, one trait per aggregate: a backend implements each (`SqliteStore` in
+/// `store::sqlite`, one file per aggregate). Callers bring the aggregates' methods into scope
+/// with `use crate::store::prelude::*`.
+#[async_trait]
+pub trait MapStore:
+    CatalogStore
+    + IngestStore
+    + KeyframeStore
+    + VocabularyStore
+    + LifelongStore
+    + MergeStore
+    + JobStore
+    + Send
+    + Sync
+    + 'static
+{
     /// A committed write that allocates pages: succeeds only when the database can grow (used
     /// to find out that space has returned after a storage fault).
     async fn probe_write(&self) -> StoreResult<()>;
-
     /// Export scans and database snapshots (`store::export`).
     fn exports(&self) -> &dyn export::ExportStore;
+}
+
+/// The aggregate traits, to call a [`MapStore`]'s methods.
+pub mod prelude {
+    pub use super::{
+        CatalogStore as _, IngestStore as _, JobStore as _, KeyframeStore as _, LifelongStore as _,
+        MapStore, MergeStore as _, VocabularyStore as _,
+    };
 }

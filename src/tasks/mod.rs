@@ -300,6 +300,7 @@ mod tests {
 
     use super::*;
     use crate::store::SqliteStore;
+    use crate::store::prelude::*;
 
     async fn state(store: &SqliteStore, map: MapId, job: JobId) -> JobState {
         store.get_job(map, job).await.expect("job").state

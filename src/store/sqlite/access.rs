@@ -189,7 +189,7 @@ impl AccessStore for SqliteStore {
 mod tests {
     use super::*;
     use crate::auth::secret::{Secret, matches};
-    use crate::store::MapStore;
+    use crate::store::prelude::*;
 
     async fn store() -> (tempfile::TempDir, SqliteStore) {
         let dir = tempfile::tempdir().expect("tempdir");
