@@ -374,7 +374,7 @@ pub async fn retrieve(
             .collect(),
         margin: r.flat.margin as f64,
         achievable_score: r.flat.achievable_score as f64,
-        places: r.grouped.places.iter().take(top).map(place_dto).collect(),
+        places: r.grouped.groups.iter().take(top).map(place_dto).collect(),
         postings_touched: r.flat.postings_touched,
         timings_us: serde_json::json!({
             "bow": r.bow_us, "retrieve": r.total_us - r.bow_us, "total": r.total_us,
@@ -382,7 +382,7 @@ pub async fn retrieve(
     }))
 }
 
-fn place_dto(p: &crate::retrieval::PlaceCandidate) -> PlaceDto {
+fn place_dto(p: &crate::retrieval::GroupCandidate) -> PlaceDto {
     PlaceDto {
         keyframe: p.keyframe.to_string(),
         score: p.score as f64,

@@ -256,7 +256,7 @@ pub fn retrieval_recall(config: &RecallConfig) -> Result<RecallReport, RecallErr
         let plain_answers: Vec<bool> =
             ranked.candidates.iter().map(|c| correct(c.keyframe)).collect();
         let grouped_answers: Vec<bool> =
-            places.places.iter().map(|p| correct(p.keyframe)).collect();
+            places.groups.iter().map(|p| correct(p.keyframe)).collect();
         plain.add(plain_answers.iter().copied(), config.top_k);
         grouped.add(grouped_answers.iter().copied(), config.top_k);
         let label = query.appearance.to_string();

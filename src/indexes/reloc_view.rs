@@ -38,7 +38,7 @@ pub fn candidate_keyframes(
     let mut out = Vec::new();
     let mut seen = HashSet::new();
     let mut neighbours = Vec::new();
-    for place in grouped.places.iter().take(config.top_k * 3) {
+    for place in grouped.groups.iter().take(config.top_k * 3) {
         neighbours.clear();
         covisibility.best_covisible(place.keyframe, config.group_neighbours, &mut neighbours);
         for k in std::iter::once(place.keyframe).chain(neighbours.iter().copied()) {

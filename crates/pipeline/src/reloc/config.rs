@@ -105,7 +105,7 @@ impl RelocConfig {
     /// Reject parameters that make the gates meaningless.
     pub fn validate(&self) -> Result<(), RelocError> {
         let bad = |what: &str| Err(RelocError::InvalidConfig(what.to_string()));
-        if self.top_k == 0 || self.top_k > super::group::MAX_PLACES {
+        if self.top_k == 0 || self.top_k > super::group::MAX_GROUPS {
             return bad("top_k must lie in 1..=64");
         }
         if self.separation_m.is_nan() || self.separation_m < 0.0 {

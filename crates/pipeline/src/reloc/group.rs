@@ -22,8 +22,8 @@ use crate::vocab::{FeatureVector, Vocabulary};
 
 /// Maximum number of retrieved places per search (`RelocConfig::top_k`). The exhaustive search
 /// of a small map ([`super::Relocalizer::relocalize_exhaustive`]) has one place per keyframe:
-/// [`PlaceUnion::places_of`] holds as many bits per point as there are places.
-pub const MAX_PLACES: usize = 64;
+/// [`GroupUnion::groups_of`] holds as many bits per point as there are places.
+pub const MAX_GROUPS: usize = 64;
 
 /// The unique map points of all places, each with one representative observation: the first
 /// member (best place first, candidate before neighbours) that sees it.
@@ -31,21 +31,21 @@ pub const MAX_PLACES: usize = 64;
 /// Lives in [`super::RelocScratch`]: every buffer is cleared, not freed, between queries, so a
 /// warmed-up relocalizer gathers ~10⁵ observations without touching the allocator.
 #[derive(Debug, Default)]
-pub(crate) struct PlaceUnion {
+pub(crate) struct GroupUnion {
     pub ids: Vec<MapPointId>,
     /// The representative observation: (index into [`Sources`], keypoint index).
     observed_at: Vec<(u32, u32)>,
-    /// Map-frame positions, fetched on first use (see [`PlaceUnion::position`]).
+    /// Map-frame positions, fetched on first use (see [`GroupUnion::position`]).
     positions: Vec<Option<Point3<f64>>>,
     fetched: Vec<bool>,
     pub words: Vec<[u64; 4]>,
     /// Keypoint angles of the representative observations; filled for matched points only
     /// (the rotation histogram reads nothing else).
     pub angles: Vec<f32>,
-    /// Bit `p` of point `i`'s `stride` words (`places_of[i * stride + p / 64]`) set iff place
+    /// Bit `p` of point `i`'s `stride` words (`groups_of[i * stride + p / 64]`) set iff place
     /// `p` observes the point.
-    pub places_of: Vec<u64>,
-    /// Words of `places_of` per point: ⌈places / 64⌉.
+    pub groups_of: Vec<u64>,
+    /// Words of `groups_of` per point: ⌈places / 64⌉.
     stride: usize,
     /// Per entry of the query's feature vector (same order), the union points under that
     /// vocabulary node: the candidates of node-restricted matching.
@@ -61,7 +61,7 @@ pub(crate) struct PlaceUnion {
     distances: Vec<u32>,
 }
 
-/// The keyframes that contributed points to a [`PlaceUnion`], borrowed from the map for the
+/// The keyframes that contributed points to a [`GroupUnion`], borrowed from the map for the
 /// duration of one query: positions and angles are read from them only for the few points a
 /// query descriptor comes close to, instead of being copied for all ~2.5·10⁴.
 pub(crate) struct Sources<'m, M: MapView> {
@@ -83,7 +83,7 @@ fn hamming(a: &[u64; 4], b: &[u64; 4]) -> u32 {
         + (a[3] ^ b[3]).count_ones()
 }
 
-impl PlaceUnion {
+impl GroupUnion {
     pub fn len(&self) -> usize {
         self.ids.len()
     }
@@ -96,7 +96,7 @@ impl PlaceUnion {
         self.fetched.clear();
         self.words.clear();
         self.angles.clear();
-        self.places_of.clear();
+        self.groups_of.clear();
         let nodes = query_fv.len();
         self.by_query_node.iter_mut().for_each(Vec::clear);
         if self.by_query_node.len() < nodes {
@@ -131,7 +131,7 @@ impl PlaceUnion {
                 if !fresh {
                     let (a, b) = self.keyframe_ranges[slot as usize];
                     for &i in &self.keyframe_points[a as usize..b as usize] {
-                        self.places_of[i as usize * self.stride + word] |= bit;
+                        self.groups_of[i as usize * self.stride + word] |= bit;
                     }
                     continue;
                 }
@@ -209,7 +209,7 @@ impl PlaceUnion {
         let (i, fresh) = self.index_of.get_or_insert(*pid, || next);
         self.keyframe_points.push(i);
         if !fresh {
-            self.places_of[i as usize * self.stride + word] |= bit;
+            self.groups_of[i as usize * self.stride + word] |= bit;
             return;
         }
         self.ids.push(*pid);
@@ -218,9 +218,9 @@ impl PlaceUnion {
         self.fetched.push(false);
         self.words.push(d.words());
         self.angles.push(0.0);
-        let first = self.places_of.len();
-        self.places_of.resize(first + self.stride, 0);
-        self.places_of[first + word] = bit;
+        let first = self.groups_of.len();
+        self.groups_of.resize(first + self.stride, 0);
+        self.groups_of[first + word] = bit;
         if let Some(b) = bucket {
             self.by_query_node[b].push(i);
         }
@@ -282,7 +282,7 @@ impl PlaceUnion {
     }
 
     /// One-to-one matches of the query against the union: within vocabulary nodes (the
-    /// buckets [`PlaceUnion::gather`] filled for this `query_fv`), or by brute force over all
+    /// buckets [`GroupUnion::gather`] filled for this `query_fv`), or by brute force over all
     /// points when the node search finds fewer than `brute_force_below`.
     pub fn match_query(
         &mut self,
@@ -354,7 +354,7 @@ impl PlaceUnion {
         let (word, bit) = (p / 64, 1u64 << (p % 64));
         let own: Vec<Match> = matches
             .iter()
-            .filter(|m| self.places_of[m.map as usize * self.stride + word] & bit != 0)
+            .filter(|m| self.groups_of[m.map as usize * self.stride + word] & bit != 0)
             .copied()
             .collect();
         if !check_orientation {
@@ -389,7 +389,7 @@ impl Judged {
     }
 }
 
-/// Result of [`PlaceUnion::match_query`].
+/// Result of [`GroupUnion::match_query`].
 #[derive(Debug, Clone, Default)]
 pub(crate) struct UnionMatches {
     pub matches: Vec<Match>,
@@ -418,7 +418,7 @@ fn one_to_one(mut candidates: Vec<Match>, n_query: usize, n_map: usize) -> Vec<M
 pub(crate) fn correspondences(
     matches: &[Match],
     keypoints: &[Keypoint],
-    union: &PlaceUnion,
+    union: &GroupUnion,
 ) -> (Vec<Point3<f64>>, Vec<Point2<f64>>) {
     matches
         .iter()

@@ -2,7 +2,9 @@
 //! the covisibility graph shares) and a reusable dedupe table.
 
 pub use crate::retrieval::hash::IdHashMap;
-use crate::retrieval::hash::K;
+
+/// FxHash's multiplier (the slot hash of [`IdSlots`]).
+const K: u64 = 0xF135_7AEA_2E62_A9C5;
 
 /// Reusable `u64 → u32` table for deduplicating the map points of one query's places.
 ///

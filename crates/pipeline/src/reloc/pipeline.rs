@@ -5,16 +5,16 @@ use std::time::Instant;
 use nalgebra::Matrix6;
 
 use super::config::{RelocConfig, RelocError};
-use super::group::{PlaceUnion, UnionMatches, correspondences};
+use super::group::{GroupUnion, UnionMatches, correspondences};
 use super::map::MapView;
 use super::outcome::{RansacSummary, RelocOutcome, RelocStatus, RetrievalSummary, StageTimings};
 use crate::estimation::{
-    AbsolutePoseEstimator, AmbiguityDecision, Estimator, InlierGate, PlaceHypothesis, PriorGate,
+    AbsolutePoseEstimator, AmbiguityDecision, Estimator, InlierGate, PoseHypothesis, PriorGate,
     Ransac, RansacOptions, RefineOptions, RobustLoss, pose_covariance, refine_pose,
 };
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
-use crate::retrieval::{InvertedIndex, KeyframeId, PlaceCandidate, QueryScratch};
+use crate::retrieval::{GroupCandidate, InvertedIndex, KeyframeId, QueryScratch};
 use crate::vocab::{FeatureVector, Vocabulary};
 
 /// How the correspondence search finds candidates: within the query's vocabulary nodes (brute
@@ -52,7 +52,7 @@ pub struct Query<'a> {
 pub struct RelocScratch {
     retrieval: QueryScratch,
     members: Vec<Vec<KeyframeId>>,
-    union: PlaceUnion,
+    union: GroupUnion,
 }
 
 /// A verified place.
@@ -68,8 +68,8 @@ struct Hypothesis {
 }
 
 impl Hypothesis {
-    fn as_place(&self) -> PlaceHypothesis {
-        PlaceHypothesis {
+    fn as_pose_hypothesis(&self) -> PoseHypothesis {
+        PoseHypothesis {
             t_world_camera: self.t_map_camera,
             num_inliers: self.inliers,
             num_correspondences: self.correspondences,
@@ -126,8 +126,8 @@ impl Relocalizer {
         // 2. Grouped retrieval; only places in the map frame may answer.
         let t = Instant::now();
         let grouped = index.query_grouped(&bow, &c.grouping, map, &mut scratch.retrieval);
-        let places: Vec<PlaceCandidate> = grouped
-            .places
+        let places: Vec<GroupCandidate> = grouped
+            .groups
             .iter()
             .filter(|p| map.keyframe(p.keyframe).is_some_and(|k| k.in_map_frame()))
             .take(c.top_k)
@@ -394,14 +394,14 @@ impl Relocalizer {
 
         // 6. Ambiguity: the strongest *different* place that passes the statistical gate (the
         //    floor is not applied to the competitor: a 14-inlier rival is still a rival).
-        let best_place = h.as_place();
+        let best_place = h.as_pose_hypothesis();
         let rival = strongest(&|k| {
             k != best
                 && passes_gate(k)
                 && c.ambiguity
                     .are_different_places(&best_place.t_world_camera, &hypotheses[k].t_map_camera)
         });
-        let rival_place = rival.map(|k| hypotheses[k].as_place());
+        let rival_place = rival.map(|k| hypotheses[k].as_pose_hypothesis());
         if let AmbiguityDecision::Ambiguous { p_value } =
             c.ambiguity.decide(&best_place, rival_place.as_ref())
         {

@@ -31,7 +31,7 @@ pub use absolute_pose::{
 pub use error::EstimationError;
 pub use estimator::Estimator;
 pub use gates::{
-    AmbiguityDecision, AmbiguityTest, GateDecision, InlierGate, PlaceHypothesis, PriorGate,
+    AmbiguityDecision, AmbiguityTest, GateDecision, InlierGate, PoseHypothesis, PriorGate,
     PriorGateDecision,
 };
 pub use lifemap_geometry::rng::SplitMix64;

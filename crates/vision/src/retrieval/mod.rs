@@ -20,6 +20,6 @@ mod tests;
 pub use covisibility::{Covisibility, CovisibilityError, CovisibilityGraph, MapPointId};
 pub use index::{IndexError, InvertedIndex, KeyframeId, QueryScratch};
 pub use query::{
-    Candidate, GroupedResult, GroupingParams, MinScore, PlaceCandidate, QueryParams, QueryResult,
+    Candidate, GroupCandidate, GroupedResult, GroupingParams, MinScore, QueryParams, QueryResult,
 };
 pub use scoring::Scoring;

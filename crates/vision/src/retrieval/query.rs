@@ -122,7 +122,7 @@ impl Default for GroupingParams {
 
 /// One place hypothesis: the best keyframe of a covisibility group.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PlaceCandidate {
+pub struct GroupCandidate {
     pub keyframe: KeyframeId,
     pub score: f32,
     /// Sum of the scores of the group (candidate + its scored covisible neighbours).
@@ -134,7 +134,7 @@ pub struct PlaceCandidate {
 #[derive(Debug, Clone, PartialEq)]
 pub struct GroupedResult {
     /// Best group first; each keyframe appears once.
-    pub places: Vec<PlaceCandidate>,
+    pub groups: Vec<GroupCandidate>,
     pub achievable_score: f32,
     pub max_common_words: u32,
     /// Candidates that passed the common-words and min-score rules.
@@ -207,12 +207,12 @@ impl InvertedIndex {
             .map(|h| (h.keyframe, h.score))
             .collect();
         let mut neighbours = Vec::with_capacity(params.neighbours);
-        let mut groups: Vec<PlaceCandidate> = Vec::with_capacity(scored.len());
+        let mut groups: Vec<GroupCandidate> = Vec::with_capacity(scored.len());
         for (&kf, &score) in &scored {
             neighbours.clear();
             covisibility.best_covisible(kf, params.neighbours, &mut neighbours);
             let mut group =
-                PlaceCandidate { keyframe: kf, score, group_score: score, group_size: 1 };
+                GroupCandidate { keyframe: kf, score, group_score: score, group_size: 1 };
             for n in &neighbours {
                 if let Some(&s) = scored.get(n) {
                     group.group_score += s;
@@ -240,7 +240,7 @@ impl InvertedIndex {
                 .then(a.keyframe.cmp(&b.keyframe))
         });
         GroupedResult {
-            places: groups,
+            groups,
             achievable_score: summary.achievable,
             max_common_words: max_common,
             scored_candidates: scored.len(),

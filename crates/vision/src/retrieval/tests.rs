@@ -138,8 +138,8 @@ fn an_aliased_keyframe_without_covisible_support_loses_to_a_covisible_group() {
     let g = index.query_grouped(&q, &GroupingParams::default(), &covis, &mut scratch);
     assert_eq!(g.max_common_words, 10);
     assert_eq!(g.scored_candidates, 4);
-    assert_eq!(g.places.len(), 1, "{:?}", g.places);
-    let p = g.places[0];
+    assert_eq!(g.groups.len(), 1, "{:?}", g.groups);
+    let p = g.groups[0];
     assert_eq!((p.keyframe, p.group_size), (a, 3));
     assert!(close(f64::from(p.group_score), 1.85, 1e-5));
 }
@@ -154,7 +154,7 @@ fn grouping_requires_enough_common_words() {
     let covis = CovisibilityGraph::new(15);
     let g =
         index.query_grouped(&q, &GroupingParams::default(), &covis, &mut QueryScratch::default());
-    assert_eq!(g.places.iter().map(|p| p.keyframe).collect::<Vec<_>>(), vec![1]);
+    assert_eq!(g.groups.iter().map(|p| p.keyframe).collect::<Vec<_>>(), vec![1]);
 }
 
 fn bow_strategy() -> impl Strategy<Value = BowVector> {

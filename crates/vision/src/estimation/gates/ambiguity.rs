@@ -16,7 +16,7 @@ use lifemap_geometry::geometry::{Pose, se3};
 
 /// A verified candidate: its pose and support.
 #[derive(Debug, Clone, PartialEq)]
-pub struct PlaceHypothesis {
+pub struct PoseHypothesis {
     pub t_world_camera: Pose,
     pub num_inliers: usize,
     pub num_correspondences: usize,
@@ -64,8 +64,8 @@ impl AmbiguityTest {
     /// Decide between `best` and the strongest other hypothesis that passed the inlier gate.
     pub fn decide(
         &self,
-        best: &PlaceHypothesis,
-        runner_up: Option<&PlaceHypothesis>,
+        best: &PoseHypothesis,
+        runner_up: Option<&PoseHypothesis>,
     ) -> AmbiguityDecision {
         let Some(r) = runner_up else {
             return AmbiguityDecision::Unique;
@@ -92,8 +92,8 @@ mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
-    fn hyp(x: f64, yaw_deg: f64, m: usize, n: usize) -> PlaceHypothesis {
-        PlaceHypothesis {
+    fn hyp(x: f64, yaw_deg: f64, m: usize, n: usize) -> PoseHypothesis {
+        PoseHypothesis {
             t_world_camera: Pose::from_parts(
                 Translation3::new(x, 0.0, 0.0),
                 UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians()),

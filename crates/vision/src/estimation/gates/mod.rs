@@ -8,6 +8,6 @@ pub mod ambiguity;
 pub mod inlier_gate;
 pub mod prior_gate;
 
-pub use ambiguity::{AmbiguityDecision, AmbiguityTest, PlaceHypothesis};
+pub use ambiguity::{AmbiguityDecision, AmbiguityTest, PoseHypothesis};
 pub use inlier_gate::{GateDecision, InlierGate};
 pub use prior_gate::{PriorGate, PriorGateDecision};
