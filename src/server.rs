@@ -15,8 +15,9 @@ use tokio::sync::{Semaphore, watch};
 use tokio::task::JoinSet;
 use tokio::time::Instant;
 
-use crate::api::{self, ApiConfig, AppState, Limits, RelocAdmission};
+use crate::api::{self, ApiConfig, AppState, Limits};
 use crate::indexes::Indexes;
+use crate::service::RelocAdmission;
 use crate::shutdown::InFlight;
 use crate::store::health::StorageHealth;
 use crate::store::{MapStore, SqliteStore, StoreError};

@@ -6,8 +6,8 @@
 //!   timed-out write still finishes whole (in-memory index and store stay in step; a retry is idempotent)
 //!   and a timed-out relocalization keeps its CPU slot until its RANSAC ends; the client gets
 //!   `503 timeout` with `Retry-After` at the limit.
-//! - The relocalization queue is `crate::service::RelocAdmission` (re-exported here); its
-//!   refusal is `503 overloaded` with `Retry-After`.
+//! - The relocalization queue is `crate::service::RelocAdmission`; its refusal is
+//!   `503 overloaded` with `Retry-After`.
 
 use std::time::Duration;
 
@@ -90,8 +90,6 @@ impl Limits {
 
 /// Seconds a client should wait before retrying after a `503`.
 pub const RETRY_AFTER_SECONDS: u64 = 1;
-
-pub use crate::service::{RelocAdmission, RelocSlot};
 
 /// Middleware: the route's handler time limit (see the module doc).
 pub async fn deadline(State(state): State<AppState>, req: Request, next: Next) -> Response {

@@ -32,7 +32,7 @@ use tower_http::trace::TraceLayer;
 
 use crate::store::health::StorageHealth;
 pub use error::{ApiError, ApiResult};
-pub use limits::{Limits, RelocAdmission};
+pub use limits::Limits;
 
 /// Server settings the handlers need.
 #[derive(Debug, Clone)]

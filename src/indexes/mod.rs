@@ -52,6 +52,15 @@ pub enum IndexError {
     Update(String),
 }
 
+/// An operation over the store and the in-memory index failed in one or the other.
+#[derive(Debug, thiserror::Error)]
+pub enum IndexingError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Index(#[from] IndexError),
+}
+
 /// What a query reads, under the read locks: the installed vocabulary and inverted index (none
 /// before the map's first vocabulary) and the covisibility graph.
 pub struct MapRead<'a> {
@@ -193,7 +202,11 @@ impl MapIndex {
     /// Rebuild the vocabulary and inverted index from the store (after a vocabulary swap),
     /// keeping the covisibility graph and keyframe cache: uploads updating those meanwhile lose
     /// nothing. Returns how many keyframes the new index holds.
-    pub async fn reload_places(&self, store: &dyn MapStore, map: MapId) -> StoreResult<usize> {
+    pub async fn reload_vocabulary_index(
+        &self,
+        store: &dyn MapStore,
+        map: MapId,
+    ) -> Result<usize, IndexingError> {
         let active = store.active_vocabulary(map).await?;
         let bows = match &active {
             Some((info, _)) => store.load_bows(map, info.id).await?,
@@ -203,12 +216,9 @@ impl MapIndex {
             build_vocabulary_index(active, bows, LoadPhases::default())
         })
         .await
-        .map_err(|e| StoreError::Backend(format!("index rebuild failed: {e}")))??;
+        .map_err(|e| IndexError::Update(format!("index rebuild failed: {e}")))??;
         let indexed = vindex.as_ref().map_or(0, |p| p.index.len());
-        *self
-            .vocabulary_index
-            .write()
-            .map_err(|_| StoreError::Backend(IndexError::Poisoned.to_string()))? = vindex;
+        *self.vocabulary_index.write().map_err(poisoned)? = vindex;
         Ok(indexed)
     }
 

@@ -5,6 +5,7 @@
 use super::{App, ServiceResult, cull, novelty};
 use crate::indexes::{bow_from_pairs, bow_to_pairs};
 use crate::model::{KeyframeId, MapId, NewBatch, SessionId};
+use crate::store::plan;
 use crate::tasks::vocabulary as vocab_tasks;
 
 /// What an upload did.
@@ -52,10 +53,8 @@ pub async fn upload(
     // them, so the gate neither re-decides nor re-counts them.
     let sent: Vec<&str> = batch.keyframes.iter().map(|k| k.client_id.as_str()).collect();
     let known = app.store.known_client_ids(map, session, &sent).await?;
-    let (fresh, repeated): (Vec<_>, Vec<_>) =
-        batch.keyframes.into_iter().partition(|k| !known.contains(&k.client_id));
+    let (fresh, mut duplicates) = plan::split_duplicates(batch.keyframes, &known);
     batch.keyframes = fresh;
-    let mut duplicates: Vec<String> = repeated.into_iter().map(|k| k.client_id).collect();
     batch.travelled = batch
         .keyframes
         .iter()

@@ -9,19 +9,12 @@
 use std::sync::Arc;
 
 use super::{TaskContext, TaskQueue};
-use crate::indexes::{IndexError, MapIndex, bow_from_pairs, bow_to_pairs};
+use crate::indexes::{MapIndex, bow_from_pairs, bow_to_pairs};
 use crate::model::{JobId, KeyframeId, MapId, VocabularyId, VocabularySource};
 use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{TrainParams, Vocabulary};
 
-/// Indexing keyframes failed: in the store, or in the in-memory index (a bug of this process).
-#[derive(Debug, thiserror::Error)]
-pub enum IndexingError {
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    #[error(transparent)]
-    Index(#[from] IndexError),
-}
+pub use crate::indexes::IndexingError;
 
 pub const AUTO_TRAIN_MIN_KEYFRAMES: u64 = 50;
 pub const AUTO_TRAIN_MIN_DESCRIPTORS: u64 = 50_000;
@@ -185,7 +178,7 @@ pub async fn index_missing(
 ) -> Result<usize, IndexingError> {
     let _indexing = map_index.lock_indexing().await;
     if map_index.vocabulary().map(|(id, _)| id) != store.active_vocabulary_id(map).await? {
-        map_index.reload_places(store, map).await?;
+        map_index.reload_vocabulary_index(store, map).await?;
     }
     let Some((id, vocabulary)) = map_index.vocabulary() else { return Ok(0) };
     let indexed = index_pending(store, map, (id, &vocabulary), Some(map_index), None).await?;
@@ -216,7 +209,7 @@ async fn reindex(
     let _indexing = map_index.lock_indexing().await;
     store.activate_vocabulary(ctx.map, id).await.map_err(|e| e.to_string())?;
     indexed += index_pending(store, ctx.map, new, None, None).await.map_err(|e| e.to_string())?;
-    map_index.reload_places(store, ctx.map).await.map_err(|e| e.to_string())?;
+    map_index.reload_vocabulary_index(store, ctx.map).await.map_err(|e| e.to_string())?;
     Ok(indexed)
 }
 

@@ -44,7 +44,6 @@ impl IngestStore for SqliteStore {
         let plan = BatchPlan::new(&fresh, &batch.points, existing, next_keyframe, next_point)?;
         let mut outcome = BatchOutcome {
             accepted: plan.keyframes.iter().map(|k| k.id).collect(),
-            observed: plan.keyframes.iter().map(|k| k.observed.clone()).collect(),
             duplicates,
             moved_points: plan.moved_points.len(),
             ..BatchOutcome::default()
@@ -143,6 +142,7 @@ impl IngestStore for SqliteStore {
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
+        outcome.observed = plan.keyframes.into_iter().map(|k| k.observed).collect();
         Ok(outcome)
     }
 
