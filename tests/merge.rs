@@ -6,40 +6,14 @@
 mod common;
 
 use common::TestServer;
-use lifemap::client::WireFormat;
 use lifemap::geometry::se3;
-use lifemap::sim::{self, Appearance, SimConfig};
 use serde_json::{Value, json};
-
-/// Two simulated two-lap sessions uploaded to a new map `name`, a vocabulary trained after the
-/// first (which defines the map frame): the world, the map's id and the sessions' ids.
-async fn two_drifting_sessions(
-    client: &lifemap::client::Client,
-    name: &str,
-) -> (sim::SimOutput, String, Vec<String>) {
-    let mut config = SimConfig::small();
-    config.route.laps = 2;
-    config.sessions = vec![Appearance::Day, Appearance::Day];
-    config.queries.count = 0;
-    let world = sim::simulate(&config).unwrap();
-    let map = client.create_map(name).await.unwrap().id;
-    let mut ids = Vec::new();
-    for (i, s) in world.sessions.iter().enumerate() {
-        let file = lifemap::demo::upload_file(s, config.seed).unwrap();
-        let (sid, _) = client.upload_session(&map, &file, 40, WireFormat::Bincode).await.unwrap();
-        ids.push(sid);
-        if i == 0 {
-            client.train_vocabulary(&map, 10, 4).await.unwrap();
-        }
-    }
-    (world, map, ids)
-}
 
 #[tokio::test]
 async fn a_drifting_session_is_merged_into_the_map_frame() {
     let t = TestServer::start().await;
     let client = t.client();
-    let (world, map, ids) = two_drifting_sessions(&client, "merge").await;
+    let (world, map, ids) = common::two_drifting_sessions(&client, "merge").await;
     let before: Value =
         client.get_json(&format!("/v1/maps/{map}/sessions/{}", ids[1])).await.unwrap();
     assert_eq!(before["in_map_frame"], false);
@@ -167,7 +141,7 @@ async fn an_interrupted_merge_runs_again_and_is_applied_once() {
     use lifemap::store::{JOB_ENDED, MergeWrite, StoreError};
     let mut t = TestServer::start().await;
     let client = t.client();
-    let (_, map, ids) = two_drifting_sessions(&client, "interrupted-merge").await;
+    let (_, map, ids) = common::two_drifting_sessions(&client, "interrupted-merge").await;
     t.server.take().expect("running").stop().await.expect("server stops");
 
     // The job as `POST /merge` queued it, left running by a process that died mid-search.

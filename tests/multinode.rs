@@ -46,9 +46,39 @@ async fn keyframes_written_through_one_node_are_relocalized_through_the_other() 
     let file = lifemap::demo::upload_file(&world.sessions[0], config.seed).unwrap();
     let map = via_a.create_map("shared").await.unwrap();
     // B learns of the map from the change log, not from a request of its own.
-    via_a.upload_session(&map.id, &file, 30, WireFormat::Bincode).await.unwrap();
+    let session = via_a.create_session(&map.id, "robot", None).await.unwrap().id;
+    let batches = file.batches(30);
+    let (last, first) = batches.split_last().unwrap();
+    for batch in first {
+        via_a.upload(&map.id, &session, batch, WireFormat::Bincode).await.unwrap();
+    }
     via_a.train_vocabulary(&map.id, 10, 4).await.unwrap();
     let kf = &file.keyframes[file.keyframes.len() / 2];
+    let (answer, after) = localized_through(&via_b, &map.id, kf, |_| true).await;
+    eprintln!("node B localized against A's upload {after:?} after training finished");
+    assert_eq!(answer["status"], "localized");
+
+    // A batch uploaded once the map has its vocabulary reaches B by its change-log entry: B
+    // answers with one of the batch's own keyframes.
+    let stored = via_a.upload(&map.id, &session, last, WireFormat::Bincode).await.unwrap();
+    let kf = last.keyframes.last().unwrap();
+    let (answer, after) =
+        localized_through(&via_b, &map.id, kf, |k| stored.accepted.iter().any(|a| a == k)).await;
+    eprintln!("node B localized against A's new batch {after:?} after it was acknowledged");
+    assert_eq!(answer["status"], "localized");
+    let (sa, sb) = (via_a.stats(&map.id).await.unwrap(), via_b.stats(&map.id).await.unwrap());
+    assert_eq!(sa["keyframes"], sb["keyframes"], "A: {sa}\nB: {sb}");
+    b.stop().await.unwrap();
+}
+
+/// Relocalize `kf`'s own features through `node` until it answers localized at a keyframe
+/// `wanted` accepts (20 s at most); the answer and how long it took.
+async fn localized_through(
+    node: &Client,
+    map: &str,
+    kf: &lifemap::client::dto::KeyframeUpload,
+    wanted: impl Fn(&str) -> bool,
+) -> (serde_json::Value, Duration) {
     let query = RelocalizeRequest {
         camera: kf.camera,
         keypoints: kf.keypoints.clone(),
@@ -59,27 +89,20 @@ async fn keyframes_written_through_one_node_are_relocalized_through_the_other() 
         frame_id: None,
     };
     let started = Instant::now();
-    let answer = loop {
-        let answer = via_b.relocalize(&map.id, &query).await;
+    loop {
+        let answer = node.relocalize(map, &query).await;
         if let Ok(a) = &answer
             && a["status"] == "localized"
+            && a["keyframe"].as_str().is_some_and(&wanted)
         {
-            break answer.unwrap();
+            return (answer.unwrap(), started.elapsed());
         }
         assert!(
             started.elapsed() < Duration::from_secs(20),
             "node B never localized a keyframe uploaded through A: {answer:?}"
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
-    };
-    eprintln!(
-        "node B localized against A's upload {:?} after training finished",
-        started.elapsed()
-    );
-    assert_eq!(answer["status"], "localized");
-    let (sa, sb) = (via_a.stats(&map.id).await.unwrap(), via_b.stats(&map.id).await.unwrap());
-    assert_eq!(sa["keyframes"], sb["keyframes"], "A: {sa}\nB: {sb}");
-    b.stop().await.unwrap();
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -273,6 +296,134 @@ async fn killing_a_node_mid_upload_loses_no_acknowledged_batch() {
     assert_eq!(ids.len(), files[0].keyframes.len() + files[1].keyframes.len());
     assert_eq!(store.observer_audit(map_id).await.unwrap(), vec![]);
     backend.close().await.unwrap();
+}
+
+/// Node A is killed with SIGKILL while it runs a merge, before the merge's write-back: node B
+/// answers throughout, takes the job over once A's lease runs out (`postgres::jobs::LEASE`),
+/// runs it again from its kept request and applies it once (one `merged` change, written by
+/// B), and the map keeps every keyframe, point and observation it had.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn killing_a_node_mid_merge_hands_the_job_to_the_other_node_which_applies_it_once() {
+    let Some(server) = lifemap::store::postgres::testing::server() else {
+        eprintln!("skipped: LIFEMAP_TEST_POSTGRES is not set");
+        return;
+    };
+    let db = lifemap::store::postgres::testing::fresh_database(&server, "lifemap_kill_merge")
+        .await
+        .expect("database");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let admin = lifemap::auth::secret::Secret::generate().expect("secret");
+    let admin = admin.expose().to_owned();
+    let a = Process::serve(&db, &admin, &dir.path().join("a.log")).await;
+    let b = Process::serve(&db, &admin, &dir.path().join("b.log")).await;
+    let (via_a, via_b) = (a.client(&admin), b.client(&admin));
+    let (_, map, ids) = common::two_drifting_sessions(&via_a, "killed-merge").await;
+    let before = via_a.stats(&map).await.unwrap();
+
+    let job = via_a.merge(&map, &ids[1..], false, None).await.unwrap();
+    let job = job["job"].as_str().expect("a job id").to_owned();
+    // Killed once A has loaded the sessions and searches for closures (progress 0.05; the
+    // search and the write-back take over a second more).
+    let started = Instant::now();
+    loop {
+        let j = via_a.job(&job).await.unwrap();
+        match j["state"].as_str() {
+            Some("running") if j["progress"].as_f64().is_some_and(|p| p > 0.0) => break,
+            Some("queued" | "running") => {}
+            _ => panic!("the merge ended before node A could be killed: {j}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(60), "the merge never got going: {j}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    drop(a); // SIGKILL
+    let killed = Instant::now();
+    eprintln!("node A killed mid-merge, {:?} after it was queued", started.elapsed());
+
+    // Through B until the job is done: every answer a success, job and map alike.
+    let mut states: Vec<String> = Vec::new();
+    let end = loop {
+        let j = via_b.job(&job).await.expect("node B answers while A is gone");
+        let stats = via_b.stats(&map).await.expect("node B answers while A is gone");
+        assert_eq!(stats["keyframes"], before["keyframes"], "{stats}");
+        let state = j["state"].as_str().unwrap_or_default().to_owned();
+        if states.last() != Some(&state) {
+            eprintln!("{:>6.1} s after the kill: {state}", killed.elapsed().as_secs_f64());
+            states.push(state.clone());
+        }
+        match state.as_str() {
+            "done" => break j,
+            "queued" | "running" => {}
+            _ => panic!("the merge did not end done: {j}"),
+        }
+        assert!(
+            killed.elapsed() < Duration::from_secs(90),
+            "node B never completed the merge A was running: {j}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    eprintln!("done {:?} after the kill; states through B: {states:?}", killed.elapsed());
+    let report = &end["report"];
+    assert_eq!(report["merged_sessions"], serde_json::json!([ids[1]]), "{report}");
+    assert_eq!(report["dry_run"], false, "{report}");
+    assert_eq!(report["requeued"], serde_json::Value::Null, "the end replaces the kept request");
+    let session = via_b.get_json(&format!("/v1/maps/{map}/sessions/{}", ids[1])).await.unwrap();
+    assert_eq!(
+        (&session["in_map_frame"], &session["state"]),
+        (&serde_json::json!(true), &serde_json::json!("merged")),
+        "{session}"
+    );
+    // One merge job, no other queued behind it, and B ended it once.
+    let next = via_b.job(&format!("{map}-{}", job_number(&job) + 1)).await;
+    assert_eq!(next.err().and_then(|e| e.status()), Some(404));
+    let metrics = via_b.http().get(via_b.url("/metrics")).send().await.unwrap();
+    let metrics = metrics.text().await.unwrap();
+    let ended: Vec<&str> =
+        metrics.lines().filter(|l| l.starts_with("lifemap_jobs_ended_total{")).collect();
+    assert_eq!(ended, [r#"lifemap_jobs_ended_total{kind="merge",state="done"} 1"#]);
+
+    // Applied once, by B: one `merged` entry in the change log, by another node than the one
+    // that wrote the uploads (A).
+    let pool = sqlx::PgPool::connect(&db).await.expect("database");
+    let changes: Vec<(String, String)> =
+        sqlx::query_as("SELECT node, kind FROM map_changes WHERE map_id = $1 ORDER BY seq")
+            .bind(map.parse::<i64>().expect("map id"))
+            .fetch_all(&pool)
+            .await
+            .expect("change log");
+    pool.close().await;
+    let node_a = (changes.iter().find(|(_, kind)| kind == "keyframes"))
+        .map(|(node, _)| node.clone())
+        .expect("uploads in the change log");
+    let merged: Vec<&String> =
+        changes.iter().filter(|(_, kind)| kind == "merged").map(|(node, _)| node).collect();
+    assert_eq!(merged.len(), 1, "the merge was applied {} times: {changes:?}", merged.len());
+    assert_ne!(merged[0], &node_a, "the merge was written by the killed node");
+
+    // Nothing added or lost: the same keyframes, points and observations, counted exactly.
+    let after = via_b.stats(&map).await.unwrap();
+    for key in ["sessions", "keyframes", "map_points", "observations", "posting_entries"] {
+        assert_eq!(after[key], before[key], "{key}: before {before}\nafter {after}");
+    }
+    let backend = lifemap::store::Backend::open(&lifemap::store::Database::Postgres(db), None)
+        .await
+        .expect("store");
+    let store = backend.map_store();
+    let map_id = MapId(map.parse().unwrap());
+    let mut keyframes = HashSet::new();
+    for session in &ids {
+        let session = lifemap::model::SessionId(session.parse().unwrap());
+        for pose in store.trajectory(map_id, session).await.unwrap() {
+            assert!(keyframes.insert(pose.keyframe), "keyframe id {} stored twice", pose.keyframe);
+        }
+    }
+    assert_eq!(serde_json::json!(keyframes.len()), before["keyframes"]);
+    assert_eq!(store.observer_audit(map_id).await.unwrap(), vec![]);
+    backend.close().await.unwrap();
+}
+
+/// The job number of an external job id (`"<map>-<job>"`).
+fn job_number(job: &str) -> u64 {
+    job.split_once('-').and_then(|(_, j)| j.parse().ok()).expect("a job id")
 }
 
 /// A TCP proxy in front of PostgreSQL that the test can cut: while cut, its live connections

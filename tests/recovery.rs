@@ -214,7 +214,7 @@ async fn a_restart_requeues_the_first_training_and_completes_the_index_before_re
     let job = client.get_json(&format!("/v1/jobs/{map}-2")).await.expect("job");
     assert_eq!((job["state"].as_str(), job["progress"].as_f64()), (Some("failed"), Some(0.0)));
     let reason = job["report"]["error"].as_str().expect("a reason");
-    assert!(reason.starts_with("interrupted by a restart"), "{reason}");
+    assert!(reason.starts_with("interrupted when its node stopped"), "{reason}");
     assert_eq!(job["report"]["code"], "interrupted");
     assert_all_retrievable(&client, &map, &ids).await;
     let counts = t.row_counts().await;

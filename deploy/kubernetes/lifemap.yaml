@@ -75,6 +75,12 @@ spec:
                 secretKeyRef:
                   name: lifemap-db-app
                   key: uri
+            # TLS to PostgreSQL, verifying the server's certificate against the CA
+            # CloudNativePG made for the cluster (its `lifemap-db-ca` Secret, mounted below).
+            - name: PGSSLMODE
+              value: verify-full
+            - name: PGSSLROOTCERT
+              value: /etc/lifemap/db-ca/ca.crt
             - name: LIFEMAP_ADMIN_TOKEN
               valueFrom:
                 secretKeyRef:
@@ -106,6 +112,9 @@ spec:
           volumeMounts:
             - name: tmp
               mountPath: /tmp
+            - name: db-ca
+              mountPath: /etc/lifemap/db-ca
+              readOnly: true
           # The port opens only after the indexes of every map are loaded and what a dead
           # process left is recovered: allow for that (10 min here) before liveness counts.
           startupProbe:
@@ -143,6 +152,12 @@ spec:
           emptyDir:
             medium: Memory
             sizeLimit: 64Mi
+        - name: db-ca
+          secret:
+            secretName: lifemap-db-ca
+            items:
+              - key: ca.crt
+                path: ca.crt
 ---
 apiVersion: v1
 kind: Service

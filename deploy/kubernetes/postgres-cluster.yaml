@@ -17,9 +17,9 @@
 # lifemap connects to the `lifemap-db-rw` Service (the primary; the `uri` of the
 # `lifemap-db-app` Secret CloudNativePG writes). Connect directly, not through a PgBouncer in
 # transaction mode: lifemap LISTENs for the change log and its migrations take a session
-# advisory lock, and neither works through transaction pooling. lifemap's PostgreSQL driver is
-# built without TLS, so the connection is unencrypted (CloudNativePG's default pg_hba accepts
-# that with SCRAM): keep it inside the cluster network.
+# advisory lock, and neither works through transaction pooling. lifemap connects over TLS and
+# verifies the server's certificate against the cluster's CA (the `lifemap-db-ca` Secret
+# CloudNativePG writes; `PGSSLMODE=verify-full` in lifemap.yaml).
 apiVersion: barmancloud.cnpg.io/v1
 kind: ObjectStore
 metadata:

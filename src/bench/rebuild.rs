@@ -7,15 +7,19 @@
 //! 100 k-keyframe file is ≈ 10 GB. `--per-transaction` keyframes go in each write transaction:
 //! the fill is not what is measured, and large transactions rewrite the postings B-tree (random
 //! words) fewer times. The rebuild reads the same rows whatever the transaction size.
+//!
+//! On PostgreSQL it also times how a second node catches up with one more batch written
+//! through the first: by the change log's entry, and by reloading the map.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{Camera, Pose};
 use crate::indexes::Indexes;
-use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularySource};
+use crate::model::{NewBatch, NewKeyframe, PointSource, VocabularyId, VocabularySource};
 use crate::sim::rng::SimRng;
 use crate::store::{Backend, Database, MapStore};
+use crate::tasks::follow::Follower;
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RebuildReport {
@@ -28,6 +32,63 @@ pub struct RebuildReport {
     pub database_bytes: u64,
     /// Where the rebuild's time went.
     pub phases: crate::indexes::LoadPhases,
+    /// PostgreSQL only: another node catching up with one more batch.
+    pub catch_up: Option<CatchUpReport>,
+}
+
+/// A follower catching up with one batch another node wrote, both ways.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CatchUpReport {
+    pub batch_keyframes: usize,
+    /// Applying the change-log entry (`tasks::follow`): reading and indexing the batch.
+    pub applied_seconds: f64,
+    /// Reloading the whole map instead.
+    pub reload_seconds: f64,
+}
+
+/// Bench keyframes: 1000-word random BoW vectors, 1000 landmarks each, every landmark seen by
+/// 5 consecutive keyframes.
+struct Fill {
+    rng: SimRng,
+    words: usize,
+    next_landmark: u64,
+    vocabulary: VocabularyId,
+    camera: Camera,
+}
+
+impl Fill {
+    fn batch(&mut self, label: &str, keyframes: usize) -> NewBatch {
+        let mut batch = NewBatch { vocabulary: Some(self.vocabulary), ..NewBatch::default() };
+        for i in 0..keyframes {
+            let mut bow: Vec<(u32, f32)> = (0..self.words)
+                .map(|_| ((self.rng.next_u64() % 1_000_000) as u32, 1.0 / self.words as f32))
+                .collect();
+            bow.sort_unstable_by_key(|p| p.0);
+            bow.dedup_by_key(|p| p.0);
+            let first = self.next_landmark.saturating_sub(800);
+            let points: Vec<PointSource> =
+                (0..1000).map(|k| PointSource::Landmark(first + k)).collect();
+            for id in self.next_landmark.max(first)..first + 1000 {
+                batch.points.push((id, [0.0, 0.0, 1.0]));
+            }
+            self.next_landmark = first + 1000;
+            batch.keyframes.push(NewKeyframe {
+                client_id: format!("kf-{label}-{i}"),
+                timestamp: 0.0,
+                pose: Pose::identity(),
+                camera: self.camera,
+                keypoints: vec![
+                    crate::features::Keypoint { x: 1.0, y: 1.0, octave: 0, angle: 0.0 };
+                    1000
+                ],
+                descriptors: vec![crate::features::Descriptor::default(); 1000],
+                points,
+                bow: Some(bow),
+                place: None,
+            });
+        }
+        batch
+    }
 }
 
 /// Fill a store (a SQLite file, or a fresh database of the PostgreSQL server `postgres` names)
@@ -67,41 +128,17 @@ pub async fn run(
         )
         .await?;
     store.activate_vocabulary(map, v.id).await?;
-    let camera = Camera::pinhole(500.0, 500.0, 319.5, 239.5, 640, 480);
-    let mut rng = SimRng::new(3);
+    let mut fill = Fill {
+        rng: SimRng::new(3),
+        words,
+        next_landmark: 0,
+        vocabulary: v.id,
+        camera: Camera::pinhole(500.0, 500.0, 319.5, 239.5, 640, 480),
+    };
     let started = Instant::now();
-    let mut next_landmark = 0u64;
     for b in 0..keyframes.div_ceil(per_transaction) {
-        let mut batch = NewBatch { vocabulary: Some(v.id), ..NewBatch::default() };
-        for i in 0..per_transaction.min(keyframes - b * per_transaction) {
-            let mut bow: Vec<(u32, f32)> = (0..words)
-                .map(|_| ((rng.next_u64() % 1_000_000) as u32, 1.0 / words as f32))
-                .collect();
-            bow.sort_unstable_by_key(|p| p.0);
-            bow.dedup_by_key(|p| p.0);
-            let first = next_landmark.saturating_sub(800);
-            let points: Vec<PointSource> =
-                (0..1000).map(|k| PointSource::Landmark(first + k)).collect();
-            for id in next_landmark.max(first)..first + 1000 {
-                batch.points.push((id, [0.0, 0.0, 1.0]));
-            }
-            next_landmark = first + 1000;
-            batch.keyframes.push(NewKeyframe {
-                client_id: format!("kf-{b}-{i}"),
-                timestamp: 0.0,
-                pose: Pose::identity(),
-                camera,
-                keypoints: vec![
-                    crate::features::Keypoint { x: 1.0, y: 1.0, octave: 0, angle: 0.0 };
-                    1000
-                ],
-                descriptors: vec![crate::features::Descriptor::default(); 1000],
-                points,
-                bow: Some(bow),
-                place: None,
-            });
-        }
-        store.insert_keyframes(map, session, batch).await?;
+        let n = per_transaction.min(keyframes - b * per_transaction);
+        store.insert_keyframes(map, session, fill.batch(&b.to_string(), n)).await?;
     }
     let fill_seconds = started.elapsed().as_secs_f64();
     let database_bytes = match &backend {
@@ -112,9 +149,15 @@ pub async fn run(
         Backend::Postgres(_) => store.lifelong_stats(map).await?.database_bytes,
     };
     let t = Instant::now();
-    let (_engine, report) = Indexes::load(store.as_ref()).await?;
+    let (indexes, report) = Indexes::load(store.as_ref()).await?;
     let rebuild_seconds = t.elapsed().as_secs_f64();
     anyhow::ensure!(report.indexed_keyframes == keyframes, "rebuilt {report:?}");
+    let catch_up = match &db {
+        Database::Postgres(url) => {
+            Some(catch_up(url, store.clone(), indexes, map, session, &mut fill).await?)
+        }
+        Database::Sqlite(_) => None,
+    };
     Ok(RebuildReport {
         keyframes,
         words_per_keyframe: words,
@@ -124,7 +167,41 @@ pub async fn run(
         rebuild_seconds_per_100k: rebuild_seconds * 100_000.0 / keyframes as f64,
         database_bytes,
         phases: report.phases,
+        catch_up,
     })
+}
+
+/// Time a follower on `store`'s node catching up with one batch written through a second node.
+async fn catch_up(
+    url: &str,
+    store: Arc<dyn MapStore>,
+    indexes: Indexes,
+    map: crate::model::MapId,
+    session: crate::model::SessionId,
+    fill: &mut Fill,
+) -> anyhow::Result<CatchUpReport> {
+    let Backend::Postgres(follower_store) =
+        Backend::open(&Database::Postgres(url.into()), None).await?
+    else {
+        anyhow::bail!("not a PostgreSQL store");
+    };
+    let indexes = Arc::new(indexes);
+    let versions = crate::store::ChangeFeed::map_versions(follower_store.as_ref()).await?;
+    let mut follower =
+        Follower::new(follower_store.clone(), follower_store.clone(), indexes.clone(), versions);
+    const BATCH: usize = 50;
+    let before = indexes.map(map).keyframe_count()?;
+    store.insert_keyframes(map, session, fill.batch("catch-up", BATCH)).await?;
+    let t = Instant::now();
+    let done = follower.catch_up().await?;
+    let applied_seconds = t.elapsed().as_secs_f64();
+    anyhow::ensure!(done.applied == vec![map], "caught up by {done:?}");
+    anyhow::ensure!(indexes.map(map).indexed_keyframes() == before + BATCH, "batch not indexed");
+    let t = Instant::now();
+    indexes.load_map(store.as_ref(), map).await?;
+    let reload_seconds = t.elapsed().as_secs_f64();
+    follower_store.close().await;
+    Ok(CatchUpReport { batch_keyframes: BATCH, applied_seconds, reload_seconds })
 }
 
 impl std::fmt::Display for RebuildReport {
@@ -147,6 +224,15 @@ impl std::fmt::Display for RebuildReport {
             "rebuild phases: observations {:.2} s, BoW vectors {:.2} s, covisibility {:.2} s, \
              vocabulary {:.2} s, inverted index {:.2} s",
             p.read_observations, p.read_bows, p.covisibility, p.vocabulary, p.index
-        )
+        )?;
+        if let Some(c) = &r.catch_up {
+            write!(
+                f,
+                "\ncatch-up of another node's {}-keyframe batch: {:.3} s by its change-log entry, \
+                 {:.2} s by reloading the map",
+                c.batch_keyframes, c.applied_seconds, c.reload_seconds
+            )?;
+        }
+        Ok(())
     }
 }

@@ -531,7 +531,40 @@ pub struct MapChange {
     pub seq: u64,
     /// Written by this process (its own index already holds the change).
     pub by_this_node: bool,
-    pub kind: String,
+    pub kind: ChangeKind,
+}
+
+/// What a change-log entry says changed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChangeKind {
+    /// A batch stored these keyframes.
+    Added(Vec<KeyframeId>),
+    /// These keyframes' BoW vectors were written under the active vocabulary.
+    Indexed(Vec<KeyframeId>),
+    /// A cull removed these keyframes.
+    Culled(Vec<KeyframeId>),
+    /// A change only a reload of the map catches up with (a merge, a vocabulary switch, the
+    /// map deleted, an entry that does not name its keyframes); the log's kind.
+    Reload(String),
+}
+
+/// What the in-memory index holds of some keyframes, as stored now.
+#[derive(Debug, Clone, Default)]
+pub struct IndexEntries {
+    /// The map's active vocabulary, which `bow` is under.
+    pub vocabulary: Option<VocabularyId>,
+    /// The keyframes still stored, in id order.
+    pub entries: Vec<IndexEntry>,
+}
+
+#[derive(Debug, Clone)]
+pub struct IndexEntry {
+    pub keyframe: KeyframeId,
+    pub session: SessionId,
+    /// Its distinct observed map points.
+    pub points: Vec<PointId>,
+    /// Its BoW vector under the active vocabulary, once computed.
+    pub bow: Option<Vec<(u32, f32)>>,
 }
 
 /// The per-map change log other nodes catch up from (`tasks::follow`): a per-map sequence that
@@ -542,6 +575,12 @@ pub trait ChangeFeed: Send + Sync {
     async fn map_versions(&self) -> StoreResult<Vec<(MapId, u64)>>;
     /// `map`'s change-log entries after `after`, oldest first (pruned ones are absent).
     async fn changes_since(&self, map: MapId, after: u64) -> StoreResult<Vec<MapChange>>;
+    /// What the index needs of `keyframes` (the ones still stored), in one read.
+    async fn index_entries(
+        &self,
+        map: MapId,
+        keyframes: &[KeyframeId],
+    ) -> StoreResult<IndexEntries>;
     /// Delete old entries; how many went.
     async fn prune_changes(&self) -> StoreResult<u64>;
     /// A wake-up on new entries (`None`: poll only).

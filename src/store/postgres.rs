@@ -48,24 +48,52 @@ mod vocabulary;
 /// start at 1, so no map's key is 0.
 const CATALOG_LOCK: i64 = 0;
 
-/// What changed in a map, for the change log other nodes catch up from.
+/// What changed in a map, for the change log other nodes catch up from: the keyframes a change
+/// is about when a node can apply it to its index without reloading the map.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Change {
-    Keyframes,
-    Culled,
+pub enum Change<'a> {
+    /// A batch stored these keyframes.
+    Keyframes(&'a [KeyframeId]),
+    /// These keyframes' BoW vectors were written under the active vocabulary.
+    Indexed(&'a [KeyframeId]),
+    /// A cull removed these keyframes.
+    Culled(&'a [KeyframeId]),
     Merged,
+    /// Another vocabulary became the active one.
     Vocabulary,
     Deleted,
 }
 
-impl Change {
+impl Change<'_> {
     pub fn as_str(self) -> &'static str {
         match self {
-            Change::Keyframes => "keyframes",
-            Change::Culled => "culled",
+            Change::Keyframes(_) => "keyframes",
+            Change::Indexed(_) => "indexed",
+            Change::Culled(_) => "culled",
             Change::Merged => "merged",
             Change::Vocabulary => "vocabulary",
             Change::Deleted => "deleted",
+        }
+    }
+
+    fn keyframes(self) -> Option<Vec<i64>> {
+        match self {
+            Change::Keyframes(k) | Change::Indexed(k) | Change::Culled(k) => {
+                Some(k.iter().map(|k| k.0).collect())
+            }
+            Change::Merged | Change::Vocabulary | Change::Deleted => None,
+        }
+    }
+
+    /// The entry read back: `kind` and `keyframes` as [`record_change`] wrote them.
+    fn parse(kind: &str, keyframes: Option<Vec<i64>>) -> super::ChangeKind {
+        use super::ChangeKind;
+        let ids = |k: Vec<i64>| k.into_iter().map(KeyframeId).collect();
+        match (kind, keyframes) {
+            ("keyframes", Some(k)) => ChangeKind::Added(ids(k)),
+            ("indexed", Some(k)) => ChangeKind::Indexed(ids(k)),
+            ("culled", Some(k)) => ChangeKind::Culled(ids(k)),
+            (kind, _) => ChangeKind::Reload(kind.to_owned()),
         }
     }
 }
@@ -204,18 +232,19 @@ async fn record_change(
     conn: &mut PgConnection,
     node: &str,
     map: MapId,
-    change: Change,
+    change: Change<'_>,
 ) -> StoreResult<()> {
     sqlx::query(
         "WITH bumped AS (UPDATE maps SET change_seq = change_seq + 1 WHERE map_id = $1 \
          RETURNING change_seq) \
-         INSERT INTO map_changes (map_id, seq, node, kind, at) \
-         SELECT $1, change_seq, $2, $3, $4 FROM bumped",
+         INSERT INTO map_changes (map_id, seq, node, kind, at, keyframes) \
+         SELECT $1, change_seq, $2, $3, $4, $5 FROM bumped",
     )
     .bind(map.0)
     .bind(node)
     .bind(change.as_str())
     .bind(now())
+    .bind(change.keyframes())
     .execute(&mut *conn)
     .await?;
     sqlx::query("SELECT pg_notify($1, $2::text)")
@@ -243,7 +272,8 @@ impl super::ChangeFeed for PostgresStore {
 
     async fn changes_since(&self, map: MapId, after: u64) -> StoreResult<Vec<super::MapChange>> {
         let rows = sqlx::query(
-            "SELECT seq, node, kind FROM map_changes WHERE map_id = $1 AND seq > $2 ORDER BY seq",
+            "SELECT seq, node, kind, keyframes FROM map_changes WHERE map_id = $1 AND seq > $2 \
+             ORDER BY seq",
         )
         .bind(map.0)
         .bind(i64::try_from(after).unwrap_or(i64::MAX))
@@ -254,9 +284,50 @@ impl super::ChangeFeed for PostgresStore {
             .map(|r| super::MapChange {
                 seq: r.get::<i64, _>(0).max(0) as u64,
                 by_this_node: r.get::<String, _>(1) == self.node,
-                kind: r.get(2),
+                kind: Change::parse(r.get(2), r.get(3)),
             })
             .collect())
+    }
+
+    async fn index_entries(
+        &self,
+        map: MapId,
+        keyframes: &[KeyframeId],
+    ) -> StoreResult<super::IndexEntries> {
+        let active: Option<i64> = sqlx::query_scalar(
+            "SELECT vocabulary_id FROM vocabularies WHERE map_id = $1 AND active = 1",
+        )
+        .bind(map.0)
+        .fetch_optional(&self.pool)
+        .await?;
+        let ids: Vec<i64> = keyframes.iter().map(|k| k.0).collect();
+        let rows = sqlx::query(
+            "SELECT k.keyframe_id, k.session_id, k.observations, b.words FROM keyframes k \
+             LEFT JOIN bow_vectors b ON b.map_id = k.map_id AND b.keyframe_id = k.keyframe_id \
+             AND b.vocabulary_id = $3 \
+             WHERE k.map_id = $1 AND k.keyframe_id = ANY($2) ORDER BY k.keyframe_id",
+        )
+        .bind(map.0)
+        .bind(&ids)
+        .bind(active)
+        .fetch_all(&self.pool)
+        .await?;
+        let entries = rows
+            .iter()
+            .map(|r| {
+                let bow = match r.get::<Option<&[u8]>, _>(3) {
+                    Some(blob) => Some(codec::bow_from_blob(blob)?),
+                    None => None,
+                };
+                Ok(super::IndexEntry {
+                    keyframe: KeyframeId(r.get(0)),
+                    session: SessionId(r.get(1)),
+                    points: codec::observed_points(r.get::<&[u8], _>(2))?,
+                    bow,
+                })
+            })
+            .collect::<StoreResult<Vec<_>>>()?;
+        Ok(super::IndexEntries { vocabulary: active.map(VocabularyId), entries })
     }
 
     async fn prune_changes(&self) -> StoreResult<u64> {
@@ -490,6 +561,13 @@ pub mod testing {
         std::env::var(SERVER_VAR).ok().filter(|s| !s.is_empty())
     }
 
+    /// The CA that signed the test server's TLS certificate, and one that did not
+    /// (`.ci/postgres` makes both), when the test server speaks TLS.
+    pub fn tls_authorities() -> Option<(String, String)> {
+        let var = |v: &str| std::env::var(v).ok().filter(|s| !s.is_empty());
+        Some((var("LIFEMAP_TEST_POSTGRES_CA")?, var("LIFEMAP_TEST_POSTGRES_OTHER_CA")?))
+    }
+
     /// A new, empty database on `server`, named after `prefix` and a random suffix; its URL.
     pub async fn fresh_database(server: &str, prefix: &str) -> StoreResult<String> {
         let base = server.trim_end_matches('/');
@@ -518,15 +596,45 @@ pub mod testing {
 }
 
 #[cfg(test)]
+mod tls_tests {
+    use super::{PostgresStore, testing};
+
+    /// With `sslmode=verify-full` the store connects over TLS to a server whose certificate
+    /// the given CA signed, and refuses one that another CA signed.
+    #[tokio::test]
+    async fn the_store_verifies_the_servers_certificate() {
+        let (Some(server), Some((ca, other))) = (testing::server(), testing::tls_authorities())
+        else {
+            return;
+        };
+        let url = testing::fresh_database(&server, "tls").await.expect("database");
+        let verified = format!("{url}?sslmode=verify-full&sslrootcert={ca}");
+        let store = PostgresStore::open(&verified).await.expect("a verified TLS connection");
+        let ssl: bool =
+            sqlx::query_scalar("SELECT ssl FROM pg_stat_ssl WHERE pid = pg_backend_pid()")
+                .fetch_one(store.pool())
+                .await
+                .expect("pg_stat_ssl");
+        assert!(ssl, "the connection is not encrypted");
+        store.close().await;
+        let forged = format!("{url}?sslmode=verify-full&sslrootcert={other}");
+        let refused = PostgresStore::open(&forged).await.err().expect("an unverifiable server");
+        assert!(refused.to_string().contains("certificate"), "refused for: {refused}");
+    }
+}
+
+#[cfg(test)]
 mod follower_tests {
     use std::sync::Arc;
 
     use super::lifelong::test_support::{batch, keyframe};
     use super::{PostgresStore, testing};
+    use crate::features::Descriptor;
     use crate::indexes::Indexes;
+    use crate::lifelong::CullPolicy;
     use crate::store::ChangeFeed;
     use crate::store::prelude::*;
-    use crate::tasks::follow::Follower;
+    use crate::tasks::follow::{CatchUp, Follower};
 
     /// Two nodes on one database: a node's follower reloads only the maps the other node
     /// wrote, never one it created and wrote itself (a reload racing its own uploads could
@@ -558,11 +666,111 @@ mod follower_tests {
             .await
             .expect("kf");
         let done = follower.catch_up().await.expect("catch up");
-        assert_eq!(done.reloaded, vec![theirs], "only the other node's map");
+        assert_eq!(done.applied, vec![theirs], "only the other node's map");
+        assert!(done.reloaded.is_empty(), "added keyframes need no reload: {done:?}");
         let done = follower.catch_up().await.expect("catch up");
-        assert!(done.reloaded.is_empty(), "nothing moved since: {done:?}");
+        assert_eq!(done, CatchUp::default(), "nothing moved since");
         a.close().await;
         b.close().await;
+    }
+
+    /// Another node's uploads, re-indexing and cull reach this node's index entry by entry,
+    /// and leave it as a fresh load of the map would be; a vocabulary switch reloads the map.
+    #[tokio::test]
+    async fn a_follower_applies_another_nodes_keyframes_and_culls_without_a_reload() {
+        let Some(server) = testing::server() else { return };
+        let url = testing::fresh_database(&server, "follower").await.expect("database");
+        let (a, b) = (
+            Arc::new(PostgresStore::open(&url).await.expect("node a")),
+            Arc::new(PostgresStore::open(&url).await.expect("node b")),
+        );
+        let versions = a.map_versions().await.expect("versions");
+        let indexes = Arc::new(Indexes::load(a.as_ref()).await.expect("indexes").0);
+        let mut follower = Follower::new(a.clone(), a.clone(), indexes.clone(), versions);
+
+        let map = b.create_map("theirs").await.expect("map").id;
+        let session = b.create_session(map, "s", None, false).await.expect("session").id;
+        let vocabulary = activate_a_vocabulary(&b, map).await;
+        let done = follower.catch_up().await.expect("catch up");
+        assert_eq!((done.reloaded, done.applied), (vec![map], vec![]), "a vocabulary switch");
+
+        // KF2 is redundant (each of its points is seen by three others); KF5 has no BoW yet.
+        let sets: [&[u64]; 6] = [
+            &[1, 2, 3, 4, 5],
+            &[2, 3, 4, 5, 6],
+            &[3, 4, 5, 6],
+            &[3, 4, 5, 6, 7],
+            &[4, 5, 6, 7, 8],
+            &[20, 21, 22, 23, 24],
+        ];
+        let mut upload = batch(
+            (sets.iter().enumerate())
+                .map(|(i, s)| {
+                    let mut k = keyframe(&format!("KF{i}"), s);
+                    k.bow = (i < 5).then(|| vec![(i as u32, 0.5), (10, 0.25)]);
+                    k
+                })
+                .collect(),
+        );
+        upload.vocabulary = Some(vocabulary);
+        let ids = b.insert_keyframes(map, session, upload).await.expect("kfs").accepted;
+        let done = follower.catch_up().await.expect("catch up");
+        assert_eq!((done.applied, done.reloaded), (vec![map], vec![]));
+        let index = indexes.map(map);
+        assert_eq!((index.keyframe_count().expect("count"), index.indexed_keyframes()), (6, 5));
+
+        b.write_bows(map, vocabulary, &[(ids[5], vec![(3, 1.0)])]).await.expect("bows");
+        assert_eq!(follower.catch_up().await.expect("catch up").applied, vec![map]);
+        assert_eq!(index.indexed_keyframes(), 6, "the re-indexed keyframe");
+
+        let policy = CullPolicy { cull_unplaced: true, ..CullPolicy::default() };
+        let culled = b.cull(map, Some(ids.clone()), &policy, false).await.expect("cull").remove;
+        assert_eq!(culled, vec![ids[2]]);
+        assert_eq!(follower.catch_up().await.expect("catch up").applied, vec![map]);
+
+        let fresh = Indexes::load(b.as_ref()).await.expect("fresh load").0.map(map);
+        let (followed, fresh) = (index.read().expect("read"), fresh.read().expect("read"));
+        let keyframes = |r: &crate::indexes::MapRead<'_>| {
+            let mut k: Vec<_> = r.covisibility().keyframes().collect();
+            k.sort();
+            k
+        };
+        assert_eq!(keyframes(&followed), keyframes(&fresh));
+        for k in keyframes(&fresh) {
+            assert_eq!(followed.covisibility().neighbours(k), fresh.covisibility().neighbours(k));
+            let indexed = |r: &crate::indexes::MapRead<'_>| {
+                r.vocabulary_index().is_some_and(|v| v.index.contains(k))
+            };
+            assert_eq!(indexed(&followed), indexed(&fresh), "{k:?} indexed");
+        }
+        drop((followed, fresh));
+        a.close().await;
+        b.close().await;
+    }
+
+    /// Train a tiny vocabulary and make it `map`'s active one.
+    async fn activate_a_vocabulary(
+        store: &PostgresStore,
+        map: crate::model::MapId,
+    ) -> crate::model::VocabularyId {
+        let docs: Vec<Vec<Descriptor>> = (0..4)
+            .map(|i| (0..64).map(|j| Descriptor([(i * 64 + j) as u8; 32])).collect())
+            .collect();
+        let params = crate::vocab::TrainParams { depth: 2, ..Default::default() };
+        let vocab = crate::vocab::train(&docs, &params).expect("vocabulary");
+        let v = store
+            .save_vocabulary(
+                map,
+                crate::model::VocabularySource::Trained,
+                10,
+                2,
+                vocab.num_words() as u64,
+                &vocab.to_dbow2_text(),
+            )
+            .await
+            .expect("save");
+        store.activate_vocabulary(map, v.id).await.expect("activate");
+        v.id
     }
 
     async fn session_of(

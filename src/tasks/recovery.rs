@@ -47,17 +47,18 @@ pub fn resume_decision(job: &JobInfo, map_has_vocabulary: bool) -> Resume {
             Resume::Train(kept.and_then(TrainRequest::from_json).unwrap_or(DEFAULT_TRAINING))
         }
         TRAIN_JOB => Resume::Fail(
-            "interrupted by a restart: the map keeps the vocabulary that was active then; \
-             train again to replace it",
+            "interrupted when its node stopped: the map keeps the vocabulary that was active \
+             then; train again to replace it",
         ),
         IMPORT_JOB => Resume::Fail(
-            "interrupted by a restart: the uploaded vocabulary is not kept; PUT it again",
+            "interrupted when its node stopped: the uploaded vocabulary is not kept; PUT it \
+             again",
         ),
         MERGE_JOB => match kept.and_then(MergeRequest::from_json) {
             Some(req) => Resume::Merge(req),
-            None => Resume::Fail("interrupted by a restart: submit the merge again"),
+            None => Resume::Fail("interrupted when its node stopped: submit the merge again"),
         },
-        _ => Resume::Fail("interrupted by a restart"),
+        _ => Resume::Fail("interrupted when its node stopped"),
     }
 }
 
@@ -125,7 +126,8 @@ async fn recover_jobs(tasks: &TaskQueue) -> Result<StartRecovery, IndexingError>
                 done.failed += 1;
             }
         }
-        tracing::warn!(map = %job.map, job = %job.id, kind = job.kind, "job interrupted by a restart");
+        let (map, id, kind) = (job.map, job.id, job.kind);
+        tracing::warn!(%map, job = %id, kind, "job interrupted when its node stopped");
     }
     Ok(done)
 }
@@ -138,7 +140,7 @@ async fn requeue(
 ) -> Result<(), IndexingError> {
     let report = serde_json::json!({
         "request": request,
-        "requeued": "interrupted by a restart; queued again",
+        "requeued": "interrupted when its node stopped; queued again",
     });
     tasks.store().update_job(job.map, job.id, JobState::Queued, 0.0, Some(&report)).await?;
     Ok(())

@@ -11,7 +11,7 @@ use base64::engine::general_purpose::STANDARD as BASE64;
 use lifemap::api::ApiConfig;
 use lifemap::api::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PointDto, PoseDto};
 use lifemap::auth::AuthConfig;
-use lifemap::client::Client;
+use lifemap::client::{Client, WireFormat};
 use lifemap::server::{RunningServer, ServerConfig};
 use lifemap::store::postgres::testing;
 use lifemap::store::{Backend, Database};
@@ -285,4 +285,28 @@ pub fn merge_ground_truth(
             })
         })
         .collect()
+}
+
+/// Two simulated two-lap sessions uploaded to a new map `name`, a vocabulary trained after the
+/// first (which defines the map frame): the world, the map's id and the sessions' ids.
+pub async fn two_drifting_sessions(
+    client: &Client,
+    name: &str,
+) -> (lifemap::sim::SimOutput, String, Vec<String>) {
+    let mut config = lifemap::sim::SimConfig::small();
+    config.route.laps = 2;
+    config.sessions = vec![lifemap::sim::Appearance::Day; 2];
+    config.queries.count = 0;
+    let world = lifemap::sim::simulate(&config).unwrap();
+    let map = client.create_map(name).await.unwrap().id;
+    let mut ids = Vec::new();
+    for (i, s) in world.sessions.iter().enumerate() {
+        let file = lifemap::demo::upload_file(s, config.seed).unwrap();
+        let (sid, _) = client.upload_session(&map, &file, 40, WireFormat::Bincode).await.unwrap();
+        ids.push(sid);
+        if i == 0 {
+            client.train_vocabulary(&map, 10, 4).await.unwrap();
+        }
+    }
+    (world, map, ids)
 }

@@ -131,7 +131,8 @@ impl IngestStore for PostgresStore {
             .execute(&mut *tx)
             .await?;
         if !plan.keyframes.is_empty() {
-            record_change(&mut tx, &self.node, map, Change::Keyframes).await?;
+            let added: Vec<KeyframeId> = plan.keyframes.iter().map(|k| k.id).collect();
+            record_change(&mut tx, &self.node, map, Change::Keyframes(&added)).await?;
         }
         tx.commit().await?;
         outcome.observed = plan.keyframes.into_iter().map(|k| k.observed).collect();
@@ -150,6 +151,10 @@ impl IngestStore for PostgresStore {
 }
 
 /// The map points of the session's landmarks among `local_ids` that already exist.
+///
+/// One `map_points_local` probe per id: a lateral join (`LIMIT 1` keeps the planner from
+/// flattening it into a hash join over the session). `local_id = ANY($3)` could get a generic
+/// plan that read the session's whole index range and searched the array for every row.
 async fn existing_local_points(
     conn: &mut PgConnection,
     map: MapId,
@@ -160,8 +165,9 @@ async fn existing_local_points(
     for chunk in local_ids.chunks(ROWS_PER_STATEMENT) {
         let ids: Vec<i64> = chunk.iter().map(|&id| id as i64).collect();
         let rows = sqlx::query(
-            "SELECT local_id, point_id FROM map_points WHERE map_id = $1 AND session_id = $2 \
-             AND local_id = ANY($3)",
+            "SELECT u.local_id, p.point_id FROM UNNEST($3::bigint[]) AS u(local_id) \
+             CROSS JOIN LATERAL (SELECT point_id FROM map_points WHERE map_id = $1 \
+             AND session_id = $2 AND local_id = u.local_id LIMIT 1) AS p",
         )
         .bind(map.0)
         .bind(session.0)

@@ -28,7 +28,7 @@ impl LifelongStore for PostgresStore {
             tx.rollback().await?;
         } else {
             if !plan.remove.is_empty() {
-                record_change(&mut tx, &self.node, map, Change::Culled).await?;
+                record_change(&mut tx, &self.node, map, Change::Culled(&plan.remove)).await?;
             }
             tx.commit().await?;
         }

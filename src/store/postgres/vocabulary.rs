@@ -195,7 +195,8 @@ impl VocabularyStore for PostgresStore {
         // Nodes hold only the active vocabulary's postings: rows under another one (a re-index
         // before its activation) change no index, and the activation is logged itself.
         if vocabulary_is_active(&mut tx, map, vocabulary).await? {
-            record_change(&mut tx, &self.node, map, Change::Vocabulary).await?;
+            let indexed: Vec<KeyframeId> = live.iter().map(|(kf, _)| *kf).collect();
+            record_change(&mut tx, &self.node, map, Change::Indexed(&indexed)).await?;
         }
         tx.commit().await?;
         Ok(live.len())
@@ -333,7 +334,7 @@ mod tests {
         assert_eq!(store.active_vocabulary_id(other).await.expect("w1"), Some(w1.id));
         assert_eq!(
             changes(&store, map).await,
-            ["vocabulary"; 3],
+            ["vocabulary", "indexed", "vocabulary"],
             "activate v1, write v1's bows, activate v3 (v3's bows before it changed no index)"
         );
     }
