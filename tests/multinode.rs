@@ -429,6 +429,7 @@ fn job_number(job: &str) -> u64 {
 /// A TCP proxy in front of PostgreSQL that the test can cut: while cut, its live connections
 /// are closed and new ones are dropped at accept, as a node sees a database restart or a
 /// failover.
+/// A TCP proxy in front of PostgreSQL that can drop every connection and refuse new ones.
 struct Outage {
     port: u16,
     cut: tokio::sync::watch::Sender<bool>,
@@ -466,6 +467,33 @@ impl Outage {
     }
 }
 
+/// How the database goes away and comes back.
+enum Cut {
+    Proxy(Outage),
+    /// The PostgreSQL server itself stopped and started again by this command (`stop` /
+    /// `start`; `.ci/postgres` writes it).
+    Restart(String),
+}
+
+impl Cut {
+    async fn set_down(&self, down: bool) {
+        match self {
+            Cut::Proxy(outage) => outage.set_down(down),
+            Cut::Restart(ctl) => {
+                let action = if down { "stop" } else { "start" };
+                let command = ctl.clone();
+                let status = tokio::task::spawn_blocking(move || {
+                    std::process::Command::new(command).arg(action).status()
+                })
+                .await
+                .expect("join")
+                .expect("run the PostgreSQL control command");
+                assert!(status.success(), "{ctl} {action}: {status}");
+            }
+        }
+    }
+}
+
 /// The database goes away for 3 s under a robot's uploads and comes back: while it is away
 /// the node answers 503 (`storage_unavailable`, with `Retry-After`) and nothing else, every
 /// batch it acknowledged is stored once, and it serves again without a restart.
@@ -487,10 +515,33 @@ async fn a_database_outage_under_load_answers_503_and_loses_nothing() {
     let outage = Outage::to(upstream).await;
     via_proxy.set_host(Some("127.0.0.1")).expect("host");
     via_proxy.set_port(Some(outage.port)).expect("port");
+    uploads_through_an_outage(Cut::Proxy(outage), via_proxy.as_str(), db).await;
+}
+
+/// The same with the PostgreSQL server itself stopped (`pg_ctl stop -m fast`: every
+/// connection is closed) and started again. It stops the whole test server, so `.ci/test` runs
+/// it alone, with `LIFEMAP_TEST_POSTGRES_CTL` naming the control command.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_postgresql_restart_under_load_answers_503_and_loses_nothing() {
+    let (Some(server), Ok(ctl)) =
+        (lifemap::store::postgres::testing::server(), std::env::var("LIFEMAP_TEST_POSTGRES_CTL"))
+    else {
+        eprintln!("skipped: LIFEMAP_TEST_POSTGRES or LIFEMAP_TEST_POSTGRES_CTL is not set");
+        return;
+    };
+    let db = lifemap::store::postgres::testing::fresh_database(&server, "lifemap_restart")
+        .await
+        .expect("database");
+    uploads_through_an_outage(Cut::Restart(ctl), &db.clone(), db).await;
+}
+
+/// A robot uploads a session through a node on `node_db`; a third of the way in the database
+/// is cut for 3 s. `db` reaches the database directly, for the checks.
+async fn uploads_through_an_outage(cut: Cut, node_db: &str, db: String) {
     let dir = tempfile::tempdir().expect("tempdir");
     let admin = lifemap::auth::secret::Secret::generate().expect("secret");
     let admin = admin.expose().to_owned();
-    let node = Process::serve(via_proxy.as_str(), &admin, &dir.path().join("node.log")).await;
+    let node = Process::serve(node_db, &admin, &dir.path().join("node.log")).await;
     // No retries of its own: the test sees every answer.
     let robot = Client::builder(&node.url)
         .token(Some(&admin))
@@ -503,24 +554,26 @@ async fn a_database_outage_under_load_answers_503_and_loses_nothing() {
     let session = robot.create_session(&map.id, "robot", None).await.unwrap();
 
     let batches = file.batches(5);
-    let (mut unavailable, mut other) = (0, Vec::new());
+    let (mut unavailable, mut other, mut slowest) = (0, Vec::new(), Duration::ZERO);
     let mut cut_at = None;
     let started = Instant::now();
     for (i, batch) in batches.iter().enumerate() {
         if i == batches.len() / 3 {
-            outage.set_down(true);
+            cut.set_down(true).await;
             cut_at = Some(Instant::now());
         }
         loop {
             if cut_at.is_some_and(|t| t.elapsed() > Duration::from_secs(3)) {
-                outage.set_down(false);
+                cut.set_down(false).await;
                 cut_at = None;
             }
+            let sent = Instant::now();
             match robot.upload(&map.id, &session.id, batch, WireFormat::Bincode).await {
                 Ok(_) => break,
                 Err(lifemap::client::ClientError::Api {
                     status: 503, code, retry_after, ..
                 }) => {
+                    slowest = slowest.max(sent.elapsed());
                     if code == "storage_unavailable" {
                         assert!(
                             retry_after.is_some(),
@@ -540,7 +593,10 @@ async fn a_database_outage_under_load_answers_503_and_loses_nothing() {
             assert!(started.elapsed() < Duration::from_secs(120), "uploads never recovered");
         }
     }
-    eprintln!("{unavailable} answers 503 storage_unavailable during the outage; others: {other:?}");
+    eprintln!(
+        "{unavailable} answers 503 storage_unavailable during the outage (the slowest after \
+         {slowest:?}); others: {other:?}"
+    );
     assert!(unavailable > 0, "the outage was never seen");
     assert!(other.is_empty(), "answers other than 503 storage_unavailable: {other:?}");
 

@@ -227,7 +227,11 @@ pub async fn authorize(State(state): State<AppState>, req: Request, next: Next) 
             request_id,
             status: response.status().as_u16(),
         };
-        if let Err(e) = state.access.append_audit(&entry).await {
+        // A 503 means the store cannot take the entry either: waiting for it would only delay
+        // the answer, so the attempt goes to the log instead.
+        if entry.status == 503 {
+            tracing::warn!(route = rule.path, request = ?entry.request_id, "not audited: 503");
+        } else if let Err(e) = state.access.append_audit(&entry).await {
             tracing::warn!(error = %e, route = rule.path, "could not record the audit entry");
         }
     }
