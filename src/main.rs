@@ -111,7 +111,8 @@ enum Command {
         #[arg(long)]
         no_landmarks: bool,
     },
-    /// The end-to-end demo: in-process server, simulated warehouse, upload, what is stored.
+    /// The end-to-end demo: in-process server, simulated warehouse; map, a second lap through
+    /// the novelty gate, a night session merged, relocalization before and after, the stats.
     Demo {
         #[arg(long, default_value_t = 7)]
         seed: u64,
