@@ -8,6 +8,13 @@
 //! in-memory index holds appends to the per-map change log `map_changes` and notifies
 //! `lifemap_changes` in the same transaction.
 //!
+//! Lookups by many keys probe an index once per key, `UNNEST($n) AS u CROSS JOIN LATERAL (…
+//! WHERE key = u.id LIMIT 1)`, not `key = ANY($n)`: a generic plan cached while a table was small
+//! can read the map's whole index range and search the (unhashed) array for every row. Where
+//! another index also leads with `map_id`, the key is written `key >= u.id AND key <= u.id ORDER
+//! BY key`: only the key's own index yields that order, so no plan filters the other one. Deletes
+//! and updates join `UNNEST($n)` (an index probe per key, or one hash join over the map).
+//!
 //! [`begin_write`]: PostgresStore::begin_write
 
 use std::collections::{HashMap, HashSet};
@@ -129,7 +136,9 @@ impl PostgresStore {
         let pool = PgPoolOptions::new()
             .max_connections(16)
             .min_connections(1)
-            .acquire_timeout(Duration::from_secs(5))
+            // While the server cannot be reached a request waits this long for a connection
+            // before it answers 503 `storage_unavailable`; longer only delays that answer.
+            .acquire_timeout(Duration::from_secs(2))
             .connect_with(options)
             .await?;
         sqlx::migrate!("./migrations/postgres")
@@ -300,12 +309,17 @@ impl super::ChangeFeed for PostgresStore {
         .bind(map.0)
         .fetch_optional(&self.pool)
         .await?;
-        let ids: Vec<i64> = keyframes.iter().map(|k| k.0).collect();
+        let mut ids: Vec<i64> = keyframes.iter().map(|k| k.0).collect();
+        ids.sort_unstable();
+        ids.dedup();
         let rows = sqlx::query(
-            "SELECT k.keyframe_id, k.session_id, k.observations, b.words FROM keyframes k \
-             LEFT JOIN bow_vectors b ON b.map_id = k.map_id AND b.keyframe_id = k.keyframe_id \
-             AND b.vocabulary_id = $3 \
-             WHERE k.map_id = $1 AND k.keyframe_id = ANY($2) ORDER BY k.keyframe_id",
+            "SELECT k.keyframe_id, k.session_id, k.observations, b.words \
+             FROM UNNEST($2::bigint[]) AS u(id) CROSS JOIN LATERAL (SELECT keyframe_id, \
+             session_id, observations FROM keyframes WHERE map_id = $1 AND keyframe_id >= u.id \
+             AND keyframe_id <= u.id ORDER BY keyframe_id LIMIT 1) AS k \
+             LEFT JOIN LATERAL (SELECT words FROM bow_vectors WHERE map_id = $1 \
+             AND keyframe_id = u.id AND vocabulary_id = $3 LIMIT 1) AS b ON true \
+             ORDER BY k.keyframe_id",
         )
         .bind(map.0)
         .bind(&ids)
@@ -365,10 +379,12 @@ async fn select_known_client_ids(
 ) -> StoreResult<HashSet<String>> {
     let ids: Vec<&str> = client_ids.to_vec();
     let known: Vec<String> = sqlx::query_scalar(
-        "SELECT client_id FROM keyframes WHERE map_id = $1 AND session_id = $2 \
-         AND client_id = ANY($3) \
-         UNION SELECT client_id FROM retired_client_ids WHERE map_id = $1 AND session_id = $2 \
-         AND client_id = ANY($3)",
+        "SELECT k.client_id FROM UNNEST($3::text[]) AS u(c) CROSS JOIN LATERAL (SELECT client_id \
+         FROM keyframes WHERE map_id = $1 AND session_id = $2 AND client_id >= u.c \
+         AND client_id <= u.c ORDER BY client_id LIMIT 1) AS k \
+         UNION SELECT r.client_id FROM UNNEST($3::text[]) AS u(c) CROSS JOIN LATERAL (SELECT \
+         client_id FROM retired_client_ids WHERE map_id = $1 AND session_id = $2 \
+         AND client_id = u.c LIMIT 1) AS r",
     )
     .bind(map.0)
     .bind(session.0)

@@ -65,15 +65,20 @@ async fn keyframes_of_session(
     .bind(frame.session as i64)
     .fetch_all(&mut *conn)
     .await?;
+    // Index probes per id (the `store::postgres` module doc says why).
     let sql = match features {
         FeatureSet::None => None,
         FeatureSet::Keypoints => Some(
-            "SELECT keyframe_id, camera, keypoints FROM keyframes \
-             WHERE map_id = $1 AND keyframe_id = ANY($2)",
+            "SELECT k.keyframe_id, k.camera, k.keypoints FROM UNNEST($2::bigint[]) AS u(id) \
+             CROSS JOIN LATERAL (SELECT keyframe_id, camera, keypoints FROM keyframes \
+             WHERE map_id = $1 AND keyframe_id >= u.id AND keyframe_id <= u.id \
+             ORDER BY keyframe_id LIMIT 1) AS k",
         ),
         FeatureSet::KeypointsAndDescriptors => Some(
-            "SELECT keyframe_id, camera, keypoints, descriptors FROM keyframes \
-             WHERE map_id = $1 AND keyframe_id = ANY($2)",
+            "SELECT k.keyframe_id, k.camera, k.keypoints, k.descriptors \
+             FROM UNNEST($2::bigint[]) AS u(id) CROSS JOIN LATERAL (SELECT keyframe_id, camera, \
+             keypoints, descriptors FROM keyframes WHERE map_id = $1 AND keyframe_id >= u.id \
+             AND keyframe_id <= u.id ORDER BY keyframe_id LIMIT 1) AS k",
         ),
     };
     for page in meta.chunks(PAGE) {
@@ -213,10 +218,13 @@ async fn points(
             }
         }
         for chunk in fresh.chunks(super::ROWS_PER_STATEMENT) {
-            let ids: Vec<i64> = chunk.iter().map(|(p, _, _)| i64::from(*p)).collect();
+            // Sorted: the probes walk the index in order.
+            let mut ids: Vec<i64> = chunk.iter().map(|(p, _, _)| i64::from(*p)).collect();
+            ids.sort_unstable();
             let rows = sqlx::query(
-                "SELECT point_id, session_id, position FROM map_points \
-                 WHERE map_id = $1 AND point_id = ANY($2)",
+                "SELECT p.point_id, p.session_id, p.position FROM UNNEST($2::bigint[]) AS u(id) \
+                 CROSS JOIN LATERAL (SELECT point_id, session_id, position FROM map_points \
+                 WHERE map_id = $1 AND point_id = u.id LIMIT 1) AS p",
             )
             .bind(map.0)
             .bind(&ids)

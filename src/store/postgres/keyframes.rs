@@ -42,12 +42,20 @@ impl KeyframeStore for PostgresStore {
             return Ok(Vec::new());
         }
         // Two statements for any number of keyframes: the rows, then the union of their points.
-        let ids: Vec<i64> = keyframes.iter().map(|k| k.0).collect();
+        // Both probe an index once per id (the `store::postgres` module doc says why).
+        let mut ids: Vec<i64> = keyframes.iter().map(|k| k.0).collect();
+        ids.sort_unstable();
+        ids.dedup();
         let rows = sqlx::query(
             "SELECT k.keyframe_id, k.session_id, k.client_id, k.timestamp, k.pose, k.camera, \
              k.keypoints, k.descriptors, k.observations, k.depth, k.experience_id, \
-             s.map_from_session FROM keyframes k JOIN sessions s ON s.map_id = k.map_id \
-             AND s.session_id = k.session_id WHERE k.map_id = $1 AND k.keyframe_id = ANY($2)",
+             s.map_from_session FROM UNNEST($2::bigint[]) AS u(id) \
+             CROSS JOIN LATERAL (SELECT keyframe_id, session_id, client_id, timestamp, pose, \
+             camera, keypoints, descriptors, observations, depth, experience_id FROM keyframes \
+             WHERE map_id = $1 AND keyframe_id >= u.id AND keyframe_id <= u.id \
+             ORDER BY keyframe_id LIMIT 1) AS k \
+             CROSS JOIN LATERAL (SELECT map_from_session FROM sessions WHERE map_id = $1 \
+             AND session_id = k.session_id LIMIT 1) AS s",
         )
         .bind(map.0)
         .bind(&ids)
@@ -89,8 +97,10 @@ impl KeyframeStore for PostgresStore {
         for chunk in wanted.chunks(ROWS_PER_STATEMENT) {
             let ids: Vec<i64> = chunk.iter().map(|&p| i64::from(p)).collect();
             let rows = sqlx::query(
-                "SELECT point_id, local_id, position, observers FROM map_points \
-                 WHERE map_id = $1 AND point_id = ANY($2)",
+                "SELECT p.point_id, p.local_id, p.position, p.observers \
+                 FROM UNNEST($2::bigint[]) AS u(id) CROSS JOIN LATERAL (SELECT point_id, \
+                 local_id, position, observers FROM map_points WHERE map_id = $1 \
+                 AND point_id = u.id LIMIT 1) AS p",
             )
             .bind(map.0)
             .bind(&ids)
@@ -306,6 +316,11 @@ pub(super) mod tests {
             ]
         );
         assert_eq!(k2.points.iter().map(|p| p.id).collect::<Vec<_>>(), [1]);
+        let twice = store
+            .get_keyframes(map, &[KeyframeId(1), KeyframeId(2), KeyframeId(1)])
+            .await
+            .expect("keyframes");
+        assert_eq!(twice.iter().map(|k| k.id).collect::<Vec<_>>(), [KeyframeId(2), KeyframeId(1)]);
         assert!(store.get_keyframes(map, &[]).await.expect("none").is_empty());
 
         let one = store.get_keyframe(map, KeyframeId(1)).await.expect("keyframe");

@@ -293,11 +293,18 @@ pub(super) async fn cull(
     };
     let mut present = Vec::with_capacity(ids.len());
     for chunk in ids.chunks(KEYFRAMES_PER_READ) {
-        let chunk: Vec<i64> = chunk.iter().map(|k| k.0).collect();
+        let mut chunk: Vec<i64> = chunk.iter().map(|k| k.0).collect();
+        chunk.sort_unstable();
+        chunk.dedup();
+        // Index probes per id (the `store::postgres` module doc says why).
         let rows = sqlx::query(
             "SELECT k.keyframe_id, k.observations, k.experience_id, p.cell_x, p.cell_y, \
-             p.heading_bin FROM keyframes k LEFT JOIN places p ON p.map_id = k.map_id \
-             AND p.place_id = k.place_id WHERE k.map_id = $1 AND k.keyframe_id = ANY($2)",
+             p.heading_bin FROM UNNEST($2::bigint[]) AS u(id) CROSS JOIN LATERAL (SELECT \
+             keyframe_id, observations, experience_id, place_id FROM keyframes WHERE map_id = $1 \
+             AND keyframe_id >= u.id AND keyframe_id <= u.id ORDER BY keyframe_id LIMIT 1) AS k \
+             LEFT JOIN LATERAL (SELECT cell_x, cell_y, heading_bin FROM places WHERE map_id = $1 \
+             AND place_id >= k.place_id AND place_id <= k.place_id ORDER BY place_id LIMIT 1) AS p \
+             ON true",
         )
         .bind(map.0)
         .bind(&chunk)
@@ -328,7 +335,9 @@ pub(super) async fn cull(
     all_points.dedup();
     for chunk in all_points.chunks(ROWS_PER_STATEMENT) {
         let rows = sqlx::query(
-            "SELECT point_id, observers FROM map_points WHERE map_id = $1 AND point_id = ANY($2)",
+            "SELECT p.point_id, p.observers FROM UNNEST($2::bigint[]) AS u(id) CROSS JOIN LATERAL \
+             (SELECT point_id, observers FROM map_points WHERE map_id = $1 AND point_id = u.id \
+             LIMIT 1) AS p",
         )
         .bind(map.0)
         .bind(chunk)
@@ -347,9 +356,10 @@ pub(super) async fn cull(
     experiences.dedup();
     let mut per_experience: HashMap<u64, u32> = HashMap::new();
     for chunk in experiences.chunks(ROWS_PER_STATEMENT) {
+        // A count per experience, each from its range of `keyframes_experience`.
         let rows = sqlx::query(
-            "SELECT experience_id, COUNT(*) FROM keyframes WHERE map_id = $1 \
-             AND experience_id = ANY($2) GROUP BY experience_id",
+            "SELECT u.e, c.n FROM UNNEST($2::bigint[]) AS u(e) CROSS JOIN LATERAL \
+             (SELECT COUNT(*) AS n FROM keyframes WHERE map_id = $1 AND experience_id = u.e) AS c",
         )
         .bind(map.0)
         .bind(chunk)
@@ -394,8 +404,8 @@ async fn apply(tx: &mut PgConnection, map: MapId, plan: &CullPlan) -> StoreResul
     // Postings of the removed keyframes, by their full key (from their BoW rows, one per
     // keyframe and vocabulary), so the delete walks the postings' primary key.
     let bows = sqlx::query(
-        "SELECT keyframe_id, vocabulary_id, words FROM bow_vectors WHERE map_id = $1 \
-         AND keyframe_id = ANY($2)",
+        "SELECT b.keyframe_id, b.vocabulary_id, b.words FROM UNNEST($2::bigint[]) AS u(id) \
+         JOIN bow_vectors b ON b.map_id = $1 AND b.keyframe_id = u.id",
     )
     .bind(map.0)
     .bind(&removed)
@@ -427,10 +437,14 @@ async fn apply(tx: &mut PgConnection, map: MapId, plan: &CullPlan) -> StoreResul
     for sql in [
         // Remembered first, so a retry of the batch that brought them is a duplicate.
         "INSERT INTO retired_client_ids (map_id, session_id, client_id, reason) \
-         SELECT map_id, session_id, client_id, 'culled' FROM keyframes WHERE map_id = $1 \
-         AND keyframe_id = ANY($2) ON CONFLICT DO NOTHING",
-        "DELETE FROM bow_vectors WHERE map_id = $1 AND keyframe_id = ANY($2)",
-        "DELETE FROM keyframes WHERE map_id = $1 AND keyframe_id = ANY($2)",
+         SELECT $1, k.session_id, k.client_id, 'culled' FROM UNNEST($2::bigint[]) AS u(id) \
+         CROSS JOIN LATERAL (SELECT session_id, client_id FROM keyframes WHERE map_id = $1 \
+         AND keyframe_id >= u.id AND keyframe_id <= u.id ORDER BY keyframe_id LIMIT 1) AS k \
+         ON CONFLICT DO NOTHING",
+        "DELETE FROM bow_vectors USING UNNEST($2::bigint[]) AS u(id) \
+         WHERE bow_vectors.map_id = $1 AND bow_vectors.keyframe_id = u.id",
+        "DELETE FROM keyframes USING UNNEST($2::bigint[]) AS u(id) \
+         WHERE keyframes.map_id = $1 AND keyframes.keyframe_id = u.id",
     ] {
         sqlx::query(sql).bind(map.0).bind(&removed).execute(&mut *tx).await?;
     }
@@ -450,11 +464,14 @@ async fn apply(tx: &mut PgConnection, map: MapId, plan: &CullPlan) -> StoreResul
     }
     if !plan.delete_points.is_empty() {
         let points: Vec<i64> = plan.delete_points.iter().map(|p| i64::from(*p)).collect();
-        sqlx::query("DELETE FROM map_points WHERE map_id = $1 AND point_id = ANY($2)")
-            .bind(map.0)
-            .bind(&points)
-            .execute(&mut *tx)
-            .await?;
+        sqlx::query(
+            "DELETE FROM map_points USING UNNEST($2::bigint[]) AS u(id) \
+             WHERE map_points.map_id = $1 AND map_points.point_id = u.id",
+        )
+        .bind(map.0)
+        .bind(&points)
+        .execute(&mut *tx)
+        .await?;
     }
     // The latest growth sample counts what the map holds after this pass.
     sqlx::query(
@@ -466,10 +483,12 @@ async fn apply(tx: &mut PgConnection, map: MapId, plan: &CullPlan) -> StoreResul
     .execute(&mut *tx)
     .await?;
     // An experience keeps a representative that still exists (the guard left it one witness).
+    // No index has experiences.keyframe_id: a hash join, not `= ANY($2)`'s search per row.
     sqlx::query(
         "UPDATE experiences SET keyframe_id = (SELECT MIN(k.keyframe_id) FROM keyframes k \
          WHERE k.map_id = experiences.map_id AND k.experience_id = experiences.experience_id) \
-         WHERE map_id = $1 AND keyframe_id = ANY($2)",
+         FROM (SELECT DISTINCT id FROM UNNEST($2::bigint[]) AS u(id)) AS u \
+         WHERE experiences.map_id = $1 AND experiences.keyframe_id = u.id",
     )
     .bind(map.0)
     .bind(&removed)

@@ -168,13 +168,16 @@ impl VocabularyStore for PostgresStore {
         }
         let mut tx = self.begin_write(map).await?;
         // Only keyframes that still exist and are not indexed yet (idempotent re-runs): one
-        // statement for the whole set.
+        // statement for the whole set, two index probes per id (the `store::postgres` module
+        // doc says why).
         let ids: Vec<i64> = rows.iter().map(|(kf, _)| kf.0).collect();
         let writable: HashSet<i64> = sqlx::query_scalar::<_, i64>(
-            "SELECT k.keyframe_id FROM keyframes k WHERE k.map_id = $1 \
-             AND k.keyframe_id = ANY($2) AND NOT EXISTS (SELECT 1 FROM bow_vectors b \
-             WHERE b.map_id = k.map_id AND b.keyframe_id = k.keyframe_id \
-             AND b.vocabulary_id = $3)",
+            "SELECT k.keyframe_id FROM UNNEST($2::bigint[]) AS u(id) CROSS JOIN LATERAL \
+             (SELECT keyframe_id FROM keyframes WHERE map_id = $1 AND keyframe_id >= u.id \
+             AND keyframe_id <= u.id ORDER BY keyframe_id LIMIT 1) AS k \
+             LEFT JOIN LATERAL (SELECT 1 AS indexed FROM bow_vectors WHERE map_id = $1 \
+             AND keyframe_id = u.id AND vocabulary_id = $3 LIMIT 1) AS b ON true \
+             WHERE b.indexed IS NULL",
         )
         .bind(map.0)
         .bind(&ids)
