@@ -480,6 +480,11 @@ impl Cut {
         match self {
             Cut::Proxy(outage) => outage.set_down(down),
             Cut::Restart(ctl) => {
+                if down {
+                    // After a long test run the shutdown checkpoint alone can outlast
+                    // pg_ctl's wait: take it before the clock starts.
+                    checkpoint().await;
+                }
                 let action = if down { "stop" } else { "start" };
                 let command = ctl.clone();
                 let status = tokio::task::spawn_blocking(move || {
@@ -492,6 +497,16 @@ impl Cut {
             }
         }
     }
+}
+
+/// `CHECKPOINT` on the test server.
+async fn checkpoint() {
+    use sqlx::Connection;
+    let server = lifemap::store::postgres::testing::server().expect("test server");
+    let mut admin =
+        sqlx::PgConnection::connect(&format!("{server}/postgres")).await.expect("connect");
+    sqlx::query("CHECKPOINT").execute(&mut admin).await.expect("checkpoint");
+    admin.close().await.expect("close");
 }
 
 /// The database goes away for 3 s under a robot's uploads and comes back: while it is away
