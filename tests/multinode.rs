@@ -205,24 +205,45 @@ impl Process {
     }
 }
 
+/// Two `lifemap serve` processes on a fresh database, and an admin client of each.
+struct TwoProcesses {
+    db: String,
+    /// Holds the nodes' logs until the test ends.
+    _logs: tempfile::TempDir,
+    a: Process,
+    b: Process,
+    via_a: Client,
+    via_b: Client,
+}
+
+/// [`TwoProcesses`] on a fresh database named after `prefix`, or `None` (skipped) without a
+/// test server.
+async fn two_processes(prefix: &str) -> Option<TwoProcesses> {
+    let Some(server) = lifemap::store::postgres::testing::server() else {
+        eprintln!("skipped: LIFEMAP_TEST_POSTGRES is not set");
+        return None;
+    };
+    let db =
+        lifemap::store::postgres::testing::fresh_database(&server, prefix).await.expect("database");
+    let logs = tempfile::tempdir().expect("tempdir");
+    let admin = lifemap::auth::secret::Secret::generate().expect("secret");
+    let admin = admin.expose().to_owned();
+    let a = Process::serve(&db, &admin, &logs.path().join("a.log")).await;
+    let b = Process::serve(&db, &admin, &logs.path().join("b.log")).await;
+    let (via_a, via_b) = (a.client(&admin), b.client(&admin));
+    Some(TwoProcesses { db, _logs: logs, a, b, via_a, via_b })
+}
+
 /// Node A is killed with SIGKILL while a robot uploads through it and another through node B:
 /// B carries on, every batch A acknowledged is stored, and the robot finishes its session by
 /// retrying through B (each keyframe stored once, observer counts exact).
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn killing_a_node_mid_upload_loses_no_acknowledged_batch() {
-    let Some(server) = lifemap::store::postgres::testing::server() else {
-        eprintln!("skipped: LIFEMAP_TEST_POSTGRES is not set");
+    let Some(TwoProcesses { db, _logs, a, b: _b, via_a, via_b }) =
+        two_processes("lifemap_kill").await
+    else {
         return;
     };
-    let db = lifemap::store::postgres::testing::fresh_database(&server, "lifemap_kill")
-        .await
-        .expect("database");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let admin = lifemap::auth::secret::Secret::generate().expect("secret");
-    let admin = admin.expose().to_owned();
-    let a = Process::serve(&db, &admin, &dir.path().join("a.log")).await;
-    let b = Process::serve(&db, &admin, &dir.path().join("b.log")).await;
-    let (via_a, via_b) = (a.client(&admin), b.client(&admin));
     let (config, world) = world(2);
     let files: Vec<_> = (world.sessions.iter())
         .map(|s| lifemap::demo::upload_file(s, config.seed).unwrap())
@@ -304,19 +325,11 @@ async fn killing_a_node_mid_upload_loses_no_acknowledged_batch() {
 /// B), and the map keeps every keyframe, point and observation it had.
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn killing_a_node_mid_merge_hands_the_job_to_the_other_node_which_applies_it_once() {
-    let Some(server) = lifemap::store::postgres::testing::server() else {
-        eprintln!("skipped: LIFEMAP_TEST_POSTGRES is not set");
+    let Some(TwoProcesses { db, _logs, a, b: _b, via_a, via_b }) =
+        two_processes("lifemap_kill_merge").await
+    else {
         return;
     };
-    let db = lifemap::store::postgres::testing::fresh_database(&server, "lifemap_kill_merge")
-        .await
-        .expect("database");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let admin = lifemap::auth::secret::Secret::generate().expect("secret");
-    let admin = admin.expose().to_owned();
-    let a = Process::serve(&db, &admin, &dir.path().join("a.log")).await;
-    let b = Process::serve(&db, &admin, &dir.path().join("b.log")).await;
-    let (via_a, via_b) = (a.client(&admin), b.client(&admin));
     let (_, map, ids) = common::two_drifting_sessions(&via_a, "killed-merge").await;
     let before = via_a.stats(&map).await.unwrap();
 

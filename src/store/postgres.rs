@@ -643,7 +643,7 @@ mod tls_tests {
 mod follower_tests {
     use std::sync::Arc;
 
-    use super::lifelong::test_support::{batch, keyframe};
+    use super::lifelong::test_support::{batch, keyframe, textbook};
     use super::{PostgresStore, testing};
     use crate::features::Descriptor;
     use crate::indexes::Indexes;
@@ -657,15 +657,7 @@ mod follower_tests {
     /// install a snapshot missing them).
     #[tokio::test]
     async fn a_follower_reloads_only_what_another_node_wrote() {
-        let Some(server) = testing::server() else { return };
-        let url = testing::fresh_database(&server, "follower").await.expect("database");
-        let (a, b) = (
-            Arc::new(PostgresStore::open(&url).await.expect("node a")),
-            Arc::new(PostgresStore::open(&url).await.expect("node b")),
-        );
-        let versions = a.map_versions().await.expect("versions");
-        let (indexes, _) = Indexes::load(a.as_ref()).await.expect("indexes");
-        let mut follower = Follower::new(a.clone(), a.clone(), Arc::new(indexes), versions);
+        let Some((a, b, _, mut follower)) = two_nodes().await else { return };
 
         let own = a.create_map("own").await.expect("map").id;
         let session = a.create_session(own, "s", None, false).await.expect("session").id;
@@ -694,15 +686,7 @@ mod follower_tests {
     /// and leave it as a fresh load of the map would be; a vocabulary switch reloads the map.
     #[tokio::test]
     async fn a_follower_applies_another_nodes_keyframes_and_culls_without_a_reload() {
-        let Some(server) = testing::server() else { return };
-        let url = testing::fresh_database(&server, "follower").await.expect("database");
-        let (a, b) = (
-            Arc::new(PostgresStore::open(&url).await.expect("node a")),
-            Arc::new(PostgresStore::open(&url).await.expect("node b")),
-        );
-        let versions = a.map_versions().await.expect("versions");
-        let indexes = Arc::new(Indexes::load(a.as_ref()).await.expect("indexes").0);
-        let mut follower = Follower::new(a.clone(), a.clone(), indexes.clone(), versions);
+        let Some((a, b, indexes, mut follower)) = two_nodes().await else { return };
 
         let map = b.create_map("theirs").await.expect("map").id;
         let session = b.create_session(map, "s", None, false).await.expect("session").id;
@@ -711,23 +695,8 @@ mod follower_tests {
         assert_eq!((done.reloaded, done.applied), (vec![map], vec![]), "a vocabulary switch");
 
         // KF2 is redundant (each of its points is seen by three others); KF5 has no BoW yet.
-        let sets: [&[u64]; 6] = [
-            &[1, 2, 3, 4, 5],
-            &[2, 3, 4, 5, 6],
-            &[3, 4, 5, 6],
-            &[3, 4, 5, 6, 7],
-            &[4, 5, 6, 7, 8],
-            &[20, 21, 22, 23, 24],
-        ];
-        let mut upload = batch(
-            (sets.iter().enumerate())
-                .map(|(i, s)| {
-                    let mut k = keyframe(&format!("KF{i}"), s);
-                    k.bow = (i < 5).then(|| vec![(i as u32, 0.5), (10, 0.25)]);
-                    k
-                })
-                .collect(),
-        );
+        let mut upload = textbook();
+        upload.keyframes[5].bow = None;
         upload.vocabulary = Some(vocabulary);
         let ids = b.insert_keyframes(map, session, upload).await.expect("kfs").accepted;
         let done = follower.catch_up().await.expect("catch up");
@@ -762,6 +731,21 @@ mod follower_tests {
         drop((followed, fresh));
         a.close().await;
         b.close().await;
+    }
+
+    /// Nodes a and b on a fresh database, and a follower on a with its index.
+    async fn two_nodes() -> Option<(Arc<PostgresStore>, Arc<PostgresStore>, Arc<Indexes>, Follower)>
+    {
+        let server = testing::server()?;
+        let url = testing::fresh_database(&server, "follower").await.expect("database");
+        let (a, b) = (
+            Arc::new(PostgresStore::open(&url).await.expect("node a")),
+            Arc::new(PostgresStore::open(&url).await.expect("node b")),
+        );
+        let versions = a.map_versions().await.expect("versions");
+        let indexes = Arc::new(Indexes::load(a.as_ref()).await.expect("indexes").0);
+        let follower = Follower::new(a.clone(), a.clone(), indexes.clone(), versions);
+        Some((a, b, indexes, follower))
     }
 
     /// Train a tiny vocabulary and make it `map`'s active one.

@@ -716,6 +716,31 @@ pub(in crate::store::postgres) mod test_support {
         }
     }
 
+    /// The textbook's six keyframes (KF2 is redundant: each of its points is seen by three
+    /// others), each with a BoW vector under an active vocabulary.
+    pub fn textbook() -> NewBatch {
+        let sets: [&[u64]; 6] = [
+            &[1, 2, 3, 4, 5],
+            &[2, 3, 4, 5, 6],
+            &[3, 4, 5, 6],
+            &[3, 4, 5, 6, 7],
+            &[4, 5, 6, 7, 8],
+            &[20, 21, 22, 23, 24],
+        ];
+        let mut b = batch(
+            sets.iter()
+                .enumerate()
+                .map(|(i, s)| {
+                    let mut k = keyframe(&format!("KF{i}"), s);
+                    k.bow = Some(vec![(i as u32, 0.5), (50, 0.25)]);
+                    k
+                })
+                .collect(),
+        );
+        b.vocabulary = Some(crate::model::VocabularyId(1));
+        b
+    }
+
     /// A batch of `keyframes` with a position for every landmark they observe.
     pub fn batch(keyframes: Vec<NewKeyframe>) -> NewBatch {
         let mut landmarks: Vec<u64> = keyframes

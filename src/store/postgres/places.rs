@@ -100,42 +100,16 @@ fn saturating_i64(n: u64) -> i64 {
 
 #[cfg(test)]
 mod tests {
-    use super::lifelong::test_support::{batch, changes, keyframe, rows, snapshot};
+    use super::lifelong::test_support::{batch, changes, keyframe, rows, snapshot, textbook};
     use crate::geometry::Pose;
     use crate::lifelong::{CullDecision, CullPolicy, ExperienceId, KeepReason, PlaceKey};
     use crate::model::{
-        ExperienceSlot, KeyframeId, MapId, NewBatch, PlaceAssignment, RelocAttempt, SessionId,
-        VocabularyId,
+        ExperienceSlot, KeyframeId, MapId, PlaceAssignment, RelocAttempt, SessionId,
     };
     use crate::store::prelude::*;
     use crate::store::{MergeWrite, PostgresStore, StoreError};
 
     const PLACE: PlaceKey = PlaceKey { cell_x: 2, cell_y: -1, heading_bin: 3 };
-
-    /// The textbook's six keyframes (KF2 is redundant: each of its points is seen by three
-    /// others), each with a BoW vector under an active vocabulary.
-    fn textbook() -> NewBatch {
-        let sets: [&[u64]; 6] = [
-            &[1, 2, 3, 4, 5],
-            &[2, 3, 4, 5, 6],
-            &[3, 4, 5, 6],
-            &[3, 4, 5, 6, 7],
-            &[4, 5, 6, 7, 8],
-            &[20, 21, 22, 23, 24],
-        ];
-        let mut b = batch(
-            sets.iter()
-                .enumerate()
-                .map(|(i, s)| {
-                    let mut k = keyframe(&format!("KF{i}"), s);
-                    k.bow = Some(vec![(i as u32, 0.5), (50, 0.25)]);
-                    k
-                })
-                .collect(),
-        );
-        b.vocabulary = Some(VocabularyId(1));
-        b
-    }
 
     async fn textbook_map(store: &PostgresStore, name: &str) -> (MapId, SessionId) {
         let map = store.create_map(name).await.expect("map").id;
