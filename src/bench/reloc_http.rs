@@ -11,12 +11,14 @@ use std::time::{Duration, Instant};
 use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use bytes::Bytes;
+use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use serde::Serialize;
 
 use crate::api::ApiConfig;
 use crate::api::dto::RelocalizeRequest;
 use crate::auth::rate::RateLimit;
 use crate::client::{Client, WireFormat};
+use crate::geometry::Pose;
 use crate::server::{RunningServer, ServerConfig};
 use crate::sim::rng::SimRng;
 use crate::sim::{self, Appearance, SimConfig};
@@ -59,16 +61,37 @@ pub struct RelocHttpReport {
     pub localized_fraction_exact: f64,
     /// Of the perturbed copies.
     pub localized_fraction_perturbed: f64,
+    /// Localized more than 0.5 m or 5° from the queried keyframe's uploaded pose.
+    pub wrong: usize,
+    /// Server time (the answer's `timings_us`) of the exact queries and of the perturbed copies.
+    pub server_exact: ServerTimes,
+    pub server_perturbed: ServerTimes,
     pub non_200: BTreeMap<u16, usize>,
     pub keyframes: usize,
     pub queries: usize,
     pub setup_seconds: f64,
 }
 
+/// Server-side figures of one query class, from the answers' `timings_us` (ms): p50 and p99 of
+/// the total (request arrival to answer), and the mean of each pipeline stage.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ServerTimes {
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub mean_ms: f64,
+    pub bow_ms: f64,
+    pub retrieve_ms: f64,
+    pub matching_ms: f64,
+    pub ransac_ms: f64,
+    pub refine_ms: f64,
+}
+
 struct Query {
     /// The JSON body.
     body: Bytes,
     perturbed: bool,
+    /// The keyframe's uploaded pose (its session defines the map frame): the right answer.
+    truth: Pose,
 }
 
 struct Sample {
@@ -76,6 +99,25 @@ struct Sample {
     ms: f64,
     perturbed: bool,
     localized: bool,
+    wrong: bool,
+    /// The answer's stage timings (µs): bow, retrieve, matching, ransac, refine, total.
+    server_us: [f64; 6],
+}
+
+/// `{"position": [..], "orientation": [qx, qy, qz, qw]}` as a pose.
+fn pose_of(v: &serde_json::Value) -> Option<Pose> {
+    let f = |a: &serde_json::Value, i: usize| a.get(i)?.as_f64();
+    let (p, q) = (&v["position"], &v["orientation"]);
+    let t = Translation3::new(f(p, 0)?, f(p, 1)?, f(p, 2)?);
+    let q = Quaternion::new(f(q, 3)?, f(q, 0)?, f(q, 1)?, f(q, 2)?);
+    Some(Pose::from_parts(t, UnitQuaternion::from_quaternion(q)))
+}
+
+/// More than 0.5 m or 5° off (the `bench reloc` definition of a wrong answer).
+fn is_wrong(answer: &Pose, truth: &Pose) -> bool {
+    let dt = (answer.translation.vector - truth.translation.vector).norm();
+    let dr = answer.rotation.angle_to(&truth.rotation);
+    dt > 0.5 || dr > 5f64.to_radians()
 }
 
 /// Descriptor bits a perturbed query flips.
@@ -109,7 +151,9 @@ fn simulate(sessions: usize) -> anyhow::Result<(Vec<crate::client::SessionFile>,
             timestamp: None,
             frame_id: None,
         };
-        queries.push(Query { body: serde_json::to_vec(&exact)?.into(), perturbed: false });
+        let truth = pose_of(&serde_json::to_value(kf.pose)?)
+            .ok_or_else(|| anyhow::anyhow!("keyframe pose"))?;
+        queries.push(Query { body: serde_json::to_vec(&exact)?.into(), perturbed: false, truth });
         let (w, h) = (kf.camera.width as f64 - 1.0, kf.camera.height as f64 - 1.0);
         let mut jitter = |x: f64, max: f64| (x + 2.0 * rng.uniform() - 1.0).clamp(0.0, max);
         let keypoints =
@@ -124,21 +168,29 @@ fn simulate(sessions: usize) -> anyhow::Result<(Vec<crate::client::SessionFile>,
         }
         let descriptors = BASE64.encode(&descriptors);
         let perturbed = RelocalizeRequest { keypoints, descriptors, ..exact };
-        queries.push(Query { body: serde_json::to_vec(&perturbed)?.into(), perturbed: true });
+        queries.push(Query {
+            body: serde_json::to_vec(&perturbed)?.into(),
+            perturbed: true,
+            truth,
+        });
     }
     Ok((files, queries))
 }
 
 /// One relocalization: the HTTP status (0: transport error), the answer's `status` (or the
-/// error's `code`), and the `Retry-After` of a refusal.
-async fn relocalize(http: &reqwest::Client, url: &str, body: Bytes) -> (u16, String, Option<u64>) {
+/// error's `code`), the `Retry-After` of a refusal, and the answer itself.
+async fn relocalize(
+    http: &reqwest::Client,
+    url: &str,
+    body: Bytes,
+) -> (u16, String, Option<u64>, serde_json::Value) {
     let sent = http
         .post(url)
         .header(reqwest::header::CONTENT_TYPE, "application/json")
         .body(body)
         .send()
         .await;
-    let Ok(res) = sent else { return (0, String::new(), None) };
+    let Ok(res) = sent else { return (0, String::new(), None, serde_json::Value::Null) };
     let status = res.status().as_u16();
     let retry =
         res.headers().get(reqwest::header::RETRY_AFTER).and_then(|v| v.to_str().ok()?.parse().ok());
@@ -146,9 +198,9 @@ async fn relocalize(http: &reqwest::Client, url: &str, body: Bytes) -> (u16, Str
         Ok(b) => {
             let v: serde_json::Value = serde_json::from_slice(&b).unwrap_or_default();
             let outcome = v["status"].as_str().or(v["error"]["code"].as_str()).unwrap_or_default();
-            (status, outcome.to_owned(), retry)
+            (status, outcome.to_owned(), retry, v)
         }
-        Err(_) => (0, String::new(), None),
+        Err(_) => (0, String::new(), None, serde_json::Value::Null),
     }
 }
 
@@ -167,10 +219,14 @@ async fn worker(
         let (http, url) = &nodes[n % nodes.len()];
         n += 1;
         let started = Instant::now();
-        let (status, outcome, retry) = relocalize(http, url, q.body.clone()).await;
+        let (status, outcome, retry, answer) = relocalize(http, url, q.body.clone()).await;
         let ms = started.elapsed().as_secs_f64() * 1e3;
         let localized = status == 200 && outcome == "localized";
-        samples.push(Sample { status, ms, perturbed: q.perturbed, localized });
+        let wrong = localized && pose_of(&answer["pose"]).is_none_or(|p| is_wrong(&p, &q.truth));
+        let t = &answer["timings_us"];
+        let server_us = ["bow", "retrieve", "match", "ransac", "refine", "total"]
+            .map(|k| t[k].as_f64().unwrap_or(0.0));
+        samples.push(Sample { status, ms, perturbed: q.perturbed, localized, wrong, server_us });
         if status == 503 || status == 0 {
             tokio::time::sleep(Duration::from_secs(retry.unwrap_or(1).min(1))).await;
         }
@@ -201,6 +257,25 @@ async fn load(
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     let i = ((sorted.len().max(1) - 1) as f64 * q).round() as usize;
     sorted.get(i).copied().unwrap_or(0.0)
+}
+
+fn server_times(samples: &[&Sample], perturbed: bool) -> ServerTimes {
+    let kept: Vec<&[f64; 6]> =
+        samples.iter().filter(|s| s.perturbed == perturbed).map(|s| &s.server_us).collect();
+    let n = kept.len().max(1) as f64;
+    let mean = |i: usize| kept.iter().map(|t| t[i]).sum::<f64>() / n / 1e3;
+    let mut total: Vec<f64> = kept.iter().map(|t| t[5] / 1e3).collect();
+    total.sort_by(f64::total_cmp);
+    ServerTimes {
+        p50_ms: percentile(&total, 0.50),
+        p99_ms: percentile(&total, 0.99),
+        mean_ms: mean(5),
+        bow_ms: mean(0),
+        retrieve_ms: mean(1),
+        matching_ms: mean(2),
+        ransac_ms: mean(3),
+        refine_ms: mean(4),
+    }
 }
 
 fn fraction(samples: &[&Sample], keep: impl Fn(&Sample) -> bool) -> f64 {
@@ -269,7 +344,7 @@ pub async fn run(
     for (i, (http, url)) in nodes.iter().enumerate() {
         let started = Instant::now();
         loop {
-            let (status, outcome, _) = relocalize(http, url, probe.body.clone()).await;
+            let (status, outcome, _, _) = relocalize(http, url, probe.body.clone()).await;
             if status == 200 && outcome == "localized" {
                 break;
             }
@@ -314,6 +389,9 @@ pub async fn run(
             localized_fraction: fraction(&ok, |_| true),
             localized_fraction_exact: fraction(&ok, |s| !s.perturbed),
             localized_fraction_perturbed: fraction(&ok, |s| s.perturbed),
+            wrong: ok.iter().filter(|s| s.wrong).count(),
+            server_exact: server_times(&ok, false),
+            server_perturbed: server_times(&ok, true),
             non_200,
             keyframes,
             queries: queries.len(),
@@ -338,8 +416,8 @@ impl std::fmt::Display for RelocHttpReport {
             "reloc-http: {} × {} node(s), concurrency {}: {} requests in {:.1} s, {:.1}/s ({:.1}/s \
              answered 200), p50 {:.1} ms p95 {:.1} ms p99 {:.1} ms \
              (exact {:.1}, perturbed {:.1}), localized {:.1} % \
-             (exact {:.1} %, perturbed {:.1} %), non-200 [{}]; {} keyframes, {} queries, setup \
-             {:.0} s",
+             (exact {:.1} %, perturbed {:.1} %), wrong {}, non-200 [{}]; {} keyframes, {} queries, \
+             setup {:.0} s\n  server time (ms) exact: {}\n  server time (ms) perturbed: {}",
             self.backend,
             self.nodes,
             self.concurrency,
@@ -355,10 +433,31 @@ impl std::fmt::Display for RelocHttpReport {
             100.0 * self.localized_fraction,
             100.0 * self.localized_fraction_exact,
             100.0 * self.localized_fraction_perturbed,
+            self.wrong,
             non_200.join(", "),
             self.keyframes,
             self.queries,
-            self.setup_seconds
+            self.setup_seconds,
+            self.server_exact,
+            self.server_perturbed,
+        )
+    }
+}
+
+impl std::fmt::Display for ServerTimes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "p50 {:.1} p99 {:.1} mean {:.1} (bow {:.1}, retrieve {:.1}, matching {:.1}, ransac \
+             {:.1}, refine {:.1})",
+            self.p50_ms,
+            self.p99_ms,
+            self.mean_ms,
+            self.bow_ms,
+            self.retrieve_ms,
+            self.matching_ms,
+            self.ransac_ms,
+            self.refine_ms
         )
     }
 }

@@ -10,7 +10,9 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use super::reloc_view::MapFramePoints;
 
 use crate::model::{KeyframeId, SessionId, StoredKeyframe, VocabularyId};
 use crate::vocab::FeatureVector;
@@ -23,9 +25,24 @@ pub const DEFAULT_CAPACITY: usize = 4096;
 pub struct CachedKeyframe {
     pub keyframe: StoredKeyframe,
     pub feature_vector: Mutex<Option<(VocabularyId, Arc<FeatureVector>)>>,
+    /// Its observations in the map frame, computed on first use: an entry's stored pose and
+    /// points never change (what moves them replaces the entry).
+    map_frame_points: OnceLock<MapFramePoints>,
 }
 
 impl CachedKeyframe {
+    pub fn new(keyframe: StoredKeyframe) -> Self {
+        CachedKeyframe {
+            keyframe,
+            feature_vector: Mutex::new(None),
+            map_frame_points: OnceLock::new(),
+        }
+    }
+
+    pub fn map_frame_points(&self) -> &MapFramePoints {
+        self.map_frame_points.get_or_init(|| MapFramePoints::of(&self.keyframe))
+    }
+
     pub fn feature_vector(&self, vocabulary: VocabularyId) -> Option<Arc<FeatureVector>> {
         let fv = self.feature_vector.lock().ok()?;
         fv.as_ref().filter(|(v, _)| *v == vocabulary).map(|(_, f)| f.clone())
@@ -97,10 +114,8 @@ impl KeyframeCache {
     /// Cache freshly loaded keyframes; returns them wrapped.
     pub fn insert_many(&self, loaded: Vec<StoredKeyframe>) -> Vec<Arc<CachedKeyframe>> {
         let now = self.clock.fetch_add(1, Ordering::Relaxed);
-        let wrapped: Vec<Arc<CachedKeyframe>> = loaded
-            .into_iter()
-            .map(|keyframe| Arc::new(CachedKeyframe { keyframe, feature_vector: Mutex::new(None) }))
-            .collect();
+        let wrapped: Vec<Arc<CachedKeyframe>> =
+            loaded.into_iter().map(|keyframe| Arc::new(CachedKeyframe::new(keyframe))).collect();
         if self.capacity == 0 {
             return wrapped;
         }

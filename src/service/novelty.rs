@@ -369,7 +369,9 @@ async fn second_chance_candidates(
         Ok(bows
             .iter()
             .map(|bow| match bow {
-                Some(bow) => candidate_keyframes(&p.index, covis, bow, &relocalizer2.config),
+                Some(bow) => {
+                    candidate_keyframes(&p.index, covis, bow, &relocalizer2.config).keyframes
+                }
                 None => Vec::new(),
             })
             .collect())

@@ -8,7 +8,7 @@ use std::time::Instant;
 use super::{App, ServiceError, ServiceResult, blocking};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::Camera;
-use crate::indexes::reloc_view::{StoreMapView, candidate_keyframes};
+use crate::indexes::reloc_view::{StoreMapView, candidate_keyframes, keyframes_read};
 use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
 use crate::orb::{Features, GrayImage, OrbConfig, OrbExtractor};
 use crate::reloc::{PosePrior, Query, RelocOutcome, RelocScratch, RelocStatus};
@@ -64,14 +64,15 @@ pub async fn relocalize(
     let _slot = app.admission.admit().await?;
     let (map_index1, relocalizer, descriptors1) =
         (map_index.clone(), app.relocalizer.clone(), descriptors.clone());
-    let wanted = blocking("retrieval", move || {
+    let (wanted, groups) = blocking("retrieval", move || {
         let read = map_index1.read()?;
         if exhaustive {
-            return Ok(read.covisibility().keyframes().collect::<Vec<KeyframeId>>());
+            return Ok((read.covisibility().keyframes().collect::<Vec<KeyframeId>>(), Vec::new()));
         }
         let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
         let bow = vindex.vocabulary.transform(&descriptors1);
-        Ok(candidate_keyframes(&vindex.index, read.covisibility(), &bow, &relocalizer.config))
+        let c = candidate_keyframes(&vindex.index, read.covisibility(), &bow, &relocalizer.config);
+        Ok((c.keyframes, c.groups))
     })
     .await?;
 
@@ -98,6 +99,7 @@ pub async fn relocalize(
             return Ok((outcome, wanted.len() as u64));
         }
         let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
+        let loaded = keyframes_read(loaded, &groups, read.covisibility(), &relocalizer.config);
         // Feature vectors under the active vocabulary, computed once per cached keyframe.
         let levels_up = relocalizer.config.levels_up;
         let with_fv = loaded

@@ -4,7 +4,7 @@ use thiserror::Error;
 
 use crate::estimation::{AmbiguityTest, EstimationError};
 use crate::matching::{MatchOptions, MatchingError, TH_LOW};
-use crate::retrieval::GroupingParams;
+use crate::retrieval::{GroupCandidate, GroupingParams, KeyframeId};
 use crate::vocab::DEFAULT_LEVELS_UP;
 
 /// Everything tunable. Defaults are precision-first (ORB-SLAM / COLMAP practice where they
@@ -15,6 +15,13 @@ pub struct RelocConfig {
     /// Wider than ORB-SLAM on purpose: in aliased buildings the right place and its copies
     /// score alike, and the spatially aware matching can only veto copies it has seen.
     pub top_k: usize,
+    /// Places verified besides those `top_k`: the groups whose best keyframe scores highest on
+    /// its own (4). Group scores favour places with many covisible keyframes, so a query whose
+    /// own keyframe has few neighbours can rank its place past `top_k` while that keyframe
+    /// scores far above every other: `bench reloc-http` (1090 keyframes) answered 3 of 182
+    /// perturbed queries ~6 m off at a rack copy in view of 9 neighbours (91 of 135 inliers),
+    /// the query's own keyframe scoring 0.41 alone against the next 0.25, its place 22nd.
+    pub top_by_keyframe_score: usize,
     /// Retrieval grouping. ORB-SLAM keeps candidates with ≥ 0.8 of the most common words and
     /// groups ≥ 0.75 of the best group score; we keep 0.5 / all groups and let `top_k` cut.
     /// 0.5, not retrieval's default 0 (which ranks the right place first more often, see
@@ -77,6 +84,7 @@ impl Default for RelocConfig {
     fn default() -> Self {
         RelocConfig {
             top_k: 16,
+            top_by_keyframe_score: 4,
             grouping: GroupingParams {
                 min_common_words_ratio: 0.5,
                 min_group_score_ratio: 0.0,
@@ -105,8 +113,8 @@ impl RelocConfig {
     /// Reject parameters that make the gates meaningless.
     pub fn validate(&self) -> Result<(), RelocError> {
         let bad = |what: &str| Err(RelocError::InvalidConfig(what.to_string()));
-        if self.top_k == 0 || self.top_k > super::group::MAX_GROUPS {
-            return bad("top_k must lie in 1..=64");
+        if self.top_k == 0 || self.top_k + self.top_by_keyframe_score > super::group::MAX_GROUPS {
+            return bad("top_k must be at least 1 and top_k + top_by_keyframe_score at most 64");
         }
         if self.separation_m.is_nan() || self.separation_m < 0.0 {
             return bad("separation_m must be non-negative");
@@ -133,6 +141,52 @@ impl RelocConfig {
     }
 }
 
+impl RelocConfig {
+    /// The places a query verifies, of `groups` (grouped retrieval, best group first): the first
+    /// `top_k` that are `eligible`, then the `top_by_keyframe_score` other eligible ones whose
+    /// best keyframe scores highest alone. Shrinking `eligible` to any set that still holds the
+    /// answer does not change it, so a view of just these places gives the same choice.
+    pub fn choose_places(
+        &self,
+        groups: &[GroupCandidate],
+        eligible: impl Fn(KeyframeId) -> bool,
+    ) -> Vec<GroupCandidate> {
+        pick(groups, self.top_k, self.top_by_keyframe_score, eligible)
+    }
+
+    /// The places whose keyframes to fetch before knowing which are in the map frame:
+    /// [`RelocConfig::choose_places`] with three times the room (slack for places outside it).
+    pub fn places_to_load(&self, groups: &[GroupCandidate]) -> Vec<GroupCandidate> {
+        pick(groups, 3 * self.top_k, 3 * self.top_by_keyframe_score, |_| true)
+    }
+}
+
+fn pick(
+    groups: &[GroupCandidate],
+    by_group: usize,
+    by_score: usize,
+    eligible: impl Fn(KeyframeId) -> bool,
+) -> Vec<GroupCandidate> {
+    let mut out: Vec<GroupCandidate> =
+        groups.iter().filter(|g| eligible(g.keyframe)).take(by_group).copied().collect();
+    if by_score == 0 {
+        return out;
+    }
+    let mut by_keyframe: Vec<&GroupCandidate> = groups.iter().collect();
+    by_keyframe
+        .sort_unstable_by(|a, b| b.score.total_cmp(&a.score).then(a.keyframe.cmp(&b.keyframe)));
+    let first_extra = out.len();
+    for g in by_keyframe {
+        if out.len() - first_extra == by_score {
+            break;
+        }
+        if !out.iter().any(|o| o.keyframe == g.keyframe) && eligible(g.keyframe) {
+            out.push(*g);
+        }
+    }
+    out
+}
+
 /// Malformed input (HTTP 400 / 422 territory). "Not here" is never an error: it is a
 /// [`super::RelocOutcome`] with a status.
 #[derive(Debug, Error)]
@@ -149,4 +203,74 @@ pub enum RelocError {
     Estimation(#[from] EstimationError),
     #[error("matching: {0}")]
     Matching(#[from] MatchingError),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn group(id: i64, group_score: f32, score: f32) -> GroupCandidate {
+        GroupCandidate { keyframe: KeyframeId(id), score, group_score, group_size: 1 }
+    }
+
+    fn ids(places: &[GroupCandidate]) -> Vec<i64> {
+        places.iter().map(|p| p.keyframe.0).collect()
+    }
+
+    /// Best group first; keyframe 9's group ranks last but it scores highest alone.
+    fn groups() -> Vec<GroupCandidate> {
+        vec![
+            group(1, 2.0, 0.20),
+            group(2, 1.9, 0.25),
+            group(3, 1.8, 0.21),
+            group(4, 1.7, 0.22),
+            group(5, 1.6, 0.19),
+            group(9, 0.9, 0.41),
+        ]
+    }
+
+    fn config(top_k: usize, extra: usize) -> RelocConfig {
+        RelocConfig { top_k, top_by_keyframe_score: extra, ..RelocConfig::default() }
+    }
+
+    #[test]
+    fn the_best_single_keyframe_is_verified_even_when_its_group_ranks_last() {
+        let chosen = config(2, 1).choose_places(&groups(), |_| true);
+        assert_eq!(ids(&chosen), [1, 2, 9]);
+        let chosen = config(2, 2).choose_places(&groups(), |_| true);
+        assert_eq!(ids(&chosen), [1, 2, 9, 4], "a group chosen by group score is not taken twice");
+        assert_eq!(ids(&config(2, 0).choose_places(&groups(), |_| true)), [1, 2]);
+    }
+
+    #[test]
+    fn ineligible_places_are_skipped_in_both_rankings() {
+        let chosen = config(2, 1).choose_places(&groups(), |k| k.0 != 1 && k.0 != 9);
+        assert_eq!(ids(&chosen), [2, 3, 4]);
+    }
+
+    #[test]
+    fn the_choice_is_the_same_over_any_eligible_set_that_holds_it() {
+        let all = groups();
+        for (top_k, extra) in [(1, 1), (2, 1), (2, 2), (3, 2), (6, 4)] {
+            let c = config(top_k, extra);
+            let eligible = |k: KeyframeId| k.0 % 2 == 1 || k.0 == 4;
+            let chosen = ids(&c.choose_places(&all, eligible));
+            let within = |k: KeyframeId| chosen.contains(&k.0);
+            assert_eq!(ids(&c.choose_places(&all, within)), chosen, "top_k {top_k}, extra {extra}");
+        }
+    }
+
+    #[test]
+    fn places_to_load_hold_every_choice_whatever_is_in_the_map_frame() {
+        let c = config(1, 1);
+        let loaded = ids(&c.places_to_load(&groups()));
+        assert_eq!(loaded, [1, 2, 3, 9, 4, 5]);
+        for outside in [1, 2, 3, 4, 5, 9] {
+            for p in ids(&c.choose_places(&groups(), |k| k.0 != outside)) {
+                assert!(loaded.contains(&p), "{p} not loaded with {outside} outside the frame");
+            }
+        }
+        assert!(c.validate().is_ok());
+        assert!(config(60, 5).validate().is_err(), "65 places exceed the union's 64");
+    }
 }

@@ -48,8 +48,10 @@ pub(crate) struct GroupUnion {
     /// Words of `groups_of` per point: ⌈places / 64⌉.
     stride: usize,
     /// Per entry of the query's feature vector (same order), the union points under that
-    /// vocabulary node: the candidates of node-restricted matching.
+    /// vocabulary node: the candidates of node-restricted matching...
     by_query_node: Vec<Vec<u32>>,
+    /// ... and their descriptors, contiguous: the search streams them.
+    by_query_node_words: Vec<Vec<[u64; 4]>>,
     /// Point id → union index.
     index_of: IdSlots,
     /// Keyframe id → its range in `keyframe_points` (a keyframe shared by several places is
@@ -58,8 +60,17 @@ pub(crate) struct GroupUnion {
     keyframe_ranges: Vec<(u32, u32)>,
     keyframe_points: Vec<u32>,
     query_words: Vec<[u64; 4]>,
-    distances: Vec<u32>,
+    /// Candidates of one query descriptor within [`ratio_bound`] of `max_distance`.
+    near: Vec<(u32, u32)>,
+    /// Per keypoint of the keyframe being gathered: its query bucket, [`NO_BUCKET`] or
+    /// [`NOT_INDEXED`].
+    kp_bucket: Vec<u32>,
 }
+
+/// A keypoint whose node the query does not share: in the union, in no bucket.
+const NO_BUCKET: u32 = u32::MAX;
+/// A keypoint missing from its keyframe's feature vector (a stopped word): not in the union.
+const NOT_INDEXED: u32 = u32::MAX - 1;
 
 /// The keyframes that contributed points to a [`GroupUnion`], borrowed from the map for the
 /// duration of one query: positions and angles are read from them only for the few points a
@@ -99,8 +110,10 @@ impl GroupUnion {
         self.groups_of.clear();
         let nodes = query_fv.len();
         self.by_query_node.iter_mut().for_each(Vec::clear);
+        self.by_query_node_words.iter_mut().for_each(Vec::clear);
         if self.by_query_node.len() < nodes {
             self.by_query_node.resize_with(nodes, Vec::new);
+            self.by_query_node_words.resize_with(nodes, Vec::new);
         }
         self.index_of.clear();
         self.keyframe_slot.clear();
@@ -160,18 +173,34 @@ impl GroupUnion {
                             continue;
                         }
                     };
+                    // Each keypoint's query bucket, then the keypoints in index order: the
+                    // keyframe's arrays are read sequentially, not node by node.
+                    let mut kp_bucket = std::mem::take(&mut self.kp_bucket);
+                    kp_bucket.clear();
+                    kp_bucket.resize(view.points.len(), NOT_INDEXED);
                     let mut q = 0usize;
                     for (node, kps) in fv.entries() {
                         // Both feature vectors are sorted by node: merge to the query's entry.
                         while q < query_nodes.len() && query_nodes[q].0 < *node {
                             q += 1;
                         }
-                        let bucket =
-                            (q < query_nodes.len() && query_nodes[q].0 == *node).then_some(q);
+                        let shared = q < query_nodes.len() && query_nodes[q].0 == *node;
+                        let bucket = if shared { q as u32 } else { NO_BUCKET };
                         for &kp in kps {
-                            self.add_observation(&view, positions, source, kp, word, bit, bucket);
+                            if let Some(b) = kp_bucket.get_mut(kp as usize) {
+                                *b = bucket;
+                            }
                         }
                     }
+                    for (kp, &b) in kp_bucket.iter().enumerate() {
+                        if b != NOT_INDEXED {
+                            let bucket = (b != NO_BUCKET).then_some(b as usize);
+                            self.add_observation(
+                                &view, positions, source, kp as u32, word, bit, bucket,
+                            );
+                        }
+                    }
+                    self.kp_bucket = kp_bucket;
                 }
                 let end = self.keyframe_points.len() as u32;
                 self.keyframe_ranges.push((start, end));
@@ -224,6 +253,7 @@ impl GroupUnion {
         self.groups_of[first + word] = bit;
         if let Some(b) = bucket {
             self.by_query_node[b].push(i);
+            self.by_query_node_words[b].push(d.words());
         }
     }
 
@@ -242,35 +272,44 @@ impl GroupUnion {
         self.positions[i]
     }
 
-    /// Best point for `q` among `candidates` (if within `max_distance`), and the best distance
-    /// among the candidates farther than `sep` from it. Only candidates that could fail the
-    /// ratio test (`d < d1 / ratio`) need a position.
+    /// Best point for `q` among the points of query bucket `bucket` (all points: `None`), if
+    /// within `max_distance`, and the best distance among the candidates farther than `sep`
+    /// from it. Only candidates that could fail the ratio test (`d ≤ ⌈d1 / ratio⌉`) matter,
+    /// and `d1 ≤ max_distance`, so one pass keeps those within `⌈max_distance / ratio⌉`
+    /// (a handful of ~10⁴) and only they are looked at again; only they need a position.
     fn nearest_distinct(
         &mut self,
         sources: &Sources<'_, impl MapView>,
         q: &[u64; 4],
-        candidates: &[u32],
+        bucket: Option<usize>,
         sep_sq: f64,
         options: &MatchOptions,
-        distances: &mut Vec<u32>,
+        near: &mut Vec<(u32, u32)>,
     ) -> Option<(u32, u32, u32)> {
-        distances.clear();
-        let (mut d1, mut i1) = (u32::MAX, u32::MAX);
-        for &i in candidates {
-            let d = hamming(q, &self.words[i as usize]);
-            distances.push(d);
+        near.clear();
+        let cap = ratio_bound(options.max_distance, options.ratio).max(options.max_distance);
+        match bucket {
+            Some(b) => {
+                within(q, &self.by_query_node_words[b], cap, near);
+                let points = &self.by_query_node[b];
+                near.iter_mut().for_each(|c| c.0 = points[c.0 as usize]);
+            }
+            None => within(q, &self.words, cap, near),
+        }
+        // First of the closest, in candidate order.
+        let (mut i1, mut d1) = (u32::MAX, u32::MAX);
+        for &(i, d) in near.iter() {
             if d < d1 {
-                d1 = d;
-                i1 = i;
+                (i1, d1) = (i, d);
             }
         }
         if i1 == u32::MAX || d1 > options.max_distance {
             return None;
         }
         let p1 = self.position(sources, i1)?;
-        let relevant = (d1 as f32 / options.ratio.max(1e-3)).ceil() as u32;
+        let relevant = ratio_bound(d1, options.ratio);
         let mut d2 = u32::MAX;
-        for (&i, &d) in candidates.iter().zip(distances.iter()) {
+        for &(i, d) in near.iter() {
             if i == i1 || d >= d2 || d > relevant {
                 continue;
             }
@@ -298,34 +337,25 @@ impl GroupUnion {
         let mut qw = std::mem::take(&mut self.query_words);
         qw.clear();
         qw.extend(query.iter().map(Descriptor::words));
-        let mut distances = std::mem::take(&mut self.distances);
+        let mut near = std::mem::take(&mut self.near);
         let mut by_node = Judged::default();
         for (b, (_, query_kps)) in query_fv.entries().iter().enumerate() {
-            let node_points = std::mem::take(&mut self.by_query_node[b]);
-            if !node_points.is_empty() {
-                for &qi in query_kps {
-                    let Some(q) = qw.get(qi as usize) else {
-                        continue;
-                    };
-                    let r = self.nearest_distinct(
-                        sources,
-                        q,
-                        &node_points,
-                        sep_sq,
-                        options,
-                        &mut distances,
-                    );
-                    by_node.judge(qi, r, options);
-                }
+            if self.by_query_node[b].is_empty() {
+                continue;
             }
-            self.by_query_node[b] = node_points;
+            for &qi in query_kps {
+                let Some(q) = qw.get(qi as usize) else {
+                    continue;
+                };
+                let r = self.nearest_distinct(sources, q, Some(b), sep_sq, options, &mut near);
+                by_node.judge(qi, r, options);
+            }
         }
         let mut chosen = by_node;
         if chosen.matches.len() < brute_force_below && !self.ids.is_empty() {
-            let all: Vec<u32> = (0..self.len() as u32).collect();
             let mut brute = Judged::default();
             for (qi, q) in qw.iter().enumerate() {
-                let r = self.nearest_distinct(sources, q, &all, sep_sq, options, &mut distances);
+                let r = self.nearest_distinct(sources, q, None, sep_sq, options, &mut near);
                 brute.judge(qi as u32, r, options);
             }
             if brute.matches.len() > chosen.matches.len() {
@@ -333,7 +363,7 @@ impl GroupUnion {
             }
         }
         self.query_words = qw;
-        self.distances = distances;
+        self.near = near;
         let matches = one_to_one(chosen.matches, query.len(), self.len());
         for m in &matches {
             let (s, k) = self.observed_at[m.map as usize];
@@ -364,6 +394,82 @@ impl GroupUnion {
         let keep = rotation_consistent(&own, query_angles, &self.angles);
         own.into_iter().zip(keep).filter_map(|(m, k)| k.then_some(m)).collect()
     }
+}
+
+/// `⌈d / ratio⌉`: the largest second-neighbour distance that can fail the ratio test for a best
+/// distance `d`.
+fn ratio_bound(d: u32, ratio: f32) -> u32 {
+    (d as f32 / ratio.max(1e-3)).ceil() as u32
+}
+
+/// Push `(k, distance)` for every `words[k]` within Hamming distance `cap` of `q`, in order.
+/// With a 4-level vocabulary the direct index is the root, so this scans every point of the
+/// places for every query descriptor (~10⁷ distances): AVX-512 VPOPCNTDQ where the CPU has it.
+fn within(q: &[u64; 4], words: &[[u64; 4]], cap: u32, out: &mut Vec<(u32, u32)>) {
+    #[cfg(target_arch = "x86_64")]
+    let done = if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512vpopcntdq")
+    {
+        // SAFETY: the CPU supports the features `within_avx512` is compiled for.
+        unsafe { within_avx512(q, words, cap, out) }
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    for (k, w) in words.iter().enumerate().skip(done) {
+        let d = hamming(q, w);
+        if d <= cap {
+            out.push((k as u32, d));
+        }
+    }
+}
+
+/// [`within`] over the first `8 · ⌊len / 8⌋` words, eight at a time; returns how many it read.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vpopcntdq")]
+unsafe fn within_avx512(
+    q: &[u64; 4],
+    words: &[[u64; 4]],
+    cap: u32,
+    out: &mut Vec<(u32, u32)>,
+) -> usize {
+    use std::arch::x86_64::*;
+    // Distances come out in lane order [0, 2, 1, 3, 4, 6, 5, 7] of the block (see below).
+    const LANE: [usize; 8] = [0, 2, 1, 3, 4, 6, 5, 7];
+    let qw = q.map(|w| w as i64);
+    let q2 = _mm512_set_epi64(qw[3], qw[2], qw[1], qw[0], qw[3], qw[2], qw[1], qw[0]);
+    let cap = _mm512_set1_epi64(i64::from(cap));
+    let blocks = words.len() / 8;
+    let base = words.as_ptr().cast::<i64>();
+    let mut lanes = [0u64; 8];
+    for b in 0..blocks {
+        // Per register two descriptors: lanes 0–3 and 4–7 are their words' popcounts.
+        let count = |r: usize| {
+            // SAFETY: block `b` holds 8 descriptors = 4 registers of 8 u64 inside `words`.
+            let v = unsafe { _mm512_loadu_epi64(base.add(32 * b + 8 * r)) };
+            _mm512_popcnt_epi64(_mm512_xor_si512(v, q2))
+        };
+        let (c0, c1, c2, c3) = (count(0), count(1), count(2), count(3));
+        // Pairwise sums within 128-bit lanes, then across them: 8 distances.
+        let s01 = _mm512_add_epi64(_mm512_unpacklo_epi64(c0, c1), _mm512_unpackhi_epi64(c0, c1));
+        let s23 = _mm512_add_epi64(_mm512_unpacklo_epi64(c2, c3), _mm512_unpackhi_epi64(c2, c3));
+        let d = _mm512_add_epi64(
+            _mm512_shuffle_i64x2::<0b10_00_10_00>(s01, s23),
+            _mm512_shuffle_i64x2::<0b11_01_11_01>(s01, s23),
+        );
+        let near = _mm512_cmple_epu64_mask(d, cap);
+        if near != 0 {
+            // SAFETY: `lanes` is 8 u64.
+            unsafe { _mm512_storeu_epi64(lanes.as_mut_ptr().cast(), d) };
+            for (j, &lane) in LANE.iter().enumerate() {
+                if near >> lane & 1 != 0 {
+                    out.push(((8 * b + j) as u32, lanes[lane] as u32));
+                }
+            }
+        }
+    }
+    8 * blocks
 }
 
 /// Accepted matches and vetoes of one search pass.
@@ -429,4 +535,43 @@ pub(crate) fn correspondences(
             Some((p, Point2::new(kp.x as f64, kp.y as f64)))
         })
         .unzip()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lifemap_geometry::rng::SplitMix64;
+
+    /// The vector path of `within` gives the plain loop's answer (order included).
+    #[test]
+    fn within_matches_the_scalar_scan() {
+        let mut rng = SplitMix64::new(11);
+        let mut word = || {
+            let mut w = [0u64; 4];
+            w.iter_mut().for_each(|x| *x = rng.next_u64());
+            w
+        };
+        for n in [0, 1, 7, 8, 9, 31, 64, 200] {
+            let q = word();
+            let mut words: Vec<[u64; 4]> = (0..n).map(|_| word()).collect();
+            // Some near copies of the query so that hits occur at every lane.
+            for (k, w) in words.iter_mut().enumerate().filter(|(k, _)| k % 3 == 0) {
+                *w = q;
+                for bit in 0..(k * 7) % 90 {
+                    w[bit % 4] ^= 1 << ((bit * 13) % 64);
+                }
+            }
+            for cap in [0, 20, 67, 128, 256] {
+                let mut fast = Vec::new();
+                within(&q, &words, cap, &mut fast);
+                let slow: Vec<(u32, u32)> = words
+                    .iter()
+                    .enumerate()
+                    .map(|(k, w)| (k as u32, hamming(&q, w)))
+                    .filter(|&(_, d)| d <= cap)
+                    .collect();
+                assert_eq!(fast, slow, "n = {n}, cap = {cap}");
+            }
+        }
+    }
 }

@@ -1,7 +1,8 @@
 //! Relocalization: "where is this camera in the map?" from one frame of ORB features.
 //!
 //! ```text
-//! Query ─► BoW (vocab) ─► grouped retrieval (top-K places, margin)
+//! Query ─► BoW (vocab) ─► grouped retrieval (top-K places + the places of the best single
+//!   keyframes, margin)
 //!   ─► gather the points seen by each candidate and its covisible neighbours (map frame)
 //!   ─► ONE Hamming search over the union of all places (feature-vector restricted,
 //!      brute-force fallback) with a spatially aware ratio test: a match must beat every

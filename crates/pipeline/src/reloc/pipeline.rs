@@ -14,7 +14,7 @@ use crate::estimation::{
 };
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
-use crate::retrieval::{GroupCandidate, InvertedIndex, KeyframeId, QueryScratch};
+use crate::retrieval::{InvertedIndex, KeyframeId, QueryScratch};
 use crate::vocab::{FeatureVector, Vocabulary};
 
 /// How the correspondence search finds candidates: within the query's vocabulary nodes (brute
@@ -123,16 +123,12 @@ impl Relocalizer {
         let (bow, query_fv) = vocab.transform_with_features(query.descriptors, c.levels_up);
         timings.bow = micros(t);
 
-        // 2. Grouped retrieval; only places in the map frame may answer.
+        // 2. Grouped retrieval (the best groups and the best single keyframes' groups); only
+        //    places in the map frame may answer.
         let t = Instant::now();
         let grouped = index.query_grouped(&bow, &c.grouping, map, &mut scratch.retrieval);
-        let places: Vec<GroupCandidate> = grouped
-            .groups
-            .iter()
-            .filter(|p| map.keyframe(p.keyframe).is_some_and(|k| k.in_map_frame()))
-            .take(c.top_k)
-            .copied()
-            .collect();
+        let places =
+            c.choose_places(&grouped.groups, |k| map.keyframe(k).is_some_and(|k| k.in_map_frame()));
         timings.retrieve = micros(t);
         outcome.retrieval = RetrievalSummary {
             score: places.first().map_or(0.0, |p| p.score),
