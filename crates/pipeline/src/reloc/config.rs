@@ -11,9 +11,12 @@ use crate::vocab::DEFAULT_LEVELS_UP;
 /// exist; the reason is given per field).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RelocConfig {
-    /// Places (covisibility groups) verified geometrically, best group score first (≤ 64).
-    /// Wider than ORB-SLAM on purpose: in aliased buildings the right place and its copies
-    /// score alike, and the spatially aware matching can only veto copies it has seen.
+    /// Places (covisibility groups) verified geometrically, best group score first (12; with
+    /// `top_by_keyframe_score` at most 64). Wider than ORB-SLAM on purpose: in aliased
+    /// buildings the right place and its copies score alike, and the spatially aware matching
+    /// can only veto copies it has seen. 12 + 4 against 16 + 4, `bench reloc` at 10 000
+    /// keyframes: 0 wrong in both, correct day 97.4 / 96.6 %, night 79.2 / 78.4 %, CPU p50
+    /// 8.4 / 10.7 ms (fewer rivals also leave fewer answers ambiguous).
     pub top_k: usize,
     /// Places verified besides those `top_k`: the groups whose best keyframe scores highest on
     /// its own (4). Group scores favour places with many covisible keyframes, so a query whose
@@ -83,7 +86,7 @@ pub struct RelocConfig {
 impl Default for RelocConfig {
     fn default() -> Self {
         RelocConfig {
-            top_k: 16,
+            top_k: 12,
             top_by_keyframe_score: 4,
             grouping: GroupingParams {
                 min_common_words_ratio: 0.5,

@@ -22,7 +22,7 @@
 //!
 //! Gate accounting: the inlier gate's Bonferroni factor is `4 × Σ RANSAC iterations over every
 //! place tried` (Lambda Twist gives ≤ 4 poses per sample), with the 3 sample points discounted,
-//! so verifying 16 places does not inflate the false-accept probability.
+//! so verifying 16 places (12 by group score, 4 by keyframe score) does not inflate the false-accept probability.
 //! ```text
 //! ```
 //!
