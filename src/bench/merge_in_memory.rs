@@ -6,7 +6,11 @@ use std::time::Instant;
 
 use crate::fixtures::merge::{sim_merge, train_vocabulary};
 use crate::geometry::Pose;
-use crate::merge::{MergeConfig, MergeReport, SessionRole, merge_with_closures, search_closures};
+use crate::merge::{
+    Closure, ClosureKind, MergeConfig, MergeInput, MergeReport, SessionRole, merge_with_closures,
+    search_closures,
+};
+use crate::model::KeyframeId;
 use crate::model::SessionId;
 use crate::reloc::RelocConfig;
 use crate::sim::{Appearance, SimConfig, simulate};
@@ -48,6 +52,9 @@ pub struct BenchMergeReport {
     pub consensus_s: f64,
     pub graph_solve_s: f64,
     pub total_s: f64,
+    /// Verified closures whose pose of the query relative to the matched keyframe is more than
+    /// 0.5 m or 5° from the simulator's truth (the relocalizer's "wrong answer").
+    pub wrong_closures: usize,
     pub report: MergeReport,
 }
 
@@ -73,6 +80,11 @@ pub fn bench_merge(config: &BenchMergeConfig) -> Result<BenchMergeReport, String
     let t = Instant::now();
     let closures = search_closures(&fixture.input, &fixture.finder, &config.merge, &mut |_| {})
         .map_err(|e| e.to_string())?;
+    let wrong_closures = closures
+        .closures
+        .iter()
+        .filter(|c| closure_is_wrong(&fixture.input, c).unwrap_or(true))
+        .count();
     let outcome = merge_with_closures(&fixture.input, &closures, &config.merge, &mut |_| {})
         .map_err(|e| e.to_string())?;
     let r = outcome.report;
@@ -83,8 +95,31 @@ pub fn bench_merge(config: &BenchMergeConfig) -> Result<BenchMergeReport, String
         consensus_s: r.timings.consensus_s,
         graph_solve_s: r.timings.graph_solve_s,
         total_s: t.elapsed().as_secs_f64(),
+        wrong_closures,
         report: r,
     })
+}
+
+/// Whether closure `c` puts its query more than 0.5 m or 5° away from where the truth has it
+/// relative to the matched keyframe (`None`: a keyframe or the truth is missing).
+fn closure_is_wrong(input: &MergeInput, c: &Closure) -> Option<bool> {
+    let truth = input.ground_truth.as_ref()?;
+    let target_pose = |k: KeyframeId| {
+        input.sessions.iter().find_map(|s| {
+            let kf = s.keyframes.iter().find(|kf| kf.id == k)?;
+            match (c.kind, s.role) {
+                (ClosureKind::InterSession, SessionRole::InMap { t_map_session }) => {
+                    Some(t_map_session * kf.t_session_camera)
+                }
+                (ClosureKind::IntraSession, _) => Some(kf.t_session_camera),
+                (ClosureKind::InterSession, SessionRole::ToMerge) => None,
+            }
+        })
+    };
+    let estimated = target_pose(c.matched)?.inverse() * c.t_target_camera;
+    let actual = truth.get(&c.matched)?.inverse() * truth.get(&c.query)?;
+    let (rotation, translation) = crate::geometry::se3::pose_error(&estimated, &actual);
+    Some(translation > 0.5 || rotation.to_degrees() > 5.0)
 }
 
 impl fmt::Display for BenchMergeReport {
@@ -98,9 +133,11 @@ impl fmt::Display for BenchMergeReport {
         )?;
         writeln!(
             f,
-            "closures: tried {} verified {} used {} (inter {}, intra {}) rejected by consistency {}",
+            "closures: tried {} verified {} ({} wrong against the truth) used {} (inter {}, intra {}) \
+             rejected by consistency {}",
             c.tried,
             c.verified,
+            self.wrong_closures,
             c.used,
             c.used_inter_session,
             c.used_intra_session,

@@ -97,9 +97,11 @@ pub struct GraphReport {
     pub odometry_factors: usize,
     pub loop_factors: usize,
     pub priors: usize,
-    /// `½ Σ ρ(rᵀΩr)` (DCS on loop factors) at the unmerged alignment and after the solve.
+    /// `½ Σ rᵀΩr` at the unmerged alignment (the least-squares stage's start)...
     pub cost_before: f64,
+    /// ... and `½ Σ ρ(rᵀΩr)` (DCS on loop factors) after the solve.
     pub cost_after: f64,
+    /// Of both stages.
     pub iterations: usize,
     pub converged: bool,
     pub loops_down_weighted: Vec<DownWeightedLoop>,

@@ -143,7 +143,13 @@ pub(crate) fn solve_graph(
         loop_kernel: RobustKernel::Dcs(config.dcs_phi),
         ..LmOptions::default()
     };
-    let solution = optimize(&graph, &initial, &options)?;
+    // Least squares first, then DCS from there: from odometry that drifted metres, every loop's
+    // χ² is far past Φ, so DCS alone scales the right loops down with the wrong ones and stops
+    // near the odometry (`bench merge`: 1792 of 2014 loops down-weighted, ATE 20.7 → 15.3 m;
+    // with this start 2 loops, → 2.65 m). The consensus has already removed the inconsistent.
+    let least_squares = LmOptions { loop_kernel: RobustKernel::None, ..options };
+    let start = optimize(&graph, &initial, &least_squares)?;
+    let solution = optimize(&graph, &start.values, &options)?;
     let before: HashMap<KeyframeId, Pose> =
         keyframes.iter().copied().zip(initial.iter().copied()).collect();
     let poses: HashMap<KeyframeId, Pose> =
@@ -172,9 +178,9 @@ pub(crate) fn solve_graph(
         odometry_factors: odometry,
         loop_factors: edges.len(),
         priors,
-        cost_before: solution.history.first().map_or(f64::NAN, |h| h.cost),
+        cost_before: start.history.first().map_or(f64::NAN, |h| h.cost),
         cost_after: solution.cost,
-        iterations: solution.iterations(),
+        iterations: start.iterations() + solution.iterations(),
         converged: solution.converged,
         loops_down_weighted: solution
             .down_weighted_loops()

@@ -513,3 +513,52 @@ fn same_landmark_spread(
     d.sort_by(f64::total_cmp);
     d
 }
+
+/// A session whose odometry turned 0.2°/m (the simulator's heading bias) along a 40 m corridor
+/// ends metres off; exact closures every metre pull all of it in (known answer: the truth).
+#[test]
+fn metres_of_drift_are_pulled_in_by_exact_closures() {
+    let truth = |i: usize| se3::from_se2(0.5 * i as f64, 0.0, 0.0);
+    let n = 80;
+    let map: Vec<MergeKeyframe> = (0..n)
+        .map(|i| MergeKeyframe { id: KeyframeId(i as i64), t_session_camera: truth(i) })
+        .collect();
+    // Odometry: each 0.5 m step turns by 0.1° more than it did.
+    let mut drifted = Vec::with_capacity(n);
+    let mut pose = truth(0);
+    for i in 0..n {
+        if i > 0 {
+            pose *= se3::from_se2(0.5, 0.0, 0.1f64.to_radians());
+        }
+        drifted
+            .push(MergeKeyframe { id: KeyframeId((1 << 32) | i as i64), t_session_camera: pose });
+    }
+    let end_gap = (drifted[n - 1].t_session_camera.translation.vector
+        - truth(n - 1).translation.vector)
+        .norm();
+    assert!(end_gap > 2.0, "the odometry must drift metres ({end_gap:.2} m)");
+    let input = MergeInput {
+        sessions: vec![
+            MergeSession { id: SessionId(0), role: map_role(), keyframes: map },
+            MergeSession { id: SessionId(1), role: SessionRole::ToMerge, keyframes: drifted },
+        ],
+        ground_truth: None,
+    };
+    let closures = (0..n).step_by(2).map(|i| inter(i as i64, i as i64, truth(i))).collect();
+    let set = ClosureSet { closures, ..Default::default() };
+    // The map session is exact and held (otherwise both odometries share the correction).
+    let config = MergeConfig {
+        intra_session: IntraSessionLoops::None,
+        gauge: GaugePolicy::AllKeyframes,
+        ..MergeConfig::default()
+    };
+    let out = merge_with_closures(&input, &set, &config, &mut |_| {}).expect("runs");
+    assert_eq!(out.report.sessions[1].status, SessionStatus::Merged);
+    let worst = out
+        .keyframes
+        .iter()
+        .filter(|k| k.session == SessionId(1))
+        .map(|k| se3::pose_error(&k.t_map_camera, &truth((k.id.0 & 0xffff_ffff) as usize)).1)
+        .fold(0.0, f64::max);
+    assert!(worst < 0.05, "worst keyframe {worst:.3} m from the truth");
+}
