@@ -34,6 +34,7 @@ use crate::api::ApiConfig;
 use crate::auth::AuthConfig;
 use crate::client::dto::{BatchResult, PoseDto, RelocalizeRequest};
 use crate::client::{Client, SessionFile, WireFormat};
+use crate::fixtures::{WRONG_DEG, WRONG_M};
 use crate::geometry::{Pose, se3};
 use crate::server::{RunningServer, ServerConfig};
 use crate::sim::{self, Appearance, FileOptions, SimConfig};
@@ -45,10 +46,6 @@ const NIGHT_ROBOT: &str = "amr-1";
 const BATCH: usize = 40;
 /// Kidnapped queries (spread evenly over day and night; a fifth outside the mapped area).
 const QUERIES: usize = 40;
-/// A localized answer farther than this from the truth (relative to its answering keyframe) is
-/// wrong: under half the rack pitch (1.2 m), so an aliased neighbouring bay counts as wrong.
-const WRONG_M: f64 = 0.5;
-const WRONG_DEG: f64 = 5.0;
 
 /// Convert a simulator session into the upload schema through its JSON form (the same bytes
 /// `lifemap sim` writes and `lifemap upload` reads).

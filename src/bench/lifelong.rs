@@ -208,7 +208,7 @@ async fn run_policy(
         let (dr, dt) = se3::pose_error(&q.truth, &pose);
         if dt < 0.10 && dr.to_degrees() < 2.0 {
             correct += 1;
-        } else if dt > 0.5 || dr.to_degrees() > 5.0 {
+        } else if dt > crate::fixtures::WRONG_M || dr.to_degrees() > crate::fixtures::WRONG_DEG {
             wrong += 1;
             let t = q.truth.translation.vector;
             println!(

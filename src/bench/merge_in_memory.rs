@@ -52,8 +52,8 @@ pub struct BenchMergeReport {
     pub consensus_s: f64,
     pub graph_solve_s: f64,
     pub total_s: f64,
-    /// Verified closures whose pose of the query relative to the matched keyframe is more than
-    /// 0.5 m or 5° from the simulator's truth (the relocalizer's "wrong answer").
+    /// Verified closures whose pose of the query relative to the matched keyframe is a wrong
+    /// answer against the simulator's truth ([`crate::fixtures::is_wrong`]).
     pub wrong_closures: usize,
     pub report: MergeReport,
 }
@@ -100,8 +100,8 @@ pub fn bench_merge(config: &BenchMergeConfig) -> Result<BenchMergeReport, String
     })
 }
 
-/// Whether closure `c` puts its query more than 0.5 m or 5° away from where the truth has it
-/// relative to the matched keyframe (`None`: a keyframe or the truth is missing).
+/// Whether closure `c` puts its query wrongly ([`crate::fixtures::is_wrong`]) relative to the matched
+/// keyframe (`None`: a keyframe or the truth is missing).
 fn closure_is_wrong(input: &MergeInput, c: &Closure) -> Option<bool> {
     let truth = input.ground_truth.as_ref()?;
     let target_pose = |k: KeyframeId| {
@@ -118,8 +118,7 @@ fn closure_is_wrong(input: &MergeInput, c: &Closure) -> Option<bool> {
     };
     let estimated = target_pose(c.matched)?.inverse() * c.t_target_camera;
     let actual = truth.get(&c.matched)?.inverse() * truth.get(&c.query)?;
-    let (rotation, translation) = crate::geometry::se3::pose_error(&estimated, &actual);
-    Some(translation > 0.5 || rotation.to_degrees() > 5.0)
+    Some(crate::fixtures::is_wrong(&estimated, &actual))
 }
 
 impl fmt::Display for BenchMergeReport {

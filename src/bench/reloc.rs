@@ -249,7 +249,7 @@ fn run_size(
         let (rot, dist) =
             se3::pose_error(&(reported.inverse() * pose), &(truth_kf.inverse() * q.ground_truth));
         let deg = rot.to_degrees();
-        if !q.in_map || dist > 0.5 || deg > 5.0 {
+        if !q.in_map || dist > crate::fixtures::WRONG_M || deg > crate::fixtures::WRONG_DEG {
             class.wrong += 1;
         } else if dist < 0.1 && deg < 2.0 {
             class.correct += 1;
@@ -547,7 +547,8 @@ pub fn bench_small_maps(config: &SmallMapsConfig) -> Result<SmallMapsReport, Str
                     &(truth_kf.inverse() * q.ground_truth),
                 );
                 let deg = rot.to_degrees();
-                if !q.in_map || dist > 0.5 || deg > 5.0 {
+                if !q.in_map || dist > crate::fixtures::WRONG_M || deg > crate::fixtures::WRONG_DEG
+                {
                     report.wrong += 1;
                 } else if dist < 0.1 && deg < 2.0 {
                     report.correct += 1;

@@ -11,14 +11,14 @@ use std::time::{Duration, Instant};
 use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use bytes::Bytes;
-use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use serde::Serialize;
 
 use crate::api::ApiConfig;
-use crate::api::dto::RelocalizeRequest;
+use crate::api::dto::{PoseDto, RelocalizeRequest};
 use crate::auth::rate::RateLimit;
 use crate::client::{Client, WireFormat};
-use crate::geometry::Pose;
+use crate::fixtures::is_wrong;
+use crate::geometry::{Pose, se3};
 use crate::server::{RunningServer, ServerConfig};
 use crate::sim::rng::SimRng;
 use crate::sim::{self, Appearance, SimConfig};
@@ -104,20 +104,8 @@ struct Sample {
     server_us: [f64; 6],
 }
 
-/// `{"position": [..], "orientation": [qx, qy, qz, qw]}` as a pose.
-fn pose_of(v: &serde_json::Value) -> Option<Pose> {
-    let f = |a: &serde_json::Value, i: usize| a.get(i)?.as_f64();
-    let (p, q) = (&v["position"], &v["orientation"]);
-    let t = Translation3::new(f(p, 0)?, f(p, 1)?, f(p, 2)?);
-    let q = Quaternion::new(f(q, 3)?, f(q, 0)?, f(q, 1)?, f(q, 2)?);
-    Some(Pose::from_parts(t, UnitQuaternion::from_quaternion(q)))
-}
-
-/// More than 0.5 m or 5° off (the `bench reloc` definition of a wrong answer).
-fn is_wrong(answer: &Pose, truth: &Pose) -> bool {
-    let dt = (answer.translation.vector - truth.translation.vector).norm();
-    let dr = answer.rotation.angle_to(&truth.rotation);
-    dt > 0.5 || dr > 5f64.to_radians()
+fn pose_of(p: &PoseDto) -> Pose {
+    se3::from_position_quaternion(p.position, p.orientation)
 }
 
 /// Descriptor bits a perturbed query flips.
@@ -151,8 +139,7 @@ fn simulate(sessions: usize) -> anyhow::Result<(Vec<crate::client::SessionFile>,
             timestamp: None,
             frame_id: None,
         };
-        let truth = pose_of(&serde_json::to_value(kf.pose)?)
-            .ok_or_else(|| anyhow::anyhow!("keyframe pose"))?;
+        let truth = pose_of(&kf.pose);
         queries.push(Query { body: serde_json::to_vec(&exact)?.into(), perturbed: false, truth });
         let (w, h) = (kf.camera.width as f64 - 1.0, kf.camera.height as f64 - 1.0);
         let mut jitter = |x: f64, max: f64| (x + 2.0 * rng.uniform() - 1.0).clamp(0.0, max);
@@ -222,7 +209,8 @@ async fn worker(
         let (status, outcome, retry, answer) = relocalize(http, url, q.body.clone()).await;
         let ms = started.elapsed().as_secs_f64() * 1e3;
         let localized = status == 200 && outcome == "localized";
-        let wrong = localized && pose_of(&answer["pose"]).is_none_or(|p| is_wrong(&p, &q.truth));
+        let answered = serde_json::from_value::<PoseDto>(answer["pose"].clone()).ok();
+        let wrong = localized && answered.is_none_or(|p| is_wrong(&pose_of(&p), &q.truth));
         let t = &answer["timings_us"];
         let server_us = ["bow", "retrieve", "match", "ransac", "refine", "total"]
             .map(|k| t[k].as_f64().unwrap_or(0.0));

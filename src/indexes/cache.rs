@@ -167,11 +167,12 @@ impl KeyframeCache {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::geometry::{Camera, Pose};
 
-    fn kf(id: i64, session: i64) -> StoredKeyframe {
+    /// A keyframe without features, outside the map frame.
+    pub(in crate::indexes) fn kf(id: i64, session: i64) -> StoredKeyframe {
         StoredKeyframe {
             id: KeyframeId(id),
             session: SessionId(session),

@@ -222,8 +222,8 @@ mod tests {
 
     use super::*;
     use crate::features::{Descriptor, Keypoint};
-    use crate::geometry::{Camera, Pose};
-    use crate::model::{SessionId, StoredPoint};
+    use crate::geometry::Pose;
+    use crate::model::StoredPoint;
 
     /// Keypoint 0 observes landmark 7, keypoint 1 has a depth of 2 m, keypoint 2 neither.
     fn keyframe(id: i64, t_map_session: Option<Pose>, landmark: u32) -> StoredKeyframe {
@@ -233,21 +233,8 @@ mod tests {
         );
         let kp = |x: f32| Keypoint { x, y: 200.0, octave: 0, angle: 0.0 };
         StoredKeyframe {
-            id: KeyframeId(id),
-            session: SessionId(1),
-            client_id: format!("kf{id}"),
-            timestamp: 0.0,
             pose,
             map_pose: t_map_session.map(|t| t * pose),
-            camera: Camera {
-                fx: 500.0,
-                fy: 500.0,
-                cx: 320.0,
-                cy: 240.0,
-                width: 640,
-                height: 480,
-                distortion: None,
-            },
             keypoints: vec![kp(100.0), kp(300.0), kp(500.0)],
             descriptors: vec![Descriptor::default(); 3],
             observations: vec![Some(landmark), None, None],
@@ -258,7 +245,7 @@ mod tests {
                 position: [1.0, 2.0, 3.0],
                 observers: 1,
             }],
-            experience: None,
+            ..crate::indexes::cache::tests::kf(id, 1)
         }
     }
 
