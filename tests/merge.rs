@@ -132,13 +132,37 @@ async fn a_drifting_session_is_merged_into_the_map_frame() {
     assert!(worst < 1.0, "worst {worst}");
 }
 
+/// The write-back that ends a merge job stores its own duration in the report it ends with, so
+/// a client that reads the job as soon as it is done reads `write_back_seconds` too.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_merge_job_ends_with_its_write_back_time() {
+    use lifemap::model::{JobState, MapId};
+    use lifemap::store::{MergeJobEnd, MergeWrite};
+    let t = TestServer::start().await;
+    let map = t.client().create_map("write-back-time").await.unwrap();
+    let map_id: MapId = map.id.parse().unwrap();
+    let backend = t.store().await;
+    let store = backend.map_store();
+    let job = store.create_job(map_id, "merge").await.unwrap();
+    let end = MergeJobEnd { job, report: json!({"merged_sessions": []}) };
+    let write = MergeWrite { job: Some(end), ..MergeWrite::default() };
+    store.apply_merge(map_id, &write).await.unwrap();
+
+    let ended = store.get_job(map_id, job).await.unwrap();
+    assert_eq!(ended.state, JobState::Done);
+    let report = ended.report.expect("a report");
+    assert_eq!(report["merged_sessions"], json!([]), "{report}");
+    let seconds = report["write_back_seconds"].as_f64().expect("write_back_seconds");
+    assert!((0.0..60.0).contains(&seconds), "{seconds}");
+}
+
 /// A merge interrupted before its write-back committed (its job row left `running`, as kill -9
 /// or a dead node leaves it) runs again from its kept request and is applied; its write-back
 /// ended the job in the same transaction, so a second write-back for it is refused whole.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_interrupted_merge_runs_again_and_is_applied_once() {
     use lifemap::model::{JobState, MapId, SessionId};
-    use lifemap::store::{JOB_ENDED, MergeWrite, StoreError};
+    use lifemap::store::{JOB_ENDED, MergeJobEnd, MergeWrite, StoreError};
     let mut t = TestServer::start().await;
     let client = t.client();
     let (_, map, ids) = common::two_drifting_sessions(&client, "interrupted-merge").await;
@@ -171,7 +195,7 @@ async fn an_interrupted_merge_runs_again_and_is_applied_once() {
     // The same job's write-back again (a second node still running it): refused, nothing moves.
     let again = MergeWrite {
         frames: vec![(session, lifemap::geometry::Pose::translation(100.0, 0.0, 0.0))],
-        job: Some((job, json!({"merged_sessions": []}))),
+        job: Some(MergeJobEnd { job, report: json!({"merged_sessions": []}) }),
         ..MergeWrite::default()
     };
     let err = store.apply_merge(map_id, &again).await.expect_err("the job has ended");

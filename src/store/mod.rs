@@ -46,7 +46,27 @@ pub struct MergeWrite {
     /// transaction, so a merge whose write committed is never applied twice (a restart or
     /// another node finds the job done). A job already ended refuses the whole write
     /// ([`JOB_ENDED`]).
-    pub job: Option<(JobId, serde_json::Value)>,
+    pub job: Option<MergeJobEnd>,
+}
+
+/// The merge job a write-back ends, and the report it ends with.
+#[derive(Debug, Clone)]
+pub struct MergeJobEnd {
+    pub job: JobId,
+    pub report: serde_json::Value,
+}
+
+impl MergeJobEnd {
+    /// The report as stored: with `write_back_seconds`, the write-back's time from `started`
+    /// to the job's end inside its transaction (the commit excluded), so whoever reads the job
+    /// as done reads the figure too.
+    pub fn report_after(&self, started: std::time::Instant) -> serde_json::Value {
+        let mut report = self.report.clone();
+        if let Some(r) = report.as_object_mut() {
+            r.insert("write_back_seconds".into(), started.elapsed().as_secs_f64().into());
+        }
+        report
+    }
 }
 
 /// The `Conflict` code of a write that would complete a job already ended (failed at a restart,

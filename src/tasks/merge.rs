@@ -29,7 +29,7 @@ use crate::merge::{
 };
 use crate::model::{KeyframeId, PointId, SessionId, StoredKeyframe};
 use crate::reloc::RelocConfig;
-use crate::store::MergeWrite;
+use crate::store::{MergeJobEnd, MergeWrite};
 
 /// The job kind of a merge.
 pub const MERGE_JOB: &str = "merge";
@@ -160,11 +160,18 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> JobResult<serde_json:
         "points_moved": write.points.len(),
         "merge": report,
     });
-    let writing = std::time::Instant::now();
-    if !dry_run {
+    if dry_run {
+        if let Some(r) = report.as_object_mut() {
+            r.insert("write_back_seconds".into(), 0.0.into());
+        }
+    } else {
+        let writing = std::time::Instant::now();
         let mut write = write;
-        write.job = Some((ctx.job, report.clone()));
+        let end = MergeJobEnd { job: ctx.job, report };
+        write.job = Some(end.clone());
         ctx.store.apply_merge(map, &write).await?;
+        // What record_end writes again is what the write-back stored, or close to it.
+        report = end.report_after(writing);
         tracing::info!(
             keyframes = write.keyframes.len(),
             points = write.points.len(),
@@ -173,9 +180,6 @@ pub async fn merge(ctx: TaskContext, req: MergeRequest) -> JobResult<serde_json:
         for (session, _) in &write.frames {
             map_index.invalidate_session(*session);
         }
-    }
-    if let Some(r) = report.as_object_mut() {
-        r.insert("write_back_seconds".into(), writing.elapsed().as_secs_f64().into());
     }
     Ok(report)
 }

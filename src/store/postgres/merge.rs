@@ -8,6 +8,7 @@ use crate::store::MergeStore;
 #[async_trait]
 impl MergeStore for PostgresStore {
     async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()> {
+        let started = std::time::Instant::now();
         // An id listed twice takes its last value, as when the rows are applied in order.
         let frames: BTreeMap<i64, Vec<u8>> =
             write.frames.iter().map(|(s, f)| (s.0, codec::pose_to_blob(f))).collect();
@@ -74,8 +75,8 @@ impl MergeStore for PostgresStore {
             .await?;
         }
         assign_places(&mut tx, map, &write.places).await?;
-        if let Some((job, report)) = &write.job {
-            super::jobs::complete_in(&mut tx, map, *job, report).await?;
+        if let Some(end) = &write.job {
+            super::jobs::complete_in(&mut tx, map, end.job, &end.report_after(started)).await?;
         }
         record_change(&mut tx, &self.node, map, Change::Merged).await?;
         tx.commit().await?;

@@ -6,6 +6,7 @@ use crate::store::MergeStore;
 #[async_trait]
 impl MergeStore for SqliteStore {
     async fn apply_merge(&self, map: MapId, write: &MergeWrite) -> StoreResult<()> {
+        let started = std::time::Instant::now();
         // New poses and positions are staged on this connection before the writer lock: under
         // it, one keyed UPDATE per column applies them, so other maps' writes wait only for that.
         let poses: Vec<_> =
@@ -69,8 +70,8 @@ impl MergeStore for SqliteStore {
             .execute(&mut *tx)
             .await?;
         }
-        if let Some((job, report)) = &write.job {
-            super::jobs::complete_in(&mut tx, map, *job, report).await?;
+        if let Some(end) = &write.job {
+            super::jobs::complete_in(&mut tx, map, end.job, &end.report_after(started)).await?;
         }
         tx.commit().await?;
         Ok(())
