@@ -54,6 +54,23 @@ pub fn upload_file(s: &sim::SimSession, seed: u64) -> anyhow::Result<SessionFile
     Ok(serde_json::from_value(serde_json::to_value(&file)?)?)
 }
 
+/// Make `file` (a simulator session) the `part`-th stretch of one longer session: its client
+/// ids and session-local point ids renamed so they follow the earlier parts' instead of
+/// repeating them (each simulated lap numbers its keyframes and points from 0).
+pub fn continue_session(file: &mut SessionFile, part: usize) {
+    const POINTS_PER_PART: u64 = 1 << 32;
+    let offset = POINTS_PER_PART * part as u64;
+    for k in &mut file.keyframes {
+        k.client_id = format!("part{part}-{}", k.client_id);
+        for id in k.landmarks.iter_mut().flatten().flatten() {
+            *id += offset;
+        }
+    }
+    for p in &mut file.points {
+        p.id += offset;
+    }
+}
+
 /// True `T_map←camera` of every uploaded keyframe, by (stored session id, client id).
 type Truth = HashMap<(String, String), Pose>;
 

@@ -430,6 +430,10 @@ enum BenchCommand {
         night_changed_fraction: f64,
         #[arg(long, default_value = "lifelong-growth.png")]
         plot: PathBuf,
+        /// The patrol robot's runs, all bounded: a session per lap, one session for every lap,
+        /// and a session closed and reopened every 10 laps.
+        #[arg(long)]
+        single_session: bool,
     },
     /// Merge time for two simulated ~2000-keyframe drifting sessions (closure search,
     /// consensus, graph solve) and the ATE before / after.
@@ -724,11 +728,12 @@ async fn run_bench(command: BenchCommand) -> anyhow::Result<()> {
                 anyhow::bail!("{} checks failed (seed {seed})", r.failures.len());
             }
         }
-        BenchCommand::Lifelong { laps, night_changed_fraction, plot } => {
+        BenchCommand::Lifelong { laps, night_changed_fraction, plot, single_session } => {
             let config = lifemap::bench::lifelong::LifelongBenchConfig {
                 laps,
                 night_changed_fraction,
                 plot,
+                single_session,
                 ..Default::default()
             };
             let r = lifemap::bench::lifelong::run(&config).await?;

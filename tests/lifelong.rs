@@ -457,6 +457,54 @@ async fn novelty_gate_survives_a_restart_between_batches() {
     assert_eq!(stats["experiences_per_place"]["max"], 1, "{}", stats["experiences_per_place"]);
 }
 
+/// One session that drives the route lap after lap (a patrol robot's day: one session per
+/// boot) stays bounded: a lap of an appearance the session has already driven is a revisit of
+/// its own earlier pass, not a new experience (the gate used to exclude the whole session, and
+/// every lap added its keyframes). Culling is off: the gate alone must bound it.
+#[tokio::test]
+async fn one_session_driving_lap_after_lap_stays_bounded() {
+    use Appearance::{Day, Night};
+    let t = TestServer::start().await;
+    let config = patrol_config(vec![Day, Day, Night, Day, Night]);
+    let world = sim::simulate(&config).unwrap();
+    let client = t.client();
+    let map = client.create_map("one-session").await.unwrap().id;
+    put_settings(&t, &map, json!({"cull_on_upload": false})).await;
+    let session = client.create_session_in(&map, "amr", Some("patrol"), true).await.unwrap().id;
+    let map_from_world = world.sessions[0].world_from_session.inverse();
+    let (mut novel, mut stored) = (vec![], vec![]);
+    for (lap, s) in world.sessions.iter().enumerate() {
+        let mut file = lifemap::demo::upload_file(s, config.seed).unwrap();
+        in_map_frame(&mut file, &(map_from_world * s.world_from_session));
+        lifemap::demo::continue_session(&mut file, lap);
+        let mut n = 0;
+        for batch in file.batches(40) {
+            n += client
+                .upload(&map, &session, &batch, WireFormat::Bincode)
+                .await
+                .unwrap()
+                .novel_experiences;
+        }
+        if lap == 0 {
+            client.train_vocabulary(&map, 10, 4).await.unwrap();
+        }
+        let stats = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+        novel.push(n);
+        stored.push(stats["keyframes"].as_u64().unwrap());
+    }
+    let stats = client.get_json(&format!("/v1/maps/{map}/stats")).await.unwrap();
+    eprintln!(
+        "one session: novel experiences per lap {novel:?}, keyframes after each lap {stored:?}, \
+         experiences per place {}",
+        stats["experiences_per_place"]
+    );
+    assert!(novel[0] > 10, "the first lap creates the places");
+    assert_eq!([novel[1], novel[3], novel[4]], [0, 0, 0], "known appearances: {novel:?}");
+    assert!(novel[2] * 10 >= novel[0] * 9, "the night lap adds its appearance: {novel:?}");
+    assert!(stored[4] * 4 <= stored[2] * 5, "keyframes after lap 5 / after lap 3: {stored:?}");
+    assert_eq!(stats["experiences_per_place"]["max"], 2, "{}", stats["experiences_per_place"]);
+}
+
 /// Keyframe `k` as `parts` keyframes at its pose, part `j` holding the features `i ≡ j (mod parts)`:
 /// each part shows a different subset of the same view, as keyframes of a view with more
 /// features than the frame's feature cap keeps do.

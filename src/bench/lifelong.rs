@@ -8,11 +8,15 @@
 //! - `bounded`: the defaults — novelty gate (verification by the relocalization pipeline) and
 //!   the cull pass after each batch.
 //!
+//! With `--single-session` the laps are driven as a patrol robot drives them (one session per
+//! boot), all three bounded: a session per lap (the reference), one session for every lap, and
+//! a session closed and reopened every 10 laps.
+//!
 //! After every lap the stored keyframes are read from `GET /stats`. At the end, held-out
 //! queries (every 5th keyframe of two further laps, one per appearance, never uploaded) are
-//! relocalized over HTTP against both maps: recall of correct poses (< 10 cm, < 2°), wrong
-//! answers (> 0.5 m or 5°), and latency. Keyframes against laps for both policies are drawn to
-//! a PNG.
+//! relocalized over HTTP against each map: recall of correct poses (< 10 cm, < 2°), wrong
+//! answers (> 0.5 m or 5°), and latency. Keyframes against laps for each run are drawn to a
+//! PNG.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -40,6 +44,8 @@ pub struct LifelongBenchConfig {
     pub night_changed_fraction: f64,
     pub plot: PathBuf,
     pub query_every: usize,
+    /// The patrol robot's runs (see the module doc) instead of unbounded against bounded.
+    pub single_session: bool,
 }
 
 impl Default for LifelongBenchConfig {
@@ -50,13 +56,33 @@ impl Default for LifelongBenchConfig {
             night_changed_fraction: 0.9,
             plot: PathBuf::from("lifelong-growth.png"),
             query_every: 5,
+            single_session: false,
+        }
+    }
+}
+
+/// Which map policy a run uses and how its laps are split into sessions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Run {
+    pub bounded: bool,
+    /// A new session every this many laps (1: one per lap; `usize::MAX`: one session).
+    pub laps_per_session: usize,
+}
+
+impl Run {
+    fn label(&self) -> String {
+        let policy = if self.bounded { "bounded" } else { "unbounded" };
+        match self.laps_per_session {
+            1 => policy.to_string(),
+            usize::MAX => format!("{policy}, one session"),
+            n => format!("{policy}, a session per {n} laps"),
         }
     }
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct PolicyReport {
-    pub policy: &'static str,
+    pub policy: String,
     /// Stored keyframes after each lap.
     pub keyframes_after_lap: Vec<u64>,
     pub experiences: u64,
@@ -70,18 +96,19 @@ pub struct PolicyReport {
     pub recall: f64,
     pub latency_ms_p50: f64,
     pub latency_ms_p99: f64,
+    /// Keyframes after the last lap / after lap 2 (target for bounded runs ≤ 1.25).
+    pub growth_ratio: f64,
+    /// Recall minus the first run's, percentage points (target ≥ −2).
+    pub recall_delta_pp: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct LifelongBenchReport {
     pub lap_length_m: f64,
     pub laps: usize,
-    pub unbounded: PolicyReport,
-    pub bounded: PolicyReport,
-    /// Bounded keyframes after the last lap / after lap 2 (target ≤ 1.25).
-    pub growth_ratio: f64,
-    /// Recall difference bounded − unbounded, percentage points (target ≥ −2).
-    pub recall_delta_pp: f64,
+    /// The first is the recall reference: unbounded, or with `--single-session` bounded with a
+    /// session per lap.
+    pub runs: Vec<PolicyReport>,
     pub plot: PathBuf,
 }
 
@@ -131,7 +158,7 @@ async fn vocabulary(client: &Client, map: &str) -> anyhow::Result<()> {
 }
 
 async fn run_policy(
-    policy: &'static str,
+    run: Run,
     patrol: &PatrolLoop,
     config: &LifelongBenchConfig,
     queries: &[HeldOut],
@@ -146,8 +173,9 @@ async fn run_policy(
     };
     let server = RunningServer::start(&server_config).await?;
     let client = Client::with_token(&server.url(), Some(admin.expose()))?;
-    let map = client.create_map(policy).await?.id;
-    if policy == "unbounded" {
+    let policy = run.label();
+    let map = client.create_map(&policy).await?.id;
+    if !run.bounded {
         let res = client
             .http()
             .put(client.url(&format!("/v1/maps/{map}/settings")))
@@ -158,11 +186,19 @@ async fn run_policy(
     }
     let started = Instant::now();
     let mut keyframes_after_lap = Vec::with_capacity(config.laps);
+    let mut session = String::new();
     for lap in 0..config.laps {
         let l = patrol.lap(lap)?;
-        let file = crate::demo::upload_file(&l.session, lap as u64)?;
-        let session =
-            client.create_session_in(&map, "patrol", Some(&format!("lap-{lap}")), true).await?.id;
+        let mut file = crate::demo::upload_file(&l.session, lap as u64)?;
+        let part = lap % run.laps_per_session;
+        if part == 0 {
+            if !session.is_empty() {
+                client.close_session(&map, &session).await?;
+            }
+            let label = format!("from lap {lap}");
+            session = client.create_session_in(&map, "patrol", Some(&label), true).await?.id;
+        }
+        crate::demo::continue_session(&mut file, part);
         for batch in file.batches(config.batch) {
             client.upload(&map, &session, &batch, WireFormat::Bincode).await?;
         }
@@ -172,7 +208,7 @@ async fn run_policy(
         let s = stats(&client, &map).await?;
         let kf = s["keyframes"].as_u64().unwrap_or(0);
         println!(
-            "  {policy:9} lap {lap:3} ({:5}): {kf:6} keyframes, {:5} experiences",
+            "  {policy:30} lap {lap:3} ({:5}): {kf:6} keyframes, {:5} experiences",
             patrol.appearance_of(lap).label(),
             s["experiences"]
         );
@@ -212,7 +248,7 @@ async fn run_policy(
             wrong += 1;
             let t = q.truth.translation.vector;
             println!(
-                "  {policy:9} WRONG answer: truth ({:.2}, {:.2}) answer ({:.2}, {:.2}) off {dt:.2} m \
+                "  {policy} WRONG answer: truth ({:.2}, {:.2}) answer ({:.2}, {:.2}) off {dt:.2} m \
                  {:.1}°, keyframe {}, {} of {} inliers, false-accept {:e}",
                 t.x,
                 t.y,
@@ -237,8 +273,12 @@ async fn run_policy(
         .sqlite_path()
         .and_then(|p| std::fs::metadata(p).ok())
         .map_or(0, |m| m.len());
+    let lap2 = keyframes_after_lap.get(2.min(config.laps.saturating_sub(1))).copied().unwrap_or(0);
+    let last = keyframes_after_lap.last().copied().unwrap_or(0);
     Ok(PolicyReport {
         policy,
+        growth_ratio: last as f64 / lap2.max(1) as f64,
+        recall_delta_pp: 0.0,
         keyframes_after_lap,
         experiences: s["experiences"].as_u64().unwrap_or(0),
         places: s["places"].as_u64().unwrap_or(0),
@@ -267,61 +307,70 @@ pub async fn run(config: &LifelongBenchConfig) -> anyhow::Result<LifelongBenchRe
         patrol.lap(0)?.session.keyframes.len()
     );
     let queries = held_out(&patrol, config.laps, config.query_every)?;
-    let unbounded = run_policy("unbounded", &patrol, config, &queries).await?;
-    let bounded = run_policy("bounded", &patrol, config, &queries).await?;
-    let after = |r: &PolicyReport, lap: usize| r.keyframes_after_lap.get(lap).copied().unwrap_or(0);
-    let lap2 = after(&bounded, 2.min(config.laps.saturating_sub(1)));
-    let last = bounded.keyframes_after_lap.last().copied().unwrap_or(0);
-    draw_plot(&config.plot, &unbounded.keyframes_after_lap, &bounded.keyframes_after_lap)
-        .context("drawing the plot")?;
+    let plan = if config.single_session {
+        vec![
+            Run { bounded: true, laps_per_session: 1 },
+            Run { bounded: true, laps_per_session: usize::MAX },
+            Run { bounded: true, laps_per_session: 10 },
+        ]
+    } else {
+        vec![
+            Run { bounded: false, laps_per_session: 1 },
+            Run { bounded: true, laps_per_session: 1 },
+        ]
+    };
+    let mut runs = Vec::with_capacity(plan.len());
+    for run in plan {
+        runs.push(run_policy(run, &patrol, config, &queries).await?);
+    }
+    let reference = runs.first().map_or(0.0, |r| r.recall);
+    for r in &mut runs {
+        r.recall_delta_pp = 100.0 * (r.recall - reference);
+    }
+    draw_plot(&config.plot, &runs).context("drawing the plot")?;
     Ok(LifelongBenchReport {
         lap_length_m: patrol.lap_length(),
         laps: config.laps,
-        growth_ratio: last as f64 / lap2.max(1) as f64,
-        recall_delta_pp: 100.0 * (bounded.recall - unbounded.recall),
-        unbounded,
-        bounded,
+        runs,
         plot: config.plot.clone(),
     })
 }
 
-/// Stored keyframes (y) against laps (x): red = unbounded, blue = bounded.
-fn draw_plot(path: &Path, unbounded: &[u64], bounded: &[u64]) -> anyhow::Result<()> {
-    let chart = LineChart {
-        x_label: "laps",
-        y_label: "keyframes",
-        series: vec![
-            Series { label: "unbounded", colour: [200, 30, 30], values: unbounded },
-            Series {
-                label: "bounded (novelty gate + culling)",
-                colour: [30, 60, 200],
-                values: bounded,
-            },
-        ],
-    };
+/// Stored keyframes (y) against laps (x), a line per run.
+fn draw_plot(path: &Path, runs: &[PolicyReport]) -> anyhow::Result<()> {
+    const COLOURS: [[u8; 3]; 3] = [[200, 30, 30], [30, 60, 200], [30, 150, 60]];
+    let series = runs
+        .iter()
+        .zip(COLOURS.iter().cycle())
+        .map(|(r, &colour)| Series { label: &r.policy, colour, values: &r.keyframes_after_lap })
+        .collect();
+    let chart = LineChart { x_label: "laps", y_label: "keyframes", series };
     chart.save(path).with_context(|| format!("writing {}", path.display()))
 }
 
 impl std::fmt::Display for LifelongBenchReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let r = self;
-        for p in [&r.unbounded, &r.bounded] {
+        for p in &self.runs {
             writeln!(
                 f,
-                "{:9}: keyframes after lap 1/2/last {}/{}/{}, experiences {} over {} places, \
-                 database {:.1} MB, recall {:.1} % ({} / {} correct, {} wrong), latency p50 \
-                 {:.1} ms p99 {:.1} ms, upload {:.0} s",
+                "{}: keyframes after lap 1/2/last {}/{}/{} (last / lap 2 {:.3}), experiences {} \
+                 over {} places (per place {}), database {:.1} MB, recall {:.1} % ({} / {} \
+                 correct, {} wrong, {:+.1} pp against the first run), latency p50 {:.1} ms p99 \
+                 {:.1} ms, upload {:.0} s",
                 p.policy,
                 p.keyframes_after_lap.first().unwrap_or(&0),
                 p.keyframes_after_lap.get(2).unwrap_or(&0),
                 p.keyframes_after_lap.last().unwrap_or(&0),
+                p.growth_ratio,
                 p.experiences,
                 p.places,
+                p.experiences_per_place,
                 p.database_bytes as f64 / 1e6,
                 100.0 * p.recall,
                 p.correct,
                 p.queries,
                 p.wrong,
+                p.recall_delta_pp,
                 p.latency_ms_p50,
                 p.latency_ms_p99,
                 p.upload_seconds
@@ -329,12 +378,9 @@ impl std::fmt::Display for LifelongBenchReport {
         }
         write!(
             f,
-            "bounded growth after {} laps / after lap 2: {:.3} (target <= 1.25); recall \
-             bounded - unbounded: {:+.1} pp (target >= -2); plot {}",
-            r.laps,
-            r.growth_ratio,
-            r.recall_delta_pp,
-            r.plot.display()
+            "{} laps; targets: bounded last / lap 2 <= 1.25, recall >= -2 pp, 0 wrong; plot {}",
+            self.laps,
+            self.plot.display()
         )
     }
 }

@@ -30,8 +30,8 @@ use crate::indexes::cache::CachedKeyframe;
 use crate::indexes::reloc_view::{StoreMapView, candidate_keyframes};
 use crate::indexes::{IndexError, MapIndex, VocabularyIndex};
 use crate::lifelong::{
-    Experience, ExperienceId, ExperienceVerifier, GateCounts, GateRules, GateStep, MapSettings,
-    NoveltyGate, PlaceExperience, PlaceKey, SessionGate, Verification,
+    Experience, ExperienceId, ExperienceVerifier, GateCounts, GateInput, GateRules, GateStep,
+    MapSettings, NoveltyGate, PlaceExperience, PlaceKey, SessionGate, Verification,
 };
 use crate::model::{
     GateLineage, KeyframeId, LineageUpdate, MapId, NewBatch, Retirement, SessionId, StoredKeyframe,
@@ -84,8 +84,8 @@ impl Covisibility for ExperienceGroup {
     }
 }
 
-/// Verifies a keyframe against another session's stored experience with the relocalization
-/// pipeline (the gate answers for the session's own experiences).
+/// Verifies a keyframe against a stored experience with the relocalization pipeline (the gate
+/// answers for the session's current stretch).
 struct PipelineVerifier<'a> {
     relocalizer: &'a Relocalizer,
     vocabulary: Option<&'a Vocabulary>,
@@ -171,7 +171,7 @@ pub struct GateReader<'a> {
 /// The stored experiences of the batch's places and the keyframes the verifier reads.
 struct PlaceLoad {
     experiences: HashMap<PlaceKey, Vec<PlaceExperience>>,
-    /// The keyframes of other sessions' experiences (the session's own verify for free).
+    /// The keyframes of those experiences.
     keyframes: HashMap<KeyframeId, StoredKeyframe>,
 }
 
@@ -196,6 +196,7 @@ pub async fn gate_batch(
         max_bridged_misses: GateRules::MAX_BRIDGED_MISSES,
         sparse_below: GateRules::sparse_below(relocalizer.config.min_inliers, min_inlier_fraction),
         max_experiences_per_place: settings.max_experiences_per_place,
+        own_stretch_seconds: GateRules::OWN_STRETCH_SECONDS,
     };
     // Phase 1 (async): what the decisions read.
     let places: Vec<Option<PlaceKey>> = batch
@@ -203,29 +204,31 @@ pub async fn gate_batch(
         .iter()
         .map(|k| settings.places.place_of(&(session.map_from_session * k.pose)).ok())
         .collect();
-    let load = load_places(store, session.map, session.id, &places).await?;
-    // The map-wide second chance can only find another session's experience: worth its
-    // retrieval and keyframe loads only where the batch's places hold such experiences, and
-    // only for keyframes whose place has none of this session's own (those verify for free).
+    let load = load_places(store, session.map, &places).await?;
+    // The map-wide second chance can only find an experience outside the session's current
+    // stretch: worth its retrieval and keyframe loads only where the batch's places hold such
+    // experiences, and only for keyframes whose place has no current one (that verifies free).
     let own = session.id;
-    let others_here = load.experiences.values().flatten().any(|e| e.owner != own);
+    let stretch = rules.own_stretch_seconds;
     let needs_second_chance: Vec<bool> = places
         .iter()
-        .map(|p| {
-            others_here
-                && p.as_ref().is_some_and(|p| {
-                    load.experiences.get(p).is_none_or(|l| l.iter().all(|e| e.owner != own))
-                })
+        .zip(&batch.keyframes)
+        .map(|(p, kf)| {
+            let current = |e: &PlaceExperience| e.is_current(own, kf.timestamp, stretch);
+            let mut all = load.experiences.values().flatten();
+            all.any(|e| !current(e))
+                && p.as_ref()
+                    .is_some_and(|p| load.experiences.get(p).is_none_or(|l| !l.iter().any(current)))
         })
         .collect();
     let second = second_chance_candidates(
         store,
         &map_index,
         &relocalizer,
-        session.map,
-        own,
+        &session,
         &batch,
         &needs_second_chance,
+        stretch,
     )
     .await?;
 
@@ -240,6 +243,7 @@ pub async fn gate_batch(
                 covisibility: read.covisibility(),
                 candidates: &second,
                 min_inlier_fraction,
+                own_stretch_seconds: stretch,
             }),
             _ => None,
         };
@@ -257,34 +261,40 @@ pub async fn gate_batch(
     .await
 }
 
-/// The stored experiences of `places` and the keyframes of other sessions' experiences.
+/// The stored experiences of `places` and their keyframes.
 async fn load_places(
     store: &dyn MapStore,
     map: MapId,
-    session: SessionId,
     places: &[Option<PlaceKey>],
 ) -> ServiceResult<PlaceLoad> {
-    let mut experiences: HashMap<PlaceKey, Vec<PlaceExperience>> = HashMap::new();
+    let mut stored = HashMap::new();
     let mut wanted: Vec<KeyframeId> = Vec::new();
     for place in places.iter().flatten() {
-        if experiences.contains_key(place) {
+        if stored.contains_key(place) {
             continue;
         }
-        let stored = store.place_experiences(map, place).await?;
-        let mut list = Vec::with_capacity(stored.len());
-        for e in stored {
-            if e.session != session {
-                wanted.extend(e.keyframes.iter().copied());
-            }
-            list.push(PlaceExperience::stored(
-                Experience { id: e.id, keyframes: e.keyframes },
-                e.session,
-            ));
-        }
-        experiences.insert(*place, list);
+        let list = store.place_experiences(map, place).await?;
+        wanted.extend(list.iter().flat_map(|e| e.keyframes.iter().copied()));
+        stored.insert(*place, list);
     }
-    let keyframes =
+    let keyframes: HashMap<KeyframeId, StoredKeyframe> =
         store.get_keyframes(map, &wanted).await?.into_iter().map(|k| (k.id, k)).collect();
+    let experiences = stored
+        .into_iter()
+        .map(|(place, list)| {
+            let list = list.into_iter().map(|e| {
+                // When the owner last added to it: the current-stretch rule's clock.
+                let owner_last_seen = (e.keyframes.iter())
+                    .filter_map(|k| keyframes.get(k))
+                    .filter(|k| k.session == e.session)
+                    .map(|k| k.timestamp)
+                    .reduce(f64::max);
+                let experience = Experience { id: e.id, keyframes: e.keyframes };
+                PlaceExperience::stored(experience, e.session, owner_last_seen)
+            });
+            (place, list.collect())
+        })
+        .collect();
     Ok(PlaceLoad { experiences, keyframes })
 }
 
@@ -308,7 +318,8 @@ fn decide(
         };
         let second_chance =
             || map_wide.and_then(|m| m.verify(i, &kf, session.map_from_session, session.id));
-        let step = gate.step(place, kf.keypoints.len(), verifier, &probe, second_chance)?;
+        let input = GateInput { place, keypoints: kf.keypoints.len(), timestamp: kf.timestamp };
+        let step = gate.step(input, verifier, &probe, second_chance)?;
         tracing::debug!(session = session.id.0, client_id = %kf.client_id, ?place, ?step, "novelty decision");
         match step {
             GateStep::Store(assignment) => {
@@ -343,11 +354,12 @@ async fn second_chance_candidates(
     store: &dyn MapStore,
     map_index: &Arc<MapIndex>,
     relocalizer: &Arc<Relocalizer>,
-    map: MapId,
-    session: SessionId,
+    session: &GatedSession,
     batch: &NewBatch,
     needed: &[bool],
+    own_stretch_seconds: f64,
 ) -> ServiceResult<SecondChance> {
+    let (map, session) = (session.map, session.id);
     let mut out = SecondChance { vocabulary: None, per_keyframe: Vec::new() };
     let Some(vocabulary) = batch.vocabulary else { return Ok(out) };
     if !needed.iter().any(|n| *n) {
@@ -389,10 +401,13 @@ async fn second_chance_candidates(
     out.vocabulary = Some(vocabulary);
     out.per_keyframe = wanted
         .iter()
-        .map(|ids| {
-            // Only another session's keyframe can answer (see `MapWide::verify`).
+        .zip(&batch.keyframes)
+        .map(|(ids, kf)| {
+            // Only a keyframe outside the current stretch can answer (see `MapWide::verify`).
             ids.iter()
-                .filter_map(|id| by_id.get(id).filter(|k| k.keyframe.session != session).cloned())
+                .filter_map(|id| by_id.get(id))
+                .filter(|k| !in_stretch(&k.keyframe, session, kf.timestamp, own_stretch_seconds))
+                .cloned()
                 .collect()
         })
         .collect();
@@ -407,6 +422,13 @@ struct MapWide<'a> {
     covisibility: &'a CovisibilityGraph,
     candidates: &'a SecondChance,
     min_inlier_fraction: f64,
+    own_stretch_seconds: f64,
+}
+
+/// Whether `keyframe` is in `session`'s current stretch for a keyframe stamped `timestamp`
+/// (the gate's rule: such a keyframe is the same pass, never a revisit).
+fn in_stretch(keyframe: &StoredKeyframe, session: SessionId, timestamp: f64, stretch: f64) -> bool {
+    keyframe.session == session && timestamp - keyframe.timestamp <= stretch
 }
 
 /// How far the map-wide answer may be from the keyframe's own map pose and still confirm it.
@@ -414,8 +436,8 @@ const AGREE_TRANSLATION_M: f64 = 1.0;
 const AGREE_ROTATION_DEG: f64 = 10.0;
 
 impl MapWide<'_> {
-    /// The experience (of another session) whose keyframe localizes batch keyframe `i` where it
-    /// says it is, with at least the minimum inlier fraction.
+    /// The experience (outside the session's current stretch) whose keyframe localizes batch
+    /// keyframe `i` where it says it is, with at least the minimum inlier fraction.
     fn verify(
         &self,
         i: usize,
@@ -461,7 +483,7 @@ impl MapWide<'_> {
             return None;
         }
         let answering = candidates.iter().find(|k| Some(k.keyframe.id) == outcome.keyframe)?;
-        if answering.keyframe.session == session {
+        if in_stretch(&answering.keyframe, session, kf.timestamp, self.own_stretch_seconds) {
             return None;
         }
         Some((

@@ -1,17 +1,21 @@
 //! The novelty gate over one session's keyframe sequence, as a state machine: what
 //! [`NoveltyGate`] decides per keyframe plus the rules that need the sequence.
 //!
-//! - **Own session.** An experience the uploading session created verifies its keyframes
-//!   without running the verifier, and is never a reason to drop one (its consecutive
-//!   keyframes at a place are one appearance by its own odometry; redundancy culling bounds
-//!   its repeated passes).
-//! - **Revisits.** Another session's experience that verifies a keyframe and holds
-//!   `keyframes_per_experience` keyframes drops it (a visit is recorded); one still short of
-//!   them takes the keyframe.
+//! - **Current stretch.** An experience of the uploading session that it added a keyframe to
+//!   at most `own_stretch_seconds` before this one (by the keyframes' timestamps) verifies it
+//!   without running the verifier and never drops it: consecutive keyframes at a place are one
+//!   appearance by the session's own odometry. This is what a loop detector excludes (the
+//!   recent, covisible stretch), and the only exclusion: an earlier pass of the same session
+//!   is a revisit like any other session's, so a patrol that never ends its session stays
+//!   bounded. Timestamps that do not increase make every own experience current.
+//! - **Revisits.** An experience (another session's, or an earlier pass of this one) that
+//!   verifies a keyframe and holds `keyframes_per_experience` keyframes drops it (a visit is
+//!   recorded); one still short of them takes the keyframe.
 //! - **Hysteresis.** Up to `max_bridged_misses` unverified keyframes right after one verified
-//!   by session S's experience are treated as revisits of S's experience at their own place
-//!   (bridged); one more starts a new experience. The state ([`GateLineage`]) carries over
-//!   between batches, so decisions depend neither on batch size nor on a restart.
+//!   by session S's experience (S may be the uploading session's earlier pass) are treated as
+//!   revisits of S's experience at their own place (bridged); one more starts a new
+//!   experience. The state ([`GateLineage`]) carries over between batches, so decisions depend
+//!   neither on batch size nor on a restart.
 //! - **Sparse keyframes.** A keyframe with fewer than `sparse_below` keypoints is bridged
 //!   without spending a miss (its miss is expected under either appearance).
 //! - **Saturation.** A keyframe that would start an experience at a place holding
@@ -37,9 +41,15 @@ pub struct GateRules {
     pub sparse_below: usize,
     /// 0: no cap.
     pub max_experiences_per_place: usize,
+    /// How far back (keyframe timestamps, seconds) the session's current stretch reaches.
+    pub own_stretch_seconds: f64,
 }
 
 impl GateRules {
+    /// The current stretch: a robot crosses a 2 m place in a few seconds; an aisle's return
+    /// pass faces the other way (another place), and a lap of a patrol takes minutes.
+    pub const OWN_STRETCH_SECONDS: f64 = 30.0;
+
     /// Unverified keyframes in a row still taken as the same appearance (a verification gap at
     /// a turn or a cell edge).
     pub const MAX_BRIDGED_MISSES: usize = 2;
@@ -65,13 +75,35 @@ pub struct PlaceExperience {
     pub experience: Experience,
     pub owner: SessionId,
     pub slot: ExperienceSlot,
+    /// Timestamp of the owner's newest keyframe in it (`None`: unknown, never current).
+    pub owner_last_seen: Option<f64>,
 }
 
 impl PlaceExperience {
-    pub fn stored(experience: Experience, owner: SessionId) -> PlaceExperience {
+    pub fn stored(
+        experience: Experience,
+        owner: SessionId,
+        owner_last_seen: Option<f64>,
+    ) -> PlaceExperience {
         let slot = ExperienceSlot::Existing(experience.id);
-        PlaceExperience { experience, owner, slot }
+        PlaceExperience { experience, owner, slot, owner_last_seen }
     }
+
+    /// Whether it is `session`'s current stretch for a keyframe stamped `timestamp`.
+    pub fn is_current(&self, session: SessionId, timestamp: f64, stretch_seconds: f64) -> bool {
+        // A timestamp that does not increase (`timestamp <= seen`) counts as current.
+        self.owner == session
+            && self.owner_last_seen.is_some_and(|seen| timestamp - seen <= stretch_seconds)
+    }
+}
+
+/// What the gate reads of one keyframe besides what the verifier reads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GateInput {
+    /// `None`: unplaceable.
+    pub place: Option<PlaceKey>,
+    pub keypoints: usize,
+    pub timestamp: f64,
 }
 
 /// What to do with one keyframe.
@@ -157,13 +189,12 @@ impl SessionGate {
         self.places.get(place).map_or(&[], Vec::as_slice)
     }
 
-    /// Decide for the next keyframe: at `place` (`None`: unplaceable), with `keypoints`
-    /// keypoints; `verifier` checks it against another session's experience, `second_chance`
-    /// is asked only when it would start an experience.
+    /// Decide for the next keyframe; `verifier` checks it against an experience outside the
+    /// session's current stretch, `second_chance` is asked only when it would start an
+    /// experience.
     pub fn step<K: ?Sized, V: ExperienceVerifier<K>>(
         &mut self,
-        place: Option<PlaceKey>,
-        keypoints: usize,
+        input: GateInput,
         verifier: &V,
         keyframe: &K,
         second_chance: impl FnOnce() -> Option<(ExperienceId, Verification)>,
@@ -171,16 +202,22 @@ impl SessionGate {
         // Batch keyframes have no ids yet: experiences hold them as negative placeholders.
         let placeholder = KeyframeId(-(self.steps as i64) - 1);
         self.steps += 1;
+        let GateInput { place, keypoints, timestamp } = input;
         let Some(place) = place else {
             self.lineage = None;
             return Ok(GateStep::Store(None));
         };
         let session = self.session;
+        let stretch = self.rules.own_stretch_seconds;
         let list = self.places.entry(place).or_default();
-        // This session's experiences first: they verify without running the verifier.
-        list.sort_by_key(|e| e.owner != session);
+        // The current stretch's experiences first: they verify without running the verifier.
+        list.sort_by_key(|e| !e.is_current(session, timestamp, stretch));
+        let current: Vec<ExperienceId> = (list.iter())
+            .filter(|e| e.is_current(session, timestamp, stretch))
+            .map(|e| e.experience.id)
+            .collect();
         let plain: Vec<Experience> = list.iter().map(|e| e.experience.clone()).collect();
-        let own = OwnFirst { owners: &self.owners, session, inner: verifier };
+        let own = CurrentFirst { current: &current, inner: verifier };
         let mut decision = self.gate.decide(&plain, &own, keyframe)?;
         if decision.adds_experience()
             && let Some((experience, verification)) = second_chance()
@@ -190,20 +227,25 @@ impl SessionGate {
         }
         let previous = self.lineage.take();
         self.lineage = match &decision {
+            // The same stretch goes on: neither a verification nor a miss.
             NoveltyDecision::Revisit { experience, .. }
-            | NoveltyDecision::Extend { experience, .. } => self
-                .owners
-                .get(experience)
-                .copied()
-                .filter(|s| *s != session)
-                .map(|owner| GateLineage { owner, misses: 0 }),
+            | NoveltyDecision::Extend { experience, .. }
+                if current.contains(experience) =>
+            {
+                previous
+            }
+            NoveltyDecision::Revisit { experience, .. }
+            | NoveltyDecision::Extend { experience, .. } => {
+                self.owners.get(experience).map(|&owner| GateLineage { owner, misses: 0 })
+            }
             _ => None,
         };
         let sparse = keypoints < self.rules.sparse_below;
         if let (NoveltyDecision::NewExperience { .. }, Some(GateLineage { owner, misses })) =
             (&decision, previous)
             && (sparse || misses < self.rules.max_bridged_misses)
-            && let Some(e) = list.iter_mut().find(|e| e.owner == owner)
+            && let Some(e) =
+                list.iter_mut().find(|e| e.owner == owner && !current.contains(&e.experience.id))
         {
             let misses = if sparse { misses } else { misses + 1 };
             self.lineage = Some(GateLineage { owner, misses });
@@ -213,6 +255,9 @@ impl SessionGate {
             // dropped (a visit) once it has them — else every lap would add its misses.
             if e.experience.keyframes.len() < self.gate.policy().keyframes_per_experience {
                 e.experience.keyframes.push(placeholder);
+                if e.owner == session {
+                    e.owner_last_seen = Some(timestamp);
+                }
                 return Ok(GateStep::Store(Some(PlaceAssignment { place, experience: e.slot })));
             }
             if !is_pending(e.experience.id) {
@@ -236,18 +281,17 @@ impl SessionGate {
                     experience: Experience { id, keyframes: vec![placeholder] },
                     owner: session,
                     slot: ExperienceSlot::New(n),
+                    owner_last_seen: Some(timestamp),
                 });
                 ExperienceSlot::New(n)
             }
             NoveltyDecision::Extend { experience, verification } => {
                 self.outcome.counts.verified += usize::from(verification.inliers > 0);
-                join(list, experience, placeholder)
+                join(list, experience, placeholder, session, timestamp)
             }
-            // Its own experience never drops a session's keyframe.
-            NoveltyDecision::Revisit { experience, .. }
-                if self.owners.get(&experience) == Some(&session) =>
-            {
-                join(list, experience, placeholder)
+            // The current stretch never drops a session's keyframe.
+            NoveltyDecision::Revisit { experience, .. } if current.contains(&experience) => {
+                join(list, experience, placeholder, session, timestamp)
             }
             NoveltyDecision::Revisit { experience, verification } => {
                 self.outcome.counts.verified += usize::from(verification.inliers > 0);
@@ -266,29 +310,38 @@ impl SessionGate {
     }
 }
 
-/// Add the keyframe (placeholder) to `experience` in `list` and return its slot.
-fn join(list: &mut [PlaceExperience], experience: ExperienceId, kf: KeyframeId) -> ExperienceSlot {
+/// Add the keyframe (placeholder) of `session`, stamped `timestamp`, to `experience` in `list`
+/// and return its slot.
+fn join(
+    list: &mut [PlaceExperience],
+    experience: ExperienceId,
+    kf: KeyframeId,
+    session: SessionId,
+    timestamp: f64,
+) -> ExperienceSlot {
     match list.iter_mut().find(|e| e.experience.id == experience) {
         Some(e) => {
             e.experience.keyframes.push(kf);
+            if e.owner == session {
+                e.owner_last_seen = Some(e.owner_last_seen.map_or(timestamp, |t| t.max(timestamp)));
+            }
             e.slot
         }
         None => ExperienceSlot::Existing(experience),
     }
 }
 
-/// The own-session rule in front of the caller's verifier.
-struct OwnFirst<'a, V> {
-    owners: &'a HashMap<ExperienceId, SessionId>,
-    session: SessionId,
+/// The current-stretch rule in front of the caller's verifier.
+struct CurrentFirst<'a, V> {
+    current: &'a [ExperienceId],
     inner: &'a V,
 }
 
-impl<K: ?Sized, V: ExperienceVerifier<K>> ExperienceVerifier<K> for OwnFirst<'_, V> {
+impl<K: ?Sized, V: ExperienceVerifier<K>> ExperienceVerifier<K> for CurrentFirst<'_, V> {
     type Error = V::Error;
 
     fn verifies(&self, keyframe: &K, experience: &Experience) -> Result<Verification, V::Error> {
-        if self.owners.get(&experience.id) == Some(&self.session) {
+        if self.current.contains(&experience.id) {
             return Ok(Verification { verified: true, inliers: 0, false_accept_probability: 0.0 });
         }
         self.inner.verifies(keyframe, experience)
@@ -341,6 +394,7 @@ mod tests {
             max_bridged_misses: GateRules::MAX_BRIDGED_MISSES,
             sparse_below: 150,
             max_experiences_per_place: 0,
+            own_stretch_seconds: GateRules::OWN_STRETCH_SECONDS,
         }
     }
 
@@ -350,7 +404,7 @@ mod tests {
         for &(x, id, keyframes) in xs {
             let kfs = (0..keyframes as i64).map(|k| KeyframeId(id as i64 * 100 + k)).collect();
             let e = Experience { id: ExperienceId(id), keyframes: kfs };
-            out.entry(place(x)).or_default().push(PlaceExperience::stored(e, OTHER));
+            out.entry(place(x)).or_default().push(PlaceExperience::stored(e, OTHER, None));
         }
         out
     }
@@ -373,8 +427,17 @@ mod tests {
         SessionGate::new(novelty, rules(), ME, None, stored)
     }
 
+    fn at(x: Option<i32>, keypoints: usize, timestamp: f64) -> GateInput {
+        GateInput { place: x.map(place), keypoints, timestamp }
+    }
+
+    /// One keyframe at place `x`, stamped 0 (every own experience stays current).
     fn step(g: &mut SessionGate, x: i32, keypoints: usize, probe: &Probe) -> GateStep {
-        let Ok(s) = g.step(Some(place(x)), keypoints, &Oracle::default(), probe, || None);
+        step_at(g, x, keypoints, 0.0, probe)
+    }
+
+    fn step_at(g: &mut SessionGate, x: i32, keypoints: usize, t: f64, probe: &Probe) -> GateStep {
+        let Ok(s) = g.step(at(Some(x), keypoints, t), &Oracle::default(), probe, || None);
         s
     }
 
@@ -398,7 +461,7 @@ mod tests {
     fn a_new_place_starts_an_experience_and_an_unplaced_keyframe_is_stored_bare() {
         let mut g = gate(rules(), None, HashMap::new());
         assert_eq!(step(&mut g, 0, 500, &sees(&[])), new_slot(0, 0));
-        let Ok(s) = g.step(None, 500, &Oracle::default(), &sees(&[]), || None);
+        let Ok(s) = g.step(at(None, 500, 0.0), &Oracle::default(), &sees(&[]), || None);
         assert_eq!(s, GateStep::Store(None));
         assert_eq!(g.finish().new_experiences, vec![place(0)]);
     }
@@ -409,12 +472,64 @@ mod tests {
         assert_eq!(step(&mut g, 0, 500, &sees(&[])), new_slot(0, 0));
         let oracle = Oracle::default();
         // Its experience is full (1 keyframe) but its own: the keyframe joins it.
-        let Ok(s) = g.step(Some(place(0)), 500, &oracle, &sees(&[]), || None);
+        let Ok(s) = g.step(at(Some(0), 500, 0.0), &oracle, &sees(&[]), || None);
         assert_eq!(s, new_slot(0, 0));
         assert_eq!(oracle.calls.get(), 0, "no verification against its own experience");
         assert_eq!(g.experiences(&place(0))[0].experience.keyframes.len(), 2);
         let out = g.finish();
         assert_eq!((out.visits.len(), out.lineage), (0, None));
+    }
+
+    /// This session's experience `id` at each `x`, its last keyframe stamped `seen`.
+    fn mine(xs: &[(i32, u64)], seen: f64) -> HashMap<PlaceKey, Vec<PlaceExperience>> {
+        let mut out: HashMap<PlaceKey, Vec<PlaceExperience>> = HashMap::new();
+        for &(x, id) in xs {
+            let e = Experience { id: ExperienceId(id), keyframes: vec![KeyframeId(id as i64)] };
+            out.entry(place(x)).or_default().push(PlaceExperience::stored(e, ME, Some(seen)));
+        }
+        out
+    }
+
+    #[test]
+    fn an_earlier_pass_of_the_session_is_a_revisit_and_its_current_stretch_is_not() {
+        let stretch = GateRules::OWN_STRETCH_SECONDS;
+        let mut g = gate(rules(), None, mine(&[(0, 7)], 0.0));
+        let oracle = Oracle::default();
+        let Ok(s) = g.step(at(Some(0), 500, stretch), &oracle, &sees(&[]), || None);
+        assert_eq!(s, existing(0, 7), "within the stretch: joins, unverified");
+        assert_eq!(oracle.calls.get(), 0);
+        // The join moved the stretch on: a lap later the pass is an earlier one.
+        let lap = 2.0 * stretch + 1.0;
+        assert_eq!(step_at(&mut g, 0, 500, lap, &sees(&[7])), REVISIT, "verified: dropped");
+        let out = g.finish();
+        assert_eq!(out.visits, vec![ExperienceId(7)]);
+        assert_eq!(out.lineage, Some(GateLineage { owner: ME, misses: 0 }));
+
+        // Unverified a lap later: a new appearance, current from then on.
+        let mut h = gate(rules(), None, mine(&[(0, 7)], 0.0));
+        assert_eq!(step_at(&mut h, 0, 500, 100.0, &sees(&[])), new_slot(0, 0));
+        assert_eq!(step_at(&mut h, 0, 500, 101.0, &sees(&[])), new_slot(0, 0));
+        assert_eq!(h.experiences(&place(0)).len(), 2);
+    }
+
+    #[test]
+    fn misses_after_an_earlier_pass_are_bridged_like_another_sessions() {
+        let mut g = gate(rules(), None, mine(&[(0, 10), (1, 11), (2, 12), (3, 13)], 0.0));
+        assert_eq!(step_at(&mut g, 0, 500, 300.0, &sees(&[10])), REVISIT);
+        assert_eq!(step_at(&mut g, 1, 500, 301.0, &sees(&[])), REVISIT, "first miss: bridged");
+        assert_eq!(step_at(&mut g, 2, 500, 302.0, &sees(&[])), REVISIT, "second miss: bridged");
+        assert_eq!(step_at(&mut g, 3, 500, 303.0, &sees(&[])), new_slot(3, 0), "third: new");
+        let out = g.finish();
+        assert_eq!(out.counts.bridged, 2);
+        assert_eq!(out.visits, vec![ExperienceId(10), ExperienceId(11), ExperienceId(12)]);
+    }
+
+    #[test]
+    fn timestamps_that_do_not_increase_keep_the_own_experience_current() {
+        let mut g = gate(rules(), None, mine(&[(0, 7)], 500.0));
+        assert_eq!(step_at(&mut g, 0, 500, 100.0, &sees(&[])), existing(0, 7));
+        let mut h = gate(rules(), None, mine(&[(0, 7)], 0.0));
+        assert_eq!(step_at(&mut h, 0, 500, 0.0, &sees(&[])), existing(0, 7));
     }
 
     #[test]
@@ -469,7 +584,7 @@ mod tests {
         // Place 1 has only a third session's experience: the miss starts an experience.
         let mut stored = others(&[(0, 7, 1)]);
         let e = Experience { id: ExperienceId(8), keyframes: vec![KeyframeId(800)] };
-        stored.entry(place(1)).or_default().push(PlaceExperience::stored(e, SessionId(3)));
+        stored.entry(place(1)).or_default().push(PlaceExperience::stored(e, SessionId(3), None));
         let mut g = gate(rules(), None, stored);
         assert_eq!(step(&mut g, 0, 500, &sees(&[7])), REVISIT);
         assert_eq!(step(&mut g, 1, 500, &sees(&[])), new_slot(1, 0));
@@ -506,9 +621,9 @@ mod tests {
                 Verification { verified: true, inliers: 30, false_accept_probability: 1e-7 },
             ))
         };
-        let Ok(s) = g.step(Some(place(0)), 500, &Oracle::default(), &sees(&[7]), chance);
+        let Ok(s) = g.step(at(Some(0), 500, 0.0), &Oracle::default(), &sees(&[7]), chance);
         assert_eq!((s, asked.get()), (REVISIT, 0), "not asked when the place verifies");
-        let Ok(s) = g.step(Some(place(0)), 500, &Oracle::default(), &sees(&[]), chance);
+        let Ok(s) = g.step(at(Some(0), 500, 0.0), &Oracle::default(), &sees(&[]), chance);
         assert_eq!((s, asked.get()), (REVISIT, 1));
         let out = g.finish();
         assert_eq!(out.counts.map_wide, 1);

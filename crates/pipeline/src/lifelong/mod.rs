@@ -33,7 +33,9 @@ mod tests;
 pub use cull::{CullDecision, CullPlan, KeepReason, KeyframeVerdict, plan_cull};
 pub use error::LifelongError;
 pub use experiences::ExperienceBook;
-pub use gate::{GateCounts, GateOutcome, GateRules, GateStep, PlaceExperience, SessionGate};
+pub use gate::{
+    GateCounts, GateInput, GateOutcome, GateRules, GateStep, PlaceExperience, SessionGate,
+};
 pub use memory::InMemoryMap;
 pub use novelty::{
     Experience, ExperienceId, ExperienceVerifier, NoveltyDecision, NoveltyGate, NoveltyPolicy,
