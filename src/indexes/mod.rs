@@ -220,6 +220,27 @@ impl MapIndex {
         Ok(indexed)
     }
 
+    /// The index of `vocabulary` (id `id`, active or not yet) over the BoW vectors stored under
+    /// it, built off the async runtime, for [`MapIndex::install`].
+    pub async fn build_vocabulary_index(
+        store: &dyn MapStore,
+        map: MapId,
+        id: VocabularyId,
+        vocabulary: Arc<Vocabulary>,
+    ) -> Result<VocabularyIndex, IndexingError> {
+        let bows = store.load_bows(map, id).await?;
+        let index = tokio::task::spawn_blocking(move || {
+            InvertedIndex::rebuild(
+                Scoring::L1,
+                bows.into_iter().map(|(id, pairs)| (id, bow_from_pairs(&pairs))),
+            )
+        })
+        .await
+        .map_err(|e| IndexError::Update(format!("index rebuild failed: {e}")))?
+        .map_err(|e| IndexError::Update(e.to_string()))?;
+        Ok(VocabularyIndex { vocabulary_id: id, vocabulary, index })
+    }
+
     /// Install a vocabulary and the index built from the stored BoW vectors under it.
     /// (Cached feature vectors carry their vocabulary id, so they need no flush.)
     pub fn install(&self, index: VocabularyIndex) -> Result<(), IndexError> {

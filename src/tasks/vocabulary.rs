@@ -105,7 +105,7 @@ pub async fn train(ctx: TaskContext, req: TrainRequest) -> JobResult<TrainReport
             &text,
         )
         .await?;
-    let indexed = reindex(&ctx, info.id, Arc::new(vocabulary), 0.4).await?;
+    let indexed = reindex(&ctx, info.id, as_stored(&text)?, 0.4).await?;
     Ok(TrainReport {
         vocabulary: info.id.to_string(),
         k: req.k,
@@ -130,7 +130,7 @@ pub async fn import(ctx: TaskContext, vocabulary: Vocabulary) -> JobResult<Impor
             &text,
         )
         .await?;
-    let indexed = reindex(&ctx, info.id, Arc::new(vocabulary), 0.1).await?;
+    let indexed = reindex(&ctx, info.id, as_stored(&text)?, 0.1).await?;
     Ok(ImportReport {
         vocabulary: info.id.to_string(),
         words: info.words,
@@ -205,6 +205,14 @@ pub async fn index_missing(
     Ok(indexed)
 }
 
+/// The vocabulary as a restart reads it back from its stored text (weights rounded to the
+/// text's precision), so BoW vectors and scores are the same before and after a restart.
+fn as_stored(text: &str) -> JobResult<Arc<Vocabulary>> {
+    Vocabulary::from_dbow2_text(text).map(Arc::new).map_err(|e| {
+        IndexError::Update(format!("the stored vocabulary does not parse: {e}")).into()
+    })
+}
+
 /// Re-index the map under a new vocabulary, activate it, and swap the in-memory index.
 async fn reindex(
     ctx: &TaskContext,
@@ -219,12 +227,15 @@ async fn reindex(
     let mut indexed = index_pending(store, ctx.map, new, None, Some(&progress)).await?;
     // The swap, under the map's indexing lock: an upload committed under the old vocabulary
     // after the activation waits for the lock and is then indexed under the new one
-    // (`index_missing`); one committed before is swept here.
+    // (`index_missing`); one committed before is swept here. The new in-memory index is built
+    // before the activation and installed right after it, so no reader sees the store's new
+    // vocabulary while the map still answers from the old index (or from none: 409).
     let map_index = ctx.indexes.map(ctx.map);
     let _indexing = map_index.lock_indexing().await;
-    store.activate_vocabulary(ctx.map, id).await?;
     indexed += index_pending(store, ctx.map, new, None, None).await?;
-    map_index.reload_vocabulary_index(store, ctx.map).await?;
+    let built = MapIndex::build_vocabulary_index(store, ctx.map, id, vocabulary.clone()).await?;
+    store.activate_vocabulary(ctx.map, id).await?;
+    map_index.install(built)?;
     Ok(indexed)
 }
 
