@@ -96,7 +96,8 @@ pub struct PolicyReport {
     pub recall: f64,
     pub latency_ms_p50: f64,
     pub latency_ms_p99: f64,
-    /// Keyframes after the last lap / after lap 2 (target for bounded runs ≤ 1.25).
+    /// Keyframes after the last lap / after lap 2, counting laps from 1 (target for bounded
+    /// runs ≤ 1.25).
     pub growth_ratio: f64,
     /// Recall minus the first run's, percentage points (target ≥ −2).
     pub recall_delta_pp: f64,
@@ -273,7 +274,8 @@ async fn run_policy(
         .sqlite_path()
         .and_then(|p| std::fs::metadata(p).ok())
         .map_or(0, |m| m.len());
-    let lap2 = keyframes_after_lap.get(2.min(config.laps.saturating_sub(1))).copied().unwrap_or(0);
+    // Laps count from 1 here and in the issue's target: lap 2 is index 1.
+    let lap2 = keyframes_after_lap.get(1.min(config.laps.saturating_sub(1))).copied().unwrap_or(0);
     let last = keyframes_after_lap.last().copied().unwrap_or(0);
     Ok(PolicyReport {
         policy,
@@ -359,7 +361,7 @@ impl std::fmt::Display for LifelongBenchReport {
                  {:.1} ms, upload {:.0} s",
                 p.policy,
                 p.keyframes_after_lap.first().unwrap_or(&0),
-                p.keyframes_after_lap.get(2).unwrap_or(&0),
+                p.keyframes_after_lap.get(1).unwrap_or(&0),
                 p.keyframes_after_lap.last().unwrap_or(&0),
                 p.growth_ratio,
                 p.experiences,
