@@ -229,15 +229,10 @@ impl MapIndex {
         vocabulary: Arc<Vocabulary>,
     ) -> Result<VocabularyIndex, IndexingError> {
         let bows = store.load_bows(map, id).await?;
-        let index = tokio::task::spawn_blocking(move || {
-            InvertedIndex::rebuild(
-                Scoring::L1,
-                bows.into_iter().map(|(id, pairs)| (id, bow_from_pairs(&pairs))),
-            )
-        })
-        .await
-        .map_err(|e| IndexError::Update(format!("index rebuild failed: {e}")))?
-        .map_err(|e| IndexError::Update(e.to_string()))?;
+        let index = tokio::task::spawn_blocking(move || inverted_index(bows))
+            .await
+            .map_err(|e| IndexError::Update(format!("index rebuild failed: {e}")))?
+            .map_err(|e| IndexError::Update(e.to_string()))?;
         Ok(VocabularyIndex { vocabulary_id: id, vocabulary, index })
     }
 
@@ -390,6 +385,16 @@ impl Indexes {
 
 /// The vocabulary parsed from its stored text and the inverted index built in bulk from the
 /// BoW vectors stored under it (timed into `phases`).
+/// The inverted index over stored BoW vectors.
+fn inverted_index(
+    bows: Vec<(KeyframeId, Vec<(u32, f32)>)>,
+) -> Result<InvertedIndex, crate::retrieval::IndexError> {
+    InvertedIndex::rebuild(
+        Scoring::L1,
+        bows.into_iter().map(|(id, pairs)| (id, bow_from_pairs(&pairs))),
+    )
+}
+
 fn build_vocabulary_index(
     active: Option<(VocabularyInfo, String)>,
     bows: Vec<(KeyframeId, Vec<(u32, f32)>)>,
@@ -401,11 +406,7 @@ fn build_vocabulary_index(
         .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?;
     phases.vocabulary = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let index = InvertedIndex::rebuild(
-        Scoring::L1,
-        bows.into_iter().map(|(id, pairs)| (id, bow_from_pairs(&pairs))),
-    )
-    .map_err(|e| StoreError::Backend(e.to_string()))?;
+    let index = inverted_index(bows).map_err(|e| StoreError::Backend(e.to_string()))?;
     phases.index = t.elapsed().as_secs_f64();
     let vindex =
         VocabularyIndex { vocabulary_id: info.id, vocabulary: Arc::new(vocabulary), index };

@@ -32,6 +32,7 @@ use crate::indexes::{IndexError, MapIndex, VocabularyIndex};
 use crate::lifelong::{
     Experience, ExperienceId, ExperienceVerifier, GateCounts, GateInput, GateRules, GateStep,
     MapSettings, NoveltyGate, PlaceExperience, PlaceKey, SessionGate, Verification,
+    in_current_stretch,
 };
 use crate::model::{
     GateLineage, KeyframeId, LineageUpdate, MapId, NewBatch, Retirement, SessionId, StoredKeyframe,
@@ -428,7 +429,7 @@ struct MapWide<'a> {
 /// Whether `keyframe` is in `session`'s current stretch for a keyframe stamped `timestamp`
 /// (the gate's rule: such a keyframe is the same pass, never a revisit).
 fn in_stretch(keyframe: &StoredKeyframe, session: SessionId, timestamp: f64, stretch: f64) -> bool {
-    keyframe.session == session && timestamp - keyframe.timestamp <= stretch
+    in_current_stretch(keyframe.session, keyframe.timestamp, session, timestamp, stretch)
 }
 
 /// How far the map-wide answer may be from the keyframe's own map pose and still confirm it.

@@ -91,10 +91,31 @@ impl PlaceExperience {
 
     /// Whether it is `session`'s current stretch for a keyframe stamped `timestamp`.
     pub fn is_current(&self, session: SessionId, timestamp: f64, stretch_seconds: f64) -> bool {
-        // A timestamp that does not increase (`timestamp <= seen`) counts as current.
-        self.owner == session
-            && self.owner_last_seen.is_some_and(|seen| timestamp - seen <= stretch_seconds)
+        self.owner_last_seen.is_some_and(|seen| {
+            in_current_stretch(self.owner, seen, session, timestamp, stretch_seconds)
+        })
     }
+
+    /// Add `session`'s keyframe (placeholder) stamped `timestamp`.
+    fn take(&mut self, kf: KeyframeId, session: SessionId, timestamp: f64) {
+        self.experience.keyframes.push(kf);
+        if self.owner == session {
+            self.owner_last_seen =
+                Some(self.owner_last_seen.map_or(timestamp, |t| t.max(timestamp)));
+        }
+    }
+}
+
+/// Whether something of session `owner` seen at `seen` is in `session`'s current stretch for a
+/// keyframe stamped `timestamp` (a timestamp that does not increase counts as current).
+pub fn in_current_stretch(
+    owner: SessionId,
+    seen: f64,
+    session: SessionId,
+    timestamp: f64,
+    stretch_seconds: f64,
+) -> bool {
+    owner == session && timestamp - seen <= stretch_seconds
 }
 
 /// What the gate reads of one keyframe besides what the verifier reads.
@@ -210,12 +231,12 @@ impl SessionGate {
         let session = self.session;
         let stretch = self.rules.own_stretch_seconds;
         let list = self.places.entry(place).or_default();
-        // The current stretch's experiences first: they verify without running the verifier.
-        list.sort_by_key(|e| !e.is_current(session, timestamp, stretch));
         let current: Vec<ExperienceId> = (list.iter())
             .filter(|e| e.is_current(session, timestamp, stretch))
             .map(|e| e.experience.id)
             .collect();
+        // The current stretch's experiences first: they verify without running the verifier.
+        list.sort_by_key(|e| !current.contains(&e.experience.id));
         let plain: Vec<Experience> = list.iter().map(|e| e.experience.clone()).collect();
         let own = CurrentFirst { current: &current, inner: verifier };
         let mut decision = self.gate.decide(&plain, &own, keyframe)?;
@@ -254,10 +275,7 @@ impl SessionGate {
             // As a verified revisit: stored while the experience is short of keyframes,
             // dropped (a visit) once it has them — else every lap would add its misses.
             if e.experience.keyframes.len() < self.gate.policy().keyframes_per_experience {
-                e.experience.keyframes.push(placeholder);
-                if e.owner == session {
-                    e.owner_last_seen = Some(timestamp);
-                }
+                e.take(placeholder, session, timestamp);
                 return Ok(GateStep::Store(Some(PlaceAssignment { place, experience: e.slot })));
             }
             if !is_pending(e.experience.id) {
@@ -321,10 +339,7 @@ fn join(
 ) -> ExperienceSlot {
     match list.iter_mut().find(|e| e.experience.id == experience) {
         Some(e) => {
-            e.experience.keyframes.push(kf);
-            if e.owner == session {
-                e.owner_last_seen = Some(e.owner_last_seen.map_or(timestamp, |t| t.max(timestamp)));
-            }
+            e.take(kf, session, timestamp);
             e.slot
         }
         None => ExperienceSlot::Existing(experience),

@@ -35,6 +35,7 @@ pub use error::LifelongError;
 pub use experiences::ExperienceBook;
 pub use gate::{
     GateCounts, GateInput, GateOutcome, GateRules, GateStep, PlaceExperience, SessionGate,
+    in_current_stretch,
 };
 pub use memory::InMemoryMap;
 pub use novelty::{
