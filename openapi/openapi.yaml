@@ -1130,10 +1130,13 @@ paths:
         Without `levels`, the depth is automatic: the deepest L ≤ 6 with k^L ≤ descriptors / 5
         (about five training descriptors per word), and at least 2.
 
-        Automatic training: a map without a vocabulary gets one trained by itself (k = 10,
-        automatic depth) after an upload that brings it to at least 50 keyframes and 50 000
-        descriptors, unless a training job is already queued or running. Until then uploads
-        are stored but not indexed; the job's re-index indexes them all.
+        A new map starts on the generic vocabulary lifemap ships (`source: generic`; unless
+        the server runs with `--generic-vocabulary false`), so it is indexed and answers from
+        its first keyframe. Automatic training: a map without a vocabulary of its own (none, or
+        the generic one) gets one trained by itself (k = 10, automatic depth) after an upload
+        that brings it to at least 50 keyframes and 50 000 descriptors, unless a training job
+        is already queued or running; its re-index moves every keyframe to the new vocabulary.
+        A map with no vocabulary at all stores uploads without indexing them until then.
       requestBody:
         required: false
         description: |
@@ -3227,9 +3230,9 @@ components:
           items:
             $ref: '#/components/schemas/TrajectoryPose'
     VocabularySource:
-      description: '`trained` (on the map''s own descriptors) or `imported` (a DBoW2 text vocabulary).'
+      description: '`trained` (on the map''s own descriptors), `imported` (a DBoW2 text vocabulary) or `generic` (the vocabulary lifemap ships, k = 10, L = 4, trained on public indoor images: a new map''s vocabulary until it has its own).'
       type: string
-      enum: [trained, imported]
+      enum: [trained, imported, generic]
     Vocabulary:
       type: object
       required: [id, k, levels, words, source, created_at, indexed_keyframes]

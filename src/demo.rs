@@ -3,7 +3,8 @@
 //! HTTP with the crate's client, one printed section per step, poses and answers checked against
 //! the simulator's ground truth:
 //!
-//! 1. a day patrol maps the warehouse (it defines the map frame) and a vocabulary is trained;
+//! 1. a day patrol maps the warehouse (it defines the map frame), answering kidnapped robots on
+//!    the generic vocabulary the new map starts with, and a vocabulary is trained on it;
 //! 2. a second lap of the same route, uploaded in the map frame, is dropped by the novelty gate
 //!    as revisits, and a cull pass runs;
 //! 3. kidnapped robots relocalize (day and night frames, inside and outside the mapped area);
@@ -150,11 +151,19 @@ async fn mission(url: &str, admin_secret: &str, seed: u64) -> anyhow::Result<()>
         first.novel,
         t.elapsed().as_secs_f64()
     );
+    let generic = relocalize(&robot, &map, &fleet.queries, &truth, &map_from_world).await?;
+    let (d, o) = (&generic.day_in_map, &generic.outside);
+    println!(
+        "  already answering on the generic vocabulary a new map starts with: day, in the map \
+         {} / {} localized, {} wrong; outside the mapped area {} / {} localized",
+        d.localized, d.asked, d.wrong, o.localized, o.asked
+    );
     let t = Instant::now();
     let vocabulary =
         operator.train_vocabulary(&map, 10, 4).await.context("training the vocabulary")?;
     println!(
-        "  vocabulary: {} words (k 10, 4 levels), {} keyframes indexed, in {:.2} s",
+        "  vocabulary trained on the map (it replaces the generic one): {} words (k 10, 4 \
+         levels), {} keyframes re-indexed, in {:.2} s",
         vocabulary["words"],
         vocabulary["keyframes_indexed"],
         t.elapsed().as_secs_f64()

@@ -15,6 +15,7 @@ pub mod codec;
 pub mod dashboard;
 pub mod demo;
 pub mod export;
+pub mod generic_vocabulary;
 pub mod indexes;
 pub mod model;
 pub mod server;

@@ -52,6 +52,10 @@ enum Command {
         /// verifying every keyframe (no retrieval).
         #[arg(long, env = "LIFEMAP_VERIFY_ALL_MAX_KEYFRAMES", default_value_t = lifemap::api::DEFAULT_VERIFY_ALL_MAX_KEYFRAMES)]
         verify_all_max_keyframes: usize,
+        /// New maps start on the generic vocabulary lifemap ships, until automatic training or
+        /// an import gives them their own (`false`: they answer 409 until then).
+        #[arg(long, env = "LIFEMAP_GENERIC_VOCABULARY", default_value_t = true, action = clap::ArgAction::Set)]
+        generic_vocabulary: bool,
     },
     /// Upload session files (as `lifemap sim` writes them) to a server, one session per file.
     Upload(cli::upload::UploadArgs),
@@ -164,6 +168,19 @@ enum Command {
         db: PathBuf,
         /// The backup file (from `lifemap backup`).
         backup: PathBuf,
+    },
+    /// Train the generic vocabulary every new map starts with (the file lifemap ships) from
+    /// public images, deterministically; `--check` compares it with the shipped one instead.
+    GenericVocabulary {
+        /// The data directory holding the training image folders.
+        #[arg(long, default_value = "../shared/data")]
+        data: PathBuf,
+        /// Where to write the DBoW2 text.
+        #[arg(long, default_value = "src/generic_vocabulary/k10-l4.dbow2")]
+        out: PathBuf,
+        /// Do not write: exit 1 unless the trained vocabulary equals the shipped one.
+        #[arg(long)]
+        check: bool,
     },
 }
 
@@ -508,6 +525,7 @@ async fn run(command: Command) -> anyhow::Result<()> {
             db_max_bytes,
             access,
             verify_all_max_keyframes,
+            generic_vocabulary,
         } => {
             init_tracing();
             let limits = limits.limits()?;
@@ -521,6 +539,7 @@ async fn run(command: Command) -> anyhow::Result<()> {
                     limits,
                     auth,
                     verify_all_max_keyframes,
+                    generic_vocabulary,
                     ..ApiConfig::default()
                 },
                 db_max_bytes,
@@ -571,6 +590,29 @@ async fn run(command: Command) -> anyhow::Result<()> {
             println!("{}", lifemap::sim::run(&args)?);
         }
         Command::Demo { seed } => lifemap::demo::run(seed).await?,
+        Command::GenericVocabulary { data, out, check } => {
+            let started = std::time::Instant::now();
+            let trained = lifemap::generic_vocabulary::train(&data).map_err(anyhow::Error::msg)?;
+            let text = trained.vocabulary.to_dbow2_text();
+            println!(
+                "generic vocabulary k{} L{}: {} words from {} descriptors of {} images ({:.2} s)",
+                lifemap::generic_vocabulary::K,
+                lifemap::generic_vocabulary::LEVELS,
+                trained.vocabulary.num_words(),
+                trained.descriptors,
+                trained.images,
+                started.elapsed().as_secs_f64()
+            );
+            if check {
+                if text != lifemap::generic_vocabulary::TEXT {
+                    anyhow::bail!("the trained vocabulary differs from the shipped one");
+                }
+                println!("equal to the shipped vocabulary");
+            } else {
+                std::fs::write(&out, text)?;
+                println!("written to {}", out.display());
+            }
+        }
         Command::Token(args) => cli::tokens::run_token(args).await?,
         Command::Migrate(args) => cli::migrate::run_migrate(args).await?,
         Command::Graph { command: GraphCommand::Optimize { input, out, init, weights } } => {

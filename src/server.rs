@@ -79,7 +79,8 @@ impl Server {
         tracing::info!(?loaded, "in-memory indexes rebuilt from the store");
         let indexes = Arc::new(indexes);
         let health = Arc::new(StorageHealth::default());
-        let tasks = TaskQueue::new(shared.clone(), indexes.clone(), health.clone());
+        let tasks = TaskQueue::new(shared.clone(), indexes.clone(), health.clone())
+            .with_generic_vocabulary(config.api.generic_vocabulary);
         let recovered = recovery::recover_at_start(&tasks).await?;
         if recovered != recovery::StartRecovery::default() {
             tracing::warn!(?recovered, "recovered what the previous process left unfinished");

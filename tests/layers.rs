@@ -137,8 +137,9 @@ const LAYERS: &[&[&str]] = &[
         "features", "geometry", "rng", "estimation", "matching", "orb", "retrieval", "vocab",
         "graph", "loop_detection", "lifelong", "reloc", "merge", "fixtures", "client",
     ],
-    // `model` adds the job rows to the pipeline's model; `sim` the simulator's upload files.
-    &["model", "sim"],
+    // `model` adds the job rows to the pipeline's model; `sim` the simulator's upload files;
+    // `generic_vocabulary` the vocabulary lifemap ships.
+    &["model", "sim", "generic_vocabulary"],
     &["codec", "auth::policy", "auth::secret", "auth::rate", "export", "background", "shutdown"],
     &["store"],
     &["indexes", "auth"],

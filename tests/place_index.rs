@@ -7,6 +7,7 @@ mod common;
 use std::time::Duration;
 
 use common::TestServer;
+use lifemap::api::ApiConfig;
 use lifemap::client::{Client, WireFormat};
 use lifemap::sim::{self, Appearance, SimConfig};
 use serde_json::Value;
@@ -33,9 +34,12 @@ fn descriptors_of(kf: &lifemap::api::dto::KeyframeDto) -> Value {
     serde_json::json!({"keypoints": kf.keypoints, "descriptors": kf.descriptors, "top": 5})
 }
 
+/// A map without any vocabulary (the server runs without the generic one): uploads are stored
+/// unindexed, training indexes them all.
 #[tokio::test]
 async fn vocabulary_training_indexing_retrieval_and_restart() {
-    let mut t = TestServer::start().await;
+    let without_generic = ApiConfig { generic_vocabulary: false, ..ApiConfig::default() };
+    let mut t = TestServer::start_with(without_generic).await;
     let client = t.client();
     let mut config = SimConfig::small();
     config.sessions = vec![Appearance::Day];
@@ -187,4 +191,83 @@ async fn vocabulary_training_indexing_retrieval_and_restart() {
     client.http().delete(client.url(&format!("/v1/maps/{}", map.id))).send().await.unwrap();
     let counts = t.row_counts().await;
     assert!(counts.iter().all(|(_, n)| *n == 0), "{counts:?}");
+}
+
+/// A new map starts on the generic vocabulary: its keyframes are indexed as they arrive and
+/// retrieve themselves; a trained vocabulary replaces it and re-indexes every keyframe, and no
+/// restart brings the generic one back. A map from a server without it adopts it at start.
+#[tokio::test]
+async fn a_new_map_is_indexed_under_the_generic_vocabulary_until_it_has_its_own() {
+    let mut t = TestServer::start().await;
+    let client = t.client();
+    let mut config = SimConfig::small();
+    config.sessions = vec![Appearance::Day];
+    let world = sim::simulate(&config).unwrap();
+    let file = lifemap::demo::upload_file(&world.sessions[0], config.seed).unwrap();
+    let map = client.create_map("generic").await.unwrap();
+    let v = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
+    let generic = lifemap::generic_vocabulary::shipped();
+    assert_eq!(
+        (v["source"].as_str(), v["k"].as_u64(), v["levels"].as_u64(), v["words"].as_u64()),
+        (Some("generic"), Some(10), Some(4), Some(generic.num_words() as u64)),
+        "{v}"
+    );
+    assert_eq!(v["indexed_keyframes"], 0);
+    // The store keeps the shipped text exactly (so every map on it shares one parsed copy).
+    let exported = client
+        .http()
+        .get(client.url(&format!("/v1/maps/{}/vocabulary/export", map.id)))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(exported == lifemap::generic_vocabulary::TEXT, "the stored generic text differs");
+
+    let (_, n) = client.upload_session(&map.id, &file, 20, WireFormat::Bincode).await.unwrap();
+    let v = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
+    assert_eq!(v["indexed_keyframes"], n, "{v}");
+    let probe = client.get_keyframe(&map.id, "7").await.unwrap();
+    let (status, r) =
+        post(&client, &format!("/v1/maps/{}/retrieve", map.id), descriptors_of(&probe)).await;
+    assert_eq!(status, 200, "{r}");
+    assert_eq!(r["candidates"][0]["keyframe"], "7", "{r}");
+
+    let job = client.train_vocabulary(&map.id, 10, 3).await.unwrap();
+    assert_eq!(job["keyframes_indexed"], n, "{job}");
+    t.restart().await;
+    let client = t.client();
+    let v = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
+    assert_eq!((v["source"].as_str(), v["levels"].as_u64()), (Some("trained"), Some(3)), "{v}");
+    assert_eq!(v["indexed_keyframes"], n);
+    let counts = t.row_counts().await;
+    let get = |name: &str| counts.iter().find(|(c, _)| c == name).unwrap().1;
+    assert_eq!(get("vocabularies"), 1, "the generic vocabulary and its postings are gone");
+    assert_eq!(get("bow_vectors") as usize, n);
+
+    // A map a server without the generic vocabulary created adopts it when one with it starts.
+    let without_generic = ApiConfig { generic_vocabulary: false, ..ApiConfig::default() };
+    let mut old = TestServer::start_with(without_generic).await;
+    let client = old.client();
+    let map = client.create_map("older").await.unwrap();
+    let (_, n) = client.upload_session(&map.id, &file, 20, WireFormat::Bincode).await.unwrap();
+    let res = client
+        .http()
+        .get(client.url(&format!("/v1/maps/{}/vocabulary", map.id)))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 404);
+    old.config.api.generic_vocabulary = true;
+    old.restart().await;
+    let client = old.client();
+    let v = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
+    assert_eq!(
+        (v["source"].as_str(), v["indexed_keyframes"].as_u64()),
+        (Some("generic"), Some(n as u64))
+    );
+    let (status, r) =
+        post(&client, &format!("/v1/maps/{}/retrieve", map.id), descriptors_of(&probe)).await;
+    assert_eq!((status, &r["candidates"][0]["keyframe"]), (200, &Value::from("7")), "{r}");
 }

@@ -31,6 +31,7 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use lifemap::features::Descriptor;
+use lifemap::generic_vocabulary::TRAINING_SETS;
 use lifemap::loop_detection::{
     ImageFeatures, SequenceMatcher, SequenceParams, Similarity, TwoViewVerifier, similarity_matrix,
 };
@@ -102,15 +103,6 @@ fn training_images() -> Vec<PathBuf> {
     TRAINING_SETS.iter().flat_map(|(dir, suffix)| images(dir, suffix)).collect()
 }
 
-/// Image folders of the generic vocabulary's training set.
-const TRAINING_SETS: [(&str, &str); 5] = [
-    ("tum_fr1_xyz/rgb", ".png"),
-    ("tum_fr2_desk/rgb", ".png"),
-    ("tum_fr3_long_office_household/rgb", ".png"),
-    ("slambook2_ch5_rgbd/color", ".png"),
-    ("icl_nuim_living_room_slambook2/color", ".png"),
-];
-
 /// ORB descriptors of the training images, extracted once per test binary.
 fn training_descriptors() -> &'static [Vec<Descriptor>] {
     static DESCRIPTORS: OnceLock<Vec<Vec<Descriptor>>> = OnceLock::new();
@@ -151,12 +143,13 @@ fn generic_vocabulary_l5() -> &'static Vocabulary {
     VOCABULARY.get_or_init(|| train_generic(5))
 }
 
-/// Generic k = 10, L = 4 vocabulary (≈ 9.5 k words): coarser words, for the 160×120 corridor
-/// frames (~320 features each), where L = 5 words are too specific to repeat across traversals
-/// (measured: recall@1 27.0 % at L = 5, 30.6 % at L = 4).
+/// The shipped generic vocabulary (k = 10, L = 4, ≈ 9.5 k words, trained on this training
+/// set): coarser words, for the 160×120 corridor frames (~320 features each), where L = 5 words
+/// are too specific to repeat across traversals (measured: recall@1 27.0 % at L = 5, 30.6 % at
+/// L = 4).
 fn generic_vocabulary_l4() -> &'static Vocabulary {
-    static VOCABULARY: OnceLock<Vocabulary> = OnceLock::new();
-    VOCABULARY.get_or_init(|| train_generic(4))
+    static VOCABULARY: OnceLock<std::sync::Arc<Vocabulary>> = OnceLock::new();
+    VOCABULARY.get_or_init(lifemap::generic_vocabulary::shipped)
 }
 
 /// The keyframe database over `bows`, keyed by position.

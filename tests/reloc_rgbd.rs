@@ -259,10 +259,25 @@ fn slambook2_frame_4_relocalizes_against_frames_3_and_5() {
 }
 
 /// The smallest map there is: one RGB-D keyframe (TUM fr1/xyz frame 0 with depth) uploaded to a
-/// server, and no vocabulary — training one on a single image is refused (every idf would be
-/// 0) — relocalizes frame 1 to ≤ 5 cm / 2° by verifying its one keyframe.
+/// server relocalizes frame 1 to ≤ 5 cm / 2°: on the generic vocabulary a new map starts with
+/// (retrieval), and on a server without it by verifying its one keyframe. Training a vocabulary
+/// on its single image is refused (every idf would be 0).
 #[tokio::test]
-async fn a_one_keyframe_map_without_vocabulary_relocalizes_the_next_frame() {
+async fn a_one_keyframe_map_relocalizes_the_next_frame() {
+    one_keyframe_map_relocalizes_the_next_frame(lifemap::api::ApiConfig::default(), false).await;
+    // The exhaustive search is off by default (not yet precise on aliased maps): enabled here.
+    let api = lifemap::api::ApiConfig {
+        generic_vocabulary: false,
+        verify_all_max_keyframes: 150,
+        ..Default::default()
+    };
+    one_keyframe_map_relocalizes_the_next_frame(api, true).await;
+}
+
+async fn one_keyframe_map_relocalizes_the_next_frame(
+    api: lifemap::api::ApiConfig,
+    exhaustive: bool,
+) {
     use base64::Engine;
     use base64::engine::general_purpose::STANDARD as BASE64;
     use lifemap::api::dto::{CameraDto, KeyframeBatch, KeyframeUpload, PoseDto};
@@ -304,8 +319,6 @@ async fn a_one_keyframe_map_without_vocabulary_relocalizes_the_next_frame() {
         depth: Some(z),
     };
 
-    // The exhaustive search is off by default (not yet precise on aliased maps): enabled here.
-    let api = lifemap::api::ApiConfig { verify_all_max_keyframes: 150, ..Default::default() };
     let server = common::TestServer::start_with(api).await;
     let client = server.client();
     let map = client.create_map("one-keyframe").await.unwrap();
@@ -331,13 +344,14 @@ async fn a_one_keyframe_map_without_vocabulary_relocalizes_the_next_frame() {
     assert_eq!(res.status(), 200);
     let r: Value = res.json().await.unwrap();
     assert_eq!(r["status"], "localized", "{r}");
-    assert_eq!(r["retrieval"]["exhaustive"], true, "{r}");
+    assert_eq!(r["retrieval"]["exhaustive"], exhaustive, "{r}");
     assert_eq!(r["retrieval"]["candidates"], 1, "{r}");
     let pose: PoseDto = serde_json::from_value(r["pose"].clone()).unwrap();
     let est = se3::from_position_quaternion(pose.position, pose.orientation);
     let (rot, dist) = se3::pose_error(&est, &frame1.truth);
     eprintln!(
-        "one-keyframe map: {} inliers, {:.2} cm, {:.3}°",
+        "one-keyframe map ({}): {} inliers, {:.2} cm, {:.3}°",
+        if exhaustive { "every keyframe verified" } else { "generic vocabulary" },
         r["inliers"],
         dist * 100.0,
         rot.to_degrees()

@@ -204,6 +204,7 @@ async fn a_small_map_without_vocabulary_relocalizes_by_verifying_every_keyframe(
 
     let exhaustive = lifemap::api::ApiConfig {
         verify_all_max_keyframes: 150,
+        generic_vocabulary: false,
         ..lifemap::api::ApiConfig::default()
     };
     let t = TestServer::start_with(exhaustive).await;
@@ -215,8 +216,11 @@ async fn a_small_map_without_vocabulary_relocalizes_by_verifying_every_keyframe(
     let (in_map, exhaustive_hits, exhaustive_wrong) =
         score_queries(&client, &map.id, &world, true).await;
 
-    // The default server: the exhaustive search is off, so this map needs a vocabulary.
-    let t2 = TestServer::start().await;
+    // A server without the generic vocabulary and with the exhaustive search off: this map
+    // needs a vocabulary of its own.
+    let without_generic =
+        lifemap::api::ApiConfig { generic_vocabulary: false, ..lifemap::api::ApiConfig::default() };
+    let t2 = TestServer::start_with(without_generic).await;
     let client2 = t2.client();
     let map2 = client2.create_map("trained").await.unwrap();
     client2.upload_session(&map2.id, &file, 30, WireFormat::Bincode).await.unwrap();
@@ -249,4 +253,44 @@ async fn a_small_map_without_vocabulary_relocalizes_by_verifying_every_keyframe(
         "exhaustive recall {exhaustive_hits}/{in_map} well below retrieval's {retrieval_hits}"
     );
     assert!(exhaustive_hits * 2 >= in_map, "recall {exhaustive_hits}/{in_map} below one half");
+}
+
+/// A freshly mapped building answers on the generic vocabulary a new map starts with: the small
+/// preset's day patrol driven twice (117 keyframes of ≤ 300 features, too few descriptors for
+/// automatic training) localizes its kidnapped day queries with no wrong answer, as it does once
+/// a vocabulary is trained on it (which replaces the generic one and re-indexes every keyframe).
+#[tokio::test]
+async fn a_new_map_answers_on_the_generic_vocabulary_as_precisely_as_on_its_own() {
+    let mut config = SimConfig::small();
+    config.sessions = vec![Appearance::Day];
+    config.route.laps = 2;
+    config.queries.count = 60;
+    let world = sim::simulate(&config).unwrap();
+    let file = lifemap::demo::upload_file(&world.sessions[0], config.seed).unwrap();
+    assert_eq!(file.keyframes.len(), 117, "the small preset's day patrol, two laps");
+
+    let t = TestServer::start().await;
+    let client = t.client();
+    let map = client.create_map("fresh").await.unwrap();
+    let vocabulary = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
+    assert_eq!(vocabulary["source"], "generic", "{vocabulary}");
+    client.upload_session(&map.id, &file, 30, WireFormat::Bincode).await.unwrap();
+    let stats = client.get_json(&format!("/v1/maps/{}/stats", map.id)).await.unwrap();
+    let stored = stats["keyframes"].as_u64().unwrap();
+    let (in_map, generic_hits, generic_wrong) =
+        score_queries(&client, &map.id, &world, false).await;
+
+    let job = client.train_vocabulary(&map.id, 10, 4).await.unwrap();
+    assert_eq!(job["keyframes_indexed"].as_u64(), Some(stored), "{job}");
+    let vocabulary = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
+    assert_eq!(vocabulary["source"], "trained", "{vocabulary}");
+    let (_, trained_hits, trained_wrong) = score_queries(&client, &map.id, &world, false).await;
+    eprintln!(
+        "{in_map} in-map day queries, {stored} keyframes: generic vocabulary {generic_hits} \
+         localized ({generic_wrong} wrong), trained {trained_hits} ({trained_wrong} wrong)"
+    );
+    assert!(in_map >= 10, "too few in-map queries to compare ({in_map})");
+    assert_eq!(generic_wrong, 0, "a wrong answer on the generic vocabulary");
+    assert_eq!(trained_wrong, 0, "a wrong answer on the trained vocabulary");
+    assert!(generic_hits * 2 >= in_map, "generic recall {generic_hits}/{in_map} below one half");
 }

@@ -120,7 +120,7 @@ pub async fn create_map(
     WireBody(body): WireBody<CreateMap>,
 ) -> ApiResult<(StatusCode, Json<MapDto>)> {
     validate::name("name", &body.name)?;
-    let map = state.app.store.create_map(&body.name).await?;
+    let map = crate::service::maps::create(&state.app, &body.name).await?;
     Ok((StatusCode::CREATED, Json(map_dto(map))))
 }
 

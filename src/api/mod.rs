@@ -52,6 +52,10 @@ pub struct ApiConfig {
     /// `vocabulary_missing`. Maps with a vocabulary always use retrieval, which
     /// `lifemap bench small-maps` measured cheaper at every size. 0 (the default): off.
     pub verify_all_max_keyframes: usize,
+    /// New maps (and maps without any vocabulary, at start) adopt the generic vocabulary
+    /// lifemap ships until they have their own, so they answer from their first keyframe. On
+    /// by default; off, such maps answer 409 `vocabulary_missing` until trained.
+    pub generic_vocabulary: bool,
     /// Sees every routed response (the tests check them against the spec); none by default.
     pub observer: observe::Observer,
 }
@@ -71,6 +75,7 @@ impl Default for ApiConfig {
             limits: Limits::default(),
             auth: crate::auth::AuthConfig::default(),
             verify_all_max_keyframes: DEFAULT_VERIFY_ALL_MAX_KEYFRAMES,
+            generic_vocabulary: true,
             observer: observe::Observer::default(),
         }
     }

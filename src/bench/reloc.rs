@@ -28,7 +28,7 @@ use crate::reloc::{
     InMemoryMap, KeyframeInput, Query, RelocConfig, RelocScratch, RelocStatus, Relocalizer,
     StageTimings, keyframe_id, point_id,
 };
-use crate::retrieval::{KeyframeId, Scoring};
+use crate::retrieval::{InvertedIndex, KeyframeId, Scoring};
 use crate::sim::{Appearance, SimConfig, simulate};
 use crate::vocab::{TrainParams, Vocabulary, train};
 
@@ -429,7 +429,10 @@ pub struct PathReport {
 pub struct SmallMapSize {
     pub keyframes: usize,
     pub queries: usize,
+    /// Retrieval under a vocabulary trained on session 0.
     pub retrieval: PathReport,
+    /// Retrieval under the shipped generic vocabulary.
+    pub generic_retrieval: PathReport,
     pub exhaustive: PathReport,
 }
 
@@ -503,15 +506,21 @@ pub fn bench_small_maps(config: &SmallMapsConfig) -> Result<SmallMapsReport, Str
     let s0 = sim.sessions.first().ok_or("no session")?;
     let docs: Vec<&[Descriptor]> = s0.keyframes.iter().map(|k| k.descriptors.as_slice()).collect();
     let vocab = train(&docs, &config.vocab).map_err(|e| e.to_string())?;
+    let generic = crate::generic_vocabulary::shipped();
     let reloc = Relocalizer::new(config.reloc.clone()).map_err(|e| e.to_string())?;
     let queries = &sim.queries[..config.queries.min(sim.queries.len())];
     let mut sizes = Vec::new();
     for &n in &config.map_sizes {
-        let (map, frames) = map_of_size(s0, n, &vocab, config.reloc.levels_up)?;
-        let index = map.build_index(Scoring::L1).map_err(|e| e.to_string())?;
+        let (trained_map, frames) = map_of_size(s0, n, &vocab, config.reloc.levels_up)?;
+        let (generic_map, _) = map_of_size(s0, n, &generic, config.reloc.levels_up)?;
+        let trained_index = trained_map.build_index(Scoring::L1).map_err(|e| e.to_string())?;
+        let generic_index = generic_map.build_index(Scoring::L1).map_err(|e| e.to_string())?;
         let all: Vec<KeyframeId> = frames.keys().copied().collect();
         let mut scratch = RelocScratch::default();
-        let mut run = |exhaustive: bool| -> PathReport {
+        let mut run = |(map, index): (&InMemoryMap, &InvertedIndex),
+                       vocab: &Vocabulary,
+                       exhaustive: bool|
+         -> PathReport {
             let mut report = PathReport::default();
             let mut times = Vec::with_capacity(queries.len());
             for q in queries {
@@ -523,9 +532,9 @@ pub fn bench_small_maps(config: &SmallMapsConfig) -> Result<SmallMapsReport, Str
                 };
                 let (cpu, wall) = (thread_cpu_ns(), Instant::now());
                 let result = if exhaustive {
-                    reloc.relocalize_exhaustive(&map, &all, &query, &mut scratch)
+                    reloc.relocalize_exhaustive(map, &all, &query, &mut scratch)
                 } else {
-                    reloc.relocalize_with_scratch(&map, &index, &vocab, &query, &mut scratch)
+                    reloc.relocalize_with_scratch(map, index, vocab, &query, &mut scratch)
                 };
                 let us = match (cpu, thread_cpu_ns()) {
                     (Some(a), Some(b)) => b.saturating_sub(a) / 1000,
@@ -560,12 +569,14 @@ pub fn bench_small_maps(config: &SmallMapsConfig) -> Result<SmallMapsReport, Str
             report.mean_us = times.iter().sum::<u64>() / times.len().max(1) as u64;
             report
         };
-        let retrieval = run(false);
-        let exhaustive = run(true);
+        let retrieval = run((&trained_map, &trained_index), &vocab, false);
+        let generic_retrieval = run((&generic_map, &generic_index), &generic, false);
+        let exhaustive = run((&trained_map, &trained_index), &vocab, true);
         sizes.push(SmallMapSize {
-            keyframes: map.num_keyframes(),
+            keyframes: trained_map.num_keyframes(),
             queries: queries.len(),
             retrieval,
+            generic_retrieval,
             exhaustive,
         });
     }
@@ -585,33 +596,29 @@ impl fmt::Display for SmallMapsReport {
         )?;
         writeln!(
             f,
-            "{:>9} {:>7} | {:>26} | {:>26}",
+            "{:>9} {:>7} | {:>26} | {:>26} | {:>26}",
             "keyframes",
             "queries",
             "retrieval p50/p99/mean  loc/ok/wrong",
+            "generic vocabulary, same",
             "exhaustive p50/p99/mean  loc/ok/wrong"
         )?;
         let ms = |us: u64| us as f64 / 1e3;
         for s in &self.sizes {
-            let (r, e) = (&s.retrieval, &s.exhaustive);
-            writeln!(
-                f,
-                "{:>9} {:>7} | {:>6.2} {:>6.2} {:>6.2}  {:>4} {:>4} {:>3} | {:>6.2} {:>6.2} {:>6.2}  {:>4} {:>4} {:>3}",
-                s.keyframes,
-                s.queries,
-                ms(r.p50_us),
-                ms(r.p99_us),
-                ms(r.mean_us),
-                r.localized,
-                r.correct,
-                r.wrong,
-                ms(e.p50_us),
-                ms(e.p99_us),
-                ms(e.mean_us),
-                e.localized,
-                e.correct,
-                e.wrong
-            )?;
+            write!(f, "{:>9} {:>7}", s.keyframes, s.queries)?;
+            for p in [&s.retrieval, &s.generic_retrieval, &s.exhaustive] {
+                write!(
+                    f,
+                    " | {:>6.2} {:>6.2} {:>6.2}  {:>4} {:>4} {:>3}",
+                    ms(p.p50_us),
+                    ms(p.p99_us),
+                    ms(p.mean_us),
+                    p.localized,
+                    p.correct,
+                    p.wrong
+                )?;
+            }
+            writeln!(f)?;
         }
         match self.break_even() {
             Some(n) => {

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
 use std::time::Instant;
 
-use crate::model::{KeyframeId, MapId, PointId, VocabularyId, VocabularyInfo};
+use crate::model::{KeyframeId, MapId, PointId, VocabularyId, VocabularyInfo, VocabularySource};
 use crate::retrieval::{CovisibilityGraph, InvertedIndex, Scoring};
 use crate::store::{MapStore, StoreError, StoreResult};
 use crate::vocab::{BowVector, Vocabulary};
@@ -25,6 +25,7 @@ pub const MIN_SHARED_POINTS: u32 = 15;
 /// A vocabulary with the inverted index built under it.
 pub struct VocabularyIndex {
     pub vocabulary_id: VocabularyId,
+    pub source: VocabularySource,
     pub vocabulary: Arc<Vocabulary>,
     pub index: InvertedIndex,
 }
@@ -106,6 +107,20 @@ pub fn bow_to_pairs(bow: &BowVector) -> Vec<(u32, f32)> {
 }
 
 impl MapIndex {
+    /// Where the active vocabulary came from (`None`: the map has none).
+    pub fn vocabulary_source(&self) -> Option<VocabularySource> {
+        self.vocabulary_index.read().ok()?.as_ref().map(|v| v.source)
+    }
+
+    /// Whether the map has a vocabulary of its own (trained on it or imported), not none or
+    /// only the generic one.
+    pub fn has_own_vocabulary(&self) -> bool {
+        matches!(
+            self.vocabulary_source(),
+            Some(VocabularySource::Trained | VocabularySource::Imported)
+        )
+    }
+
     /// The active vocabulary, if the map has one.
     pub fn vocabulary(&self) -> Option<(VocabularyId, Arc<Vocabulary>)> {
         let vindex = self.vocabulary_index.read().ok()?;
@@ -225,7 +240,7 @@ impl MapIndex {
     pub async fn build_vocabulary_index(
         store: &dyn MapStore,
         map: MapId,
-        id: VocabularyId,
+        (id, source): (VocabularyId, VocabularySource),
         vocabulary: Arc<Vocabulary>,
     ) -> Result<VocabularyIndex, IndexingError> {
         let bows = store.load_bows(map, id).await?;
@@ -233,7 +248,7 @@ impl MapIndex {
             .await
             .map_err(|e| IndexError::Update(format!("index rebuild failed: {e}")))?
             .map_err(|e| IndexError::Update(e.to_string()))?;
-        Ok(VocabularyIndex { vocabulary_id: id, vocabulary, index })
+        Ok(VocabularyIndex { vocabulary_id: id, source, vocabulary, index })
     }
 
     /// Install a vocabulary and the index built from the stored BoW vectors under it.
@@ -402,14 +417,21 @@ fn build_vocabulary_index(
 ) -> StoreResult<(Option<VocabularyIndex>, LoadPhases)> {
     let Some((info, text)) = active else { return Ok((None, phases)) };
     let t = Instant::now();
-    let vocabulary = Vocabulary::from_dbow2_text(&text)
-        .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?;
+    // Maps on the shipped generic vocabulary share one parsed copy.
+    let vocabulary =
+        if info.source == VocabularySource::Generic && text == crate::generic_vocabulary::TEXT {
+            crate::generic_vocabulary::shipped()
+        } else {
+            Arc::new(
+                Vocabulary::from_dbow2_text(&text)
+                    .map_err(|e| StoreError::Backend(format!("stored vocabulary: {e}")))?,
+            )
+        };
     phases.vocabulary = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let index = inverted_index(bows).map_err(|e| StoreError::Backend(e.to_string()))?;
     phases.index = t.elapsed().as_secs_f64();
-    let vindex =
-        VocabularyIndex { vocabulary_id: info.id, vocabulary: Arc::new(vocabulary), index };
+    let vindex = VocabularyIndex { vocabulary_id: info.id, source: info.source, vocabulary, index };
     Ok((Some(vindex), phases))
 }
 
@@ -474,6 +496,7 @@ mod tests {
         incremental
             .install(VocabularyIndex {
                 vocabulary_id: v.id,
+                source: VocabularySource::Trained,
                 vocabulary: Arc::new(vocab),
                 index: InvertedIndex::new(Scoring::L1),
             })

@@ -8,6 +8,7 @@
 //! directly.
 //!
 //! ```text
+//! create map:  store: map row ─► generic vocabulary adopted (unless off)
 //! ingest:      validated batch ─► BoW ─► novelty gate ─► store: insert ─► index ─► cull ─► training due?
 //! relocalize:  query ─► retrieval (in-memory index) ─► load candidates (cache, store) ─► reloc pipeline ─► log attempt
 //! retrieve:    descriptors ─► BoW ─► inverted index (flat and grouped by covisibility)
@@ -18,6 +19,7 @@
 pub mod admission;
 pub mod cull;
 pub mod ingest;
+pub mod maps;
 pub mod merge;
 pub mod novelty;
 pub mod relocalize;

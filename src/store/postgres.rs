@@ -533,6 +533,7 @@ fn vocabulary_from_row(r: &PgRow) -> StoreResult<VocabularyInfo> {
         source: match source.as_str() {
             "trained" => VocabularySource::Trained,
             "imported" => VocabularySource::Imported,
+            "generic" => VocabularySource::Generic,
             other => return Err(StoreError::Backend(format!("bad vocabulary source {other}"))),
         },
         active: r.get::<i64, _>("active") == 1,

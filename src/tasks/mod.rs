@@ -74,6 +74,8 @@ pub struct TaskQueue {
     /// Jobs waiting, running and ended since start, for `/metrics`.
     counts: Arc<JobCounts>,
     phase: Arc<watch::Sender<Phase>>,
+    /// Maps without a vocabulary adopt the shipped generic one (at creation and at start).
+    generic_vocabulary: bool,
 }
 
 /// Jobs by state since the process started.
@@ -123,7 +125,19 @@ impl TaskQueue {
             jobs: Arc::default(),
             counts: Arc::default(),
             phase: Arc::new(watch::Sender::new(Phase::Serving)),
+            generic_vocabulary: false,
         }
+    }
+
+    /// Whether maps without a vocabulary adopt the shipped generic one
+    /// ([`vocabulary::adopt_generic`]); off unless set.
+    pub fn with_generic_vocabulary(mut self, on: bool) -> Self {
+        self.generic_vocabulary = on;
+        self
+    }
+
+    pub fn adopts_generic_vocabulary(&self) -> bool {
+        self.generic_vocabulary
     }
 
     /// Stop starting jobs, give the running one until `deadline`, then let go of it (its row

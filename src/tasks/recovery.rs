@@ -3,8 +3,9 @@
 //!
 //! At start (before the listener is bound, so before `/readyz` answers): jobs a previous
 //! process left queued or running are re-queued or failed with a reason ([`resume_decision`]),
+//! a map without any vocabulary adopts the generic one (unless the server runs without it),
 //! every keyframe gets a BoW vector under its map's active vocabulary, and a map without a
-//! vocabulary that is due for automatic training gets one queued. While writes are refused
+//! vocabulary of its own that is due for automatic training gets one queued. While writes are refused
 //! ([`StorageHealth`]), a probe write runs every [`PROBE_INTERVAL`]; once it commits, the job
 //! ends the store refused are written, and indexing and automatic training catch up.
 
@@ -35,15 +36,15 @@ pub enum Resume {
     Fail(&'static str),
 }
 
-/// The rule: a map's *first* training (the map has no vocabulary, so it answers 409 to
-/// retrieval until one exists) is re-queued, and so is a merge that kept its request (the
+/// The rule: a map's *first* training (the map has no vocabulary of its own: none, so it
+/// answers 409 to retrieval until one exists, or only the generic one) is re-queued, and so is a merge that kept its request (the
 /// operator asked for it and none of it was written); everything else fails with a reason the
 /// operator can act on. A later training is not re-run behind the operator's back (the map
 /// keeps the vocabulary that was active), and an import's upload was never kept.
-pub fn resume_decision(job: &JobInfo, map_has_vocabulary: bool) -> Resume {
+pub fn resume_decision(job: &JobInfo, map_has_own_vocabulary: bool) -> Resume {
     let kept = job.report.as_ref().and_then(|r| r.get("request"));
     match job.kind.as_str() {
-        TRAIN_JOB if !map_has_vocabulary => {
+        TRAIN_JOB if !map_has_own_vocabulary => {
             Resume::Train(kept.and_then(TrainRequest::from_json).unwrap_or(DEFAULT_TRAINING))
         }
         TRAIN_JOB => Resume::Fail(
@@ -104,8 +105,8 @@ pub async fn watch_orphaned_jobs(tasks: TaskQueue) {
 async fn recover_jobs(tasks: &TaskQueue) -> Result<StartRecovery, IndexingError> {
     let mut done = StartRecovery::default();
     for job in tasks.store().unfinished_jobs().await? {
-        let has_vocabulary = tasks.indexes().map(job.map).vocabulary().is_some();
-        match resume_decision(&job, has_vocabulary) {
+        let has_own_vocabulary = tasks.indexes().map(job.map).has_own_vocabulary();
+        match resume_decision(&job, has_own_vocabulary) {
             Resume::Train(req) => {
                 requeue(tasks, &job, req.to_json()).await?;
                 tasks
@@ -146,13 +147,17 @@ async fn requeue(
     Ok(())
 }
 
-/// Index every map's keyframes missing from its index and start due trainings; returns
-/// `(keyframes indexed, trainings started)`.
+/// Give maps without a vocabulary the generic one (when the queue adopts it), index every map's
+/// keyframes missing from its index and start due trainings; returns `(keyframes indexed,
+/// trainings started)`.
 async fn catch_up(tasks: &TaskQueue) -> Result<(usize, usize), IndexingError> {
     let (mut indexed, mut started) = (0, 0);
     for m in tasks.store().list_maps().await? {
-        indexed +=
-            vocabulary::index_missing(tasks.store(), &tasks.indexes().map(m.id), m.id).await?;
+        let map_index = tasks.indexes().map(m.id);
+        if tasks.adopts_generic_vocabulary() {
+            vocabulary::adopt_generic(tasks.store(), &map_index, m.id).await?;
+        }
+        indexed += vocabulary::index_missing(tasks.store(), &map_index, m.id).await?;
         started += usize::from(vocabulary::auto_train_if_due(tasks, m.id).await?.is_some());
     }
     Ok((indexed, started))

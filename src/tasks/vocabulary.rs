@@ -1,10 +1,12 @@
 //! Vocabulary jobs: train on the map's own descriptors or import a DBoW2 text vocabulary, then
 //! re-index every stored keyframe under it, then swap it in.
 //!
-//! Automatic training rule: a map without a vocabulary gets one trained as soon as it stores at
-//! least [`AUTO_TRAIN_MIN_KEYFRAMES`] keyframes and [`AUTO_TRAIN_MIN_DESCRIPTORS`] descriptors
-//! (enough for ~5 descriptors per word at the chosen depth). Until then uploads are stored and
-//! simply not indexed; the re-index after training indexes them all.
+//! A new map starts on the generic vocabulary lifemap ships ([`adopt_generic`], unless the server
+//! runs without it). Automatic training rule: a map without a vocabulary of its own gets one
+//! trained as soon as it stores at least [`AUTO_TRAIN_MIN_KEYFRAMES`] keyframes and
+//! [`AUTO_TRAIN_MIN_DESCRIPTORS`] descriptors (enough for ~5 descriptors per word at the chosen
+//! depth); the re-index after training moves every keyframe to it. A map with no vocabulary at
+//! all stores uploads without indexing them until then.
 
 use std::sync::Arc;
 
@@ -105,7 +107,7 @@ pub async fn train(ctx: TaskContext, req: TrainRequest) -> JobResult<TrainReport
             &text,
         )
         .await?;
-    let indexed = reindex(&ctx, info.id, as_stored(&text)?, 0.4).await?;
+    let indexed = reindex(&ctx, (info.id, info.source), as_stored(&text)?, 0.4).await?;
     Ok(TrainReport {
         vocabulary: info.id.to_string(),
         k: req.k,
@@ -130,7 +132,7 @@ pub async fn import(ctx: TaskContext, vocabulary: Vocabulary) -> JobResult<Impor
             &text,
         )
         .await?;
-    let indexed = reindex(&ctx, info.id, as_stored(&text)?, 0.1).await?;
+    let indexed = reindex(&ctx, (info.id, info.source), as_stored(&text)?, 0.1).await?;
     Ok(ImportReport {
         vocabulary: info.id.to_string(),
         words: info.words,
@@ -216,7 +218,7 @@ fn as_stored(text: &str) -> JobResult<Arc<Vocabulary>> {
 /// Re-index the map under a new vocabulary, activate it, and swap the in-memory index.
 async fn reindex(
     ctx: &TaskContext,
-    id: VocabularyId,
+    (id, source): (VocabularyId, VocabularySource),
     vocabulary: Arc<Vocabulary>,
     from: f64,
 ) -> JobResult<usize> {
@@ -233,20 +235,62 @@ async fn reindex(
     let map_index = ctx.indexes.map(ctx.map);
     let _indexing = map_index.lock_indexing().await;
     indexed += index_pending(store, ctx.map, new, None, None).await?;
-    let built = MapIndex::build_vocabulary_index(store, ctx.map, id, vocabulary.clone()).await?;
+    let built =
+        MapIndex::build_vocabulary_index(store, ctx.map, (id, source), vocabulary.clone()).await?;
     store.activate_vocabulary(ctx.map, id).await?;
     map_index.install(built)?;
     Ok(indexed)
 }
 
-/// Start training when a map without a vocabulary has enough descriptors (the rule above) and
-/// no training is queued or running; returns the job started.
+/// Make the shipped generic vocabulary the active one of `map` when it has no active vocabulary
+/// (a new map, or one from before lifemap shipped it): store it, index the map's keyframes under
+/// it, activate and install it. Returns its id, or `None` when the map already has one (checked
+/// under the map's indexing lock, so it never replaces a vocabulary a job has just activated).
+pub async fn adopt_generic(
+    store: &dyn MapStore,
+    map_index: &MapIndex,
+    map: MapId,
+) -> Result<Option<VocabularyId>, IndexingError> {
+    use crate::generic_vocabulary as generic;
+    let _indexing = map_index.lock_indexing().await;
+    if store.active_vocabulary_id(map).await?.is_some() {
+        return Ok(None);
+    }
+    let vocabulary = generic::shipped();
+    let words = vocabulary.num_words() as u64;
+    let info = store
+        .save_vocabulary(
+            map,
+            VocabularySource::Generic,
+            generic::K,
+            generic::LEVELS,
+            words,
+            generic::TEXT,
+        )
+        .await?;
+    let new = (info.id, &vocabulary);
+    let indexed = index_pending(store, map, new, None, None).await?;
+    let built =
+        MapIndex::build_vocabulary_index(store, map, (info.id, info.source), vocabulary.clone())
+            .await?;
+    store.activate_vocabulary(map, info.id).await?;
+    map_index.install(built)?;
+    if indexed > 0 {
+        tracing::info!(%map, indexed, "generic vocabulary adopted; keyframes indexed under it");
+    }
+    Ok(Some(info.id))
+}
+
+/// Start training when a map without a vocabulary of its own (none, or the generic one) has
+/// enough descriptors (the rule above) and no training is queued or running; returns the job
+/// started.
 pub async fn auto_train_if_due(tasks: &TaskQueue, map: MapId) -> StoreResult<Option<JobId>> {
     let store = tasks.store();
     let counts = store.map_counts(map).await?;
+    let own = tasks.indexes().map(map).has_own_vocabulary();
     if counts.keyframes < AUTO_TRAIN_MIN_KEYFRAMES
         || counts.descriptors < AUTO_TRAIN_MIN_DESCRIPTORS
-        || tasks.indexes().map(map).vocabulary().is_some()
+        || own
         || store.job_active(map, TRAIN_JOB).await?
     {
         return Ok(None);

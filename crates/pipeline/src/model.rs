@@ -299,8 +299,12 @@ pub struct RelocAttempt {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum VocabularySource {
+    /// Trained on the map's own descriptors.
     Trained,
+    /// A DBoW2 text vocabulary an operator imported.
     Imported,
+    /// The generic vocabulary lifemap ships, a map's vocabulary until it has its own.
+    Generic,
 }
 
 impl VocabularySource {
@@ -308,6 +312,7 @@ impl VocabularySource {
         match self {
             VocabularySource::Trained => "trained",
             VocabularySource::Imported => "imported",
+            VocabularySource::Generic => "generic",
         }
     }
 }
