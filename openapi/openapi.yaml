@@ -41,7 +41,9 @@ info:
       text"}}` (schema `Error`). A rejected request changes nothing that is stored. Besides the
       codes listed per operation, any path not listed here is answered `404 route_not_found`,
       a listed path with a method it does not take `405 method_not_allowed`, and an unexpected
-      server failure `500 internal`.
+      server failure `500 internal`. While the server starts (it binds its port before it
+      loads the store and the in-memory indexes) every path but `/healthz` is answered
+      `503 starting` with `Retry-After` (`/readyz` in text: `starting: …`).
     - Ids (`map`, `session`, `keyframe`, point ids) are strings chosen by the server (today
       decimal integers without sign or leading zeros); a path id that cannot exist is simply
       not found (404), and only the id as the server wrote it names a resource: `01` or `+1`
@@ -121,8 +123,9 @@ paths:
       tags: [service]
       summary: Readiness probe
       description: |
-        Answers once start-up recovery is done (interrupted jobs re-queued or failed, every
-        keyframe indexed under its map's active vocabulary) and the store answers a query.
+        Answers `200` once start-up recovery is done (interrupted jobs re-queued or failed, every
+        keyframe indexed under its map's active vocabulary) and the store answers a query;
+        before that, from the moment the port is bound, `503 starting`.
         While the store refuses writes (disk full, read-only) the answer stays `200` — reads,
         relocalization above all, are still served, and taking the node out of rotation would
         stop robots from relocalizing — but the body says `degraded: storage_full …` or
@@ -135,6 +138,19 @@ paths:
               schema:
                 type: string
                 pattern: '^(ready|degraded: (storage_full|storage_read_only) .*)$'
+        '503':
+          description: '`starting: …`: the port is bound but the store and indexes are still loading (start-up recovery has not finished).'
+          headers:
+            Retry-After:
+              description: Seconds to wait before probing again.
+              schema:
+                type: integer
+                minimum: 0
+          content:
+            text/plain:
+              schema:
+                type: string
+                pattern: '^starting'
         '500':
           $ref: '#/components/responses/Internal'
   /openapi.yaml:

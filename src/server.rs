@@ -5,7 +5,7 @@
 //! close the database.
 
 use std::net::SocketAddr;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::service::TowerToHyperService;
@@ -33,16 +33,24 @@ pub struct ServerConfig {
     pub db_max_bytes: Option<u64>,
 }
 
-/// A server bound to its address, ready to run.
+/// A server bound to its address and accepting, its store loaded and recovered, ready to run.
 pub struct Server {
-    listener: TcpListener,
-    app: axum::Router,
+    addr: SocketAddr,
+    /// The accept loop, started before the store is loaded (see [`Server::bind`]); it returns
+    /// its connections once `stop_accepting` is set.
+    accepting: tokio::task::JoinHandle<Connections>,
+    stop_accepting: watch::Sender<bool>,
+    limits: Limits,
+    max_connections: usize,
+    loaded: Loaded,
+}
+
+/// What [`Server::bind`] opened and started behind the accept loop.
+struct Loaded {
     store: Backend,
     tasks: TaskQueue,
     inflight: Arc<InFlight>,
     reloc: Arc<RelocAdmission>,
-    limits: Limits,
-    max_connections: usize,
     storage_watch: tokio::task::JoinHandle<()>,
     /// Catching up with other nodes' writes and taking over the jobs of nodes that died (a
     /// shared PostgreSQL store only).
@@ -68,6 +76,40 @@ impl Server {
         let fd_limit = raise_fd_limit();
         let limits = config.api.limits.clone();
         let max_connections = connection_cap(limits.max_connections, fd_limit);
+        // The port first, so probes meet `starting` (503) while the store loads, never a refusal.
+        let listener = TcpListener::bind(config.listen).await?;
+        let addr = listener.local_addr()?;
+        let gate = Arc::new(OnceLock::new());
+        let (stop_accepting, mut stop) = watch::channel(false);
+        let mut connections = Connections::new(max_connections, &limits);
+        let app = starting_gate(gate.clone());
+        let accepting = tokio::spawn(async move {
+            let stopped = async move {
+                let _ = stop.wait_for(|s| *s).await;
+            };
+            connections.accept_until(listener, app, stopped).await;
+            connections
+        });
+        tracing::info!(%addr, max_connections, "lifemap listening; loading the store");
+        let (loaded, app) = match Self::load(config, &limits).await {
+            Ok(loaded) => loaded,
+            Err(e) => {
+                stop_accepting.send_replace(true);
+                if let Ok(connections) = accepting.await {
+                    connections.drain(Instant::now()).await;
+                }
+                return Err(e);
+            }
+        };
+        let _ = gate.set(app);
+        Ok(Server { addr, accepting, stop_accepting, limits, max_connections, loaded })
+    }
+
+    /// Open, migrate and load the store, recover, and build the router.
+    async fn load(
+        config: &ServerConfig,
+        limits: &Limits,
+    ) -> anyhow::Result<(Loaded, axum::Router)> {
         let store = Backend::open(&config.db, config.db_max_bytes).await?;
         let shared: Arc<dyn MapStore> = store.map_store();
         // Read before loading, so what other nodes write meanwhile is caught up after.
@@ -124,28 +166,16 @@ impl Server {
             inflight: inflight.clone(),
         };
         let app = api::router(state);
-        let listener = TcpListener::bind(config.listen).await?;
-        Ok(Server {
-            listener,
-            app,
-            store,
-            tasks,
-            inflight,
-            reloc,
-            limits,
-            max_connections,
-            storage_watch,
-            follower,
-        })
+        Ok((Loaded { store, tasks, inflight, reloc, storage_watch, follower }, app))
     }
 
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.listener.local_addr()
+        Ok(self.addr)
     }
 
     /// The relocalization queue (tests hold its slots to make overload deterministic).
     pub fn reloc_admission(&self) -> Arc<RelocAdmission> {
-        self.reloc.clone()
+        self.loaded.reloc.clone()
     }
 
     /// Serve until `shutdown` resolves, then stop within the grace period (see the module doc).
@@ -153,26 +183,30 @@ impl Server {
         self,
         shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     ) -> Result<(), StoreError> {
-        let addr = self.listener.local_addr().ok();
-        tracing::info!(?addr, max_connections = self.max_connections, "lifemap listening");
-        let mut connections = Connections::new(self.max_connections, &self.limits);
-        connections.accept_until(self.listener, self.app, shutdown).await;
+        tracing::info!(addr = %self.addr, max_connections = self.max_connections, "lifemap ready");
+        shutdown.await;
+        self.stop_accepting.send_replace(true);
+        let connections = self
+            .accepting
+            .await
+            .map_err(|e| StoreError::Backend(format!("the accept loop failed: {e}")))?;
         let deadline = Instant::now() + self.limits.shutdown_grace;
         // Connections drain, handler tasks and the running job finish, all by the deadline.
-        tokio::join!(connections.drain(deadline), self.tasks.shutdown(deadline), async {
-            if tokio::time::timeout_at(deadline, self.inflight.wait_idle()).await.is_err() {
+        let loaded = self.loaded;
+        tokio::join!(connections.drain(deadline), loaded.tasks.shutdown(deadline), async {
+            if tokio::time::timeout_at(deadline, loaded.inflight.wait_idle()).await.is_err() {
                 tracing::warn!(
-                    running = self.inflight.running(),
+                    running = loaded.inflight.running(),
                     "requests still running at the end of the grace period"
                 );
             }
         });
-        self.storage_watch.abort();
-        if let Some((follower, orphans)) = &self.follower {
+        loaded.storage_watch.abort();
+        if let Some((follower, orphans)) = &loaded.follower {
             follower.abort();
             orphans.abort();
         }
-        let closing = self.store.close();
+        let closing = loaded.store.close();
         // A write the grace period let go of may still hold a connection: bounded too.
         match tokio::time::timeout(self.limits.shutdown_grace, closing).await {
             Ok(closed) => closed?,
@@ -181,6 +215,39 @@ impl Server {
         tracing::info!("lifemap stopped");
         Ok(())
     }
+}
+
+/// The router served from the moment the port is bound: while `gate` is empty (the store is
+/// loading) `/healthz` answers `ok`, `/readyz` 503 `starting …`, and every other route 503
+/// `starting` with `Retry-After`; then every request goes to the router in `gate`.
+fn starting_gate(gate: Arc<OnceLock<axum::Router>>) -> axum::Router {
+    use axum::response::IntoResponse;
+    use tower::ServiceExt;
+    axum::Router::new().fallback(move |req: axum::extract::Request| {
+        let gate = gate.clone();
+        async move {
+            if let Some(app) = gate.get() {
+                return match app.clone().oneshot(req).await {
+                    Ok(response) => response,
+                    Err(never) => match never {},
+                };
+            }
+            let unavailable = axum::http::StatusCode::SERVICE_UNAVAILABLE;
+            let retry = [(axum::http::header::RETRY_AFTER, "1")];
+            match req.uri().path() {
+                "/healthz" => "ok".into_response(),
+                "/readyz" => (unavailable, retry, "starting: loading the map store and indexes")
+                    .into_response(),
+                _ => {
+                    let body = serde_json::json!({"error": {
+                        "code": "starting",
+                        "message": "the server is loading the map store and indexes; retry shortly",
+                    }});
+                    (unavailable, retry, axum::Json(body)).into_response()
+                }
+            }
+        }
+    })
 }
 
 /// The accept loop and its connections.
@@ -375,5 +442,41 @@ impl RunningServer {
             task.await??;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::body::Body;
+    use axum::http::{Request, StatusCode};
+    use tower::ServiceExt;
+
+    async fn get(app: &axum::Router, path: &str) -> (StatusCode, Option<String>, String) {
+        let req = Request::get(path).body(Body::empty()).expect("request");
+        let res = app.clone().oneshot(req).await.expect("infallible");
+        let retry = res.headers().get("retry-after").map(|v| v.to_str().unwrap_or("").to_owned());
+        let status = res.status();
+        let bytes = axum::body::to_bytes(res.into_body(), 1 << 16).await.expect("body");
+        (status, retry, String::from_utf8_lossy(&bytes).into_owned())
+    }
+
+    #[tokio::test]
+    async fn while_loading_probes_see_starting_and_then_the_real_router() {
+        let gate = Arc::new(OnceLock::new());
+        let app = starting_gate(gate.clone());
+        assert_eq!(get(&app, "/healthz").await, (StatusCode::OK, None, "ok".into()));
+        let (status, retry, body) = get(&app, "/readyz").await;
+        assert_eq!((status, retry.as_deref()), (StatusCode::SERVICE_UNAVAILABLE, Some("1")));
+        assert!(body.starts_with("starting"), "{body}");
+        let (status, retry, body) = get(&app, "/v1/maps").await;
+        assert_eq!((status, retry.as_deref()), (StatusCode::SERVICE_UNAVAILABLE, Some("1")));
+        let body: serde_json::Value = serde_json::from_str(&body).expect("JSON error");
+        assert_eq!(body["error"]["code"], "starting");
+
+        let real = axum::Router::new().route("/readyz", axum::routing::get(|| async { "ready" }));
+        assert!(gate.set(real).is_ok());
+        assert_eq!(get(&app, "/readyz").await, (StatusCode::OK, None, "ready".into()));
+        assert_eq!(get(&app, "/v1/maps").await.0, StatusCode::NOT_FOUND, "the real router's 404");
     }
 }
