@@ -9,9 +9,11 @@ use super::{App, ServiceError, ServiceResult, blocking};
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::Camera;
 use crate::indexes::reloc_view::{StoreMapView, candidate_keyframes, keyframes_read};
-use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId};
+use crate::model::{KeyframeId, MapId, RelocAttempt, SessionId, VocabularyId};
 use crate::orb::{Features, GrayImage, OrbConfig, OrbExtractor};
-use crate::reloc::{PosePrior, Query, RelocOutcome, RelocScratch, RelocStatus};
+use crate::reloc::{PosePrior, Query, RelocOutcome, RelocScratch, RelocStatus, Retrieved};
+use crate::retrieval::GroupCandidate;
+use crate::vocab::FeatureVector;
 
 /// Widest or tallest image the server decodes (larger ones are refused before any pixel is
 /// allocated).
@@ -25,6 +27,15 @@ pub struct FrameQuery {
     pub descriptors: Vec<Descriptor>,
     pub prior: Option<PosePrior>,
     pub session: Option<SessionId>,
+}
+
+/// Step 1's BoW and grouped retrieval, handed to the pipeline so it does not run them again.
+struct Retrieval {
+    vocabulary: VocabularyId,
+    query_fv: FeatureVector,
+    groups: Vec<GroupCandidate>,
+    bow_us: u64,
+    retrieve_us: u64,
 }
 
 /// The pipeline's answer and what the attempt changed.
@@ -62,17 +73,29 @@ pub async fn relocalize(
     // 1. Which keyframes will the pipeline read? All of a small map's, else the retrieved ones
     //    (cheap: BoW + index lookup).
     let _slot = app.admission.admit().await?;
+    let pipeline_started = Instant::now();
     let (map_index1, relocalizer, descriptors1) =
         (map_index.clone(), app.relocalizer.clone(), descriptors.clone());
-    let (wanted, groups) = blocking("retrieval", move || {
+    let (wanted, retrieval) = blocking("retrieval", move || {
         let read = map_index1.read()?;
         if exhaustive {
-            return Ok((read.covisibility().keyframes().collect::<Vec<KeyframeId>>(), Vec::new()));
+            return Ok((read.covisibility().keyframes().collect::<Vec<KeyframeId>>(), None));
         }
         let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
-        let bow = vindex.vocabulary.transform(&descriptors1);
+        let levels_up = relocalizer.config.levels_up;
+        let t = Instant::now();
+        let (bow, query_fv) = vindex.vocabulary.transform_with_features(&descriptors1, levels_up);
+        let bow_us = t.elapsed().as_micros() as u64;
+        let t = Instant::now();
         let c = candidate_keyframes(&vindex.index, read.covisibility(), &bow, &relocalizer.config);
-        Ok((c.keyframes, c.groups))
+        let retrieval = Retrieval {
+            vocabulary: vindex.vocabulary_id,
+            query_fv,
+            groups: c.groups,
+            bow_us,
+            retrieve_us: t.elapsed().as_micros() as u64,
+        };
+        Ok((c.keyframes, Some(retrieval)))
     })
     .await?;
 
@@ -99,7 +122,8 @@ pub async fn relocalize(
             return Ok((outcome, wanted.len() as u64));
         }
         let vindex = read.vocabulary_index().ok_or(ServiceError::VocabularyMissing)?;
-        let loaded = keyframes_read(loaded, &groups, read.covisibility(), &relocalizer.config);
+        let groups = retrieval.as_ref().map_or(&[][..], |r| r.groups.as_slice());
+        let loaded = keyframes_read(loaded, groups, read.covisibility(), &relocalizer.config);
         // Feature vectors under the active vocabulary, computed once per cached keyframe.
         let levels_up = relocalizer.config.levels_up;
         let with_fv = loaded
@@ -110,9 +134,23 @@ pub async fn relocalize(
             })
             .collect();
         let view = StoreMapView::new(with_fv, read.covisibility());
-        let outcome = relocalizer
-            .relocalize(&view, &vindex.index, &vindex.vocabulary, &query)
-            .map_err(invalid)?;
+        let outcome = match &retrieval {
+            // Step 1's retrieval, unless the vocabulary was swapped since.
+            Some(r) if r.vocabulary == vindex.vocabulary_id => {
+                let retrieved = Retrieved {
+                    vocab: &vindex.vocabulary,
+                    query_fv: &r.query_fv,
+                    groups: &r.groups,
+                    bow_us: r.bow_us,
+                    retrieve_us: r.retrieve_us,
+                    started: pipeline_started,
+                };
+                let mut scratch = RelocScratch::default();
+                relocalizer.relocalize_retrieved(&view, retrieved, &query, &mut scratch)
+            }
+            _ => relocalizer.relocalize(&view, &vindex.index, &vindex.vocabulary, &query),
+        }
+        .map_err(invalid)?;
         Ok((outcome, vindex.index.len() as u64))
     })
     .await?;

@@ -65,4 +65,4 @@ pub use map::{
     SessionHandle, keyframe_id, point_id,
 };
 pub use outcome::{RansacSummary, RelocOutcome, RelocStatus, RetrievalSummary, StageTimings};
-pub use pipeline::{PosePrior, Query, RelocScratch, Relocalizer};
+pub use pipeline::{PosePrior, Query, RelocScratch, Relocalizer, Retrieved};

@@ -14,7 +14,7 @@ use crate::estimation::{
 };
 use crate::features::{Descriptor, Keypoint};
 use crate::geometry::{Camera, Pose};
-use crate::retrieval::{InvertedIndex, KeyframeId, QueryScratch};
+use crate::retrieval::{GroupCandidate, InvertedIndex, KeyframeId, QueryScratch};
 use crate::vocab::{FeatureVector, Vocabulary};
 
 /// How the correspondence search finds candidates: within the query's vocabulary nodes (brute
@@ -77,6 +77,19 @@ impl Hypothesis {
     }
 }
 
+/// What [`Relocalizer::relocalize_retrieved`] takes from a retrieval run outside it: the
+/// vocabulary and the query's direct index under it, the grouped candidates, and the stage
+/// times (`started`: when the relocalization began, for the total).
+#[derive(Debug, Clone, Copy)]
+pub struct Retrieved<'a> {
+    pub vocab: &'a Vocabulary,
+    pub query_fv: &'a FeatureVector,
+    pub groups: &'a [GroupCandidate],
+    pub bow_us: u64,
+    pub retrieve_us: u64,
+    pub started: Instant,
+}
+
 #[derive(Debug, Clone)]
 pub struct Relocalizer {
     pub config: RelocConfig,
@@ -115,21 +128,42 @@ impl Relocalizer {
     ) -> Result<RelocOutcome, RelocError> {
         let start = Instant::now();
         let c = &self.config;
-        let (prior_gate, mut outcome) = self.begin(query)?;
-        let mut timings = StageTimings::default();
-
+        validate_query(query)?;
         // 1. Bag of words and direct index of the query.
         let t = Instant::now();
         let (bow, query_fv) = vocab.transform_with_features(query.descriptors, c.levels_up);
-        timings.bow = micros(t);
-
-        // 2. Grouped retrieval (the best groups and the best single keyframes' groups); only
-        //    places in the map frame may answer.
+        let bow_us = micros(t);
+        // 2. Grouped retrieval (the best groups and the best single keyframes' groups).
         let t = Instant::now();
         let grouped = index.query_grouped(&bow, &c.grouping, map, &mut scratch.retrieval);
-        let places =
-            c.choose_places(&grouped.groups, |k| map.keyframe(k).is_some_and(|k| k.in_map_frame()));
-        timings.retrieve = micros(t);
+        let retrieved = Retrieved {
+            vocab,
+            query_fv: &query_fv,
+            groups: &grouped.groups,
+            bow_us,
+            retrieve_us: micros(t),
+            started: start,
+        };
+        self.relocalize_retrieved(map, retrieved, query, scratch)
+    }
+
+    /// Steps 3 on of [`Relocalizer::relocalize_with_scratch`], for a caller that ran the
+    /// query's BoW and the grouped retrieval itself (the server does, to know which keyframes
+    /// to load): only places in the map frame may answer.
+    pub fn relocalize_retrieved(
+        &self,
+        map: &impl MapView,
+        retrieved: Retrieved<'_>,
+        query: &Query,
+        scratch: &mut RelocScratch,
+    ) -> Result<RelocOutcome, RelocError> {
+        let Retrieved { vocab, query_fv, groups, bow_us, retrieve_us, started } = retrieved;
+        let c = &self.config;
+        let (prior_gate, mut outcome) = self.begin(query)?;
+        let mut timings = StageTimings { bow: bow_us, ..StageTimings::default() };
+        let t = Instant::now();
+        let places = c.choose_places(groups, |k| map.keyframe(k).is_some_and(|k| k.in_map_frame()));
+        timings.retrieve = retrieve_us + micros(t);
         outcome.retrieval = RetrievalSummary {
             score: places.first().map_or(0.0, |p| p.score),
             margin: match places.as_slice() {
@@ -143,11 +177,11 @@ impl Relocalizer {
         if places.is_empty() {
             outcome.reason =
                 "no keyframe in the map frame shares enough words with the query".into();
-            return Ok(finish(outcome, timings, start));
+            return Ok(finish(outcome, timings, started));
         }
         let places: Vec<KeyframeId> = places.iter().map(|p| p.keyframe).collect();
-        let matching = Matching::Nodes { vocab, query_fv: &query_fv };
-        self.verify(map, &places, matching, query, prior_gate, outcome, timings, start, scratch)
+        let matching = Matching::Nodes { vocab, query_fv };
+        self.verify(map, &places, matching, query, prior_gate, outcome, timings, started, scratch)
     }
 
     /// Localize `query` in a small map without retrieval: every keyframe of `keyframes` that is

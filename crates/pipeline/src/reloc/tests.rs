@@ -500,3 +500,41 @@ fn cached_positions_and_storage_order_agree_with_the_pointwise_map() {
         );
     }
 }
+
+/// A retrieval run outside the pipeline (as the server runs it, to know which keyframes to
+/// load) and handed in gives the same answer as the pipeline running it itself.
+#[test]
+fn an_outside_retrieval_handed_in_gives_the_same_answer() {
+    let f = sim_fixture();
+    let reloc = Relocalizer::new(RelocConfig::default()).unwrap();
+    let c = &reloc.config;
+    let mut localized = 0;
+    for q in &f.sim.queries {
+        let query = Query {
+            camera: q.camera,
+            keypoints: &q.keypoints,
+            descriptors: &q.descriptors,
+            prior: None,
+        };
+        let whole = reloc.relocalize(&f.map, &f.index, &f.vocab, &query).unwrap();
+        let (bow, query_fv) = f.vocab.transform_with_features(&q.descriptors, c.levels_up);
+        let mut retrieval = crate::retrieval::QueryScratch::default();
+        let grouped = f.index.query_grouped(&bow, &c.grouping, &f.map, &mut retrieval);
+        let mut scratch = RelocScratch::default();
+        let retrieved = Retrieved {
+            vocab: &f.vocab,
+            query_fv: &query_fv,
+            groups: &grouped.groups,
+            bow_us: 0,
+            retrieve_us: 0,
+            started: std::time::Instant::now(),
+        };
+        let handed = reloc.relocalize_retrieved(&f.map, retrieved, &query, &mut scratch).unwrap();
+        assert_eq!(
+            (whole.status, whole.keyframe, whole.pose, whole.inliers, whole.retrieval),
+            (handed.status, handed.keyframe, handed.pose, handed.inliers, handed.retrieval),
+        );
+        localized += usize::from(whole.status == RelocStatus::Localized);
+    }
+    assert!(localized > 10, "only {localized} localized: the comparison says little");
+}
