@@ -307,6 +307,16 @@ pub async fn run(
     let mut servers = vec![RunningServer::start(&config).await?];
     let a = Client::with_token(&servers[0].url(), Some(admin.expose()))?;
     let map = a.create_map("reloc-http").await?.id;
+    // Every keyframe is stored: the queries are stored keyframes, their uploaded poses the
+    // truth. (A revisit the novelty gate drops is answered from the first pass's keyframes, in
+    // their drifted frame, not at its own uploaded pose.)
+    let res = a
+        .http()
+        .put(a.url(&format!("/v1/maps/{map}/settings")))
+        .json(&serde_json::json!({"novelty_gate": false}))
+        .send()
+        .await?;
+    anyhow::ensure!(res.status().is_success(), "settings: {}", res.text().await?);
     let mut keyframes = 0;
     for file in &files {
         keyframes += a.upload_session(&map, file, 50, WireFormat::Bincode).await?.1;
