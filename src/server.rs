@@ -1,4 +1,5 @@
-//! `lifemap serve`: open the store, build the router, accept connections (at most
+//! `lifemap serve`: bind the port and answer `503 starting` while it opens the store, loads the
+//! indexes and recovers; then serve the router, accepting connections (at most
 //! `max_connections`, each HTTP/1.1 with the header timeout, which also closes idle keep-alive
 //! connections) until SIGINT/SIGTERM, then shut down within the grace period: stop accepting,
 //! let in-flight requests and a running job finish, close what is still open, checkpoint and

@@ -24,6 +24,12 @@ async fn wait_for_job(client: &Client, job: &str) -> Value {
     panic!("job {job} did not finish");
 }
 
+/// `GET /v1/maps/{map}/vocabulary/export`: the active vocabulary as DBoW2 text.
+async fn export_text(client: &Client, map: &str) -> String {
+    let url = client.url(&format!("/v1/maps/{map}/vocabulary/export"));
+    client.http().get(url).send().await.unwrap().text().await.unwrap()
+}
+
 async fn post(client: &Client, path: &str, body: Value) -> (u16, Value) {
     let res = client.http().post(client.url(path)).json(&body).send().await.unwrap();
     let status = res.status().as_u16();
@@ -111,15 +117,7 @@ async fn vocabulary_training_indexing_retrieval_and_restart() {
     assert!(!r["places"].as_array().unwrap().is_empty());
 
     // Restart: the index is rebuilt from SQLite and answers the same.
-    let exported = client
-        .http()
-        .get(client.url(&format!("/v1/maps/{}/vocabulary/export", map.id)))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let exported = export_text(&client, &map.id).await;
     t.restart().await;
     let client = t.client();
     let (_, r2) =
@@ -141,15 +139,7 @@ async fn vocabulary_training_indexing_retrieval_and_restart() {
     let v = client.get_json(&format!("/v1/maps/{}/vocabulary", map.id)).await.unwrap();
     assert_eq!((v["source"].as_str(), v["id"].as_str()), (Some("imported"), Some("2")));
     assert_eq!(v["indexed_keyframes"], file.keyframes.len());
-    let again = client
-        .http()
-        .get(client.url(&format!("/v1/maps/{}/vocabulary/export", map.id)))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let again = export_text(&client, &map.id).await;
     assert_eq!(again, exported);
     let (_, r3) =
         post(&client, &format!("/v1/maps/{}/retrieve", map.id), descriptors_of(&probe)).await;
@@ -214,15 +204,7 @@ async fn a_new_map_is_indexed_under_the_generic_vocabulary_until_it_has_its_own(
     );
     assert_eq!(v["indexed_keyframes"], 0);
     // The store keeps the shipped text exactly (so every map on it shares one parsed copy).
-    let exported = client
-        .http()
-        .get(client.url(&format!("/v1/maps/{}/vocabulary/export", map.id)))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let exported = export_text(&client, &map.id).await;
     assert!(exported == lifemap::generic_vocabulary::TEXT, "the stored generic text differs");
 
     let (_, n) = client.upload_session(&map.id, &file, 20, WireFormat::Bincode).await.unwrap();

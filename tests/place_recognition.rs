@@ -31,7 +31,6 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use lifemap::features::Descriptor;
-use lifemap::generic_vocabulary::TRAINING_SETS;
 use lifemap::loop_detection::{
     ImageFeatures, SequenceMatcher, SequenceParams, Similarity, TwoViewVerifier, similarity_matrix,
 };
@@ -100,7 +99,7 @@ fn descriptors_of(paths: &[PathBuf]) -> Vec<Vec<Descriptor>> {
 
 /// The images the generic vocabulary is trained on (none of them is evaluated here).
 fn training_images() -> Vec<PathBuf> {
-    TRAINING_SETS.iter().flat_map(|(dir, suffix)| images(dir, suffix)).collect()
+    lifemap::generic_vocabulary::training_images(&data_dir()).expect("training images")
 }
 
 /// ORB descriptors of the training images, extracted once per test binary.

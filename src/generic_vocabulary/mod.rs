@@ -65,7 +65,7 @@ pub fn train(data: &Path) -> Result<Trained, String> {
 }
 
 /// Every training image, in a fixed order (set order, then file name).
-fn training_images(data: &Path) -> Result<Vec<PathBuf>, String> {
+pub fn training_images(data: &Path) -> Result<Vec<PathBuf>, String> {
     let mut all = Vec::new();
     for (dir, suffix) in TRAINING_SETS {
         let folder = data.join(dir);

@@ -107,18 +107,11 @@ pub fn bow_to_pairs(bow: &BowVector) -> Vec<(u32, f32)> {
 }
 
 impl MapIndex {
-    /// Where the active vocabulary came from (`None`: the map has none).
-    pub fn vocabulary_source(&self) -> Option<VocabularySource> {
-        self.vocabulary_index.read().ok()?.as_ref().map(|v| v.source)
-    }
-
     /// Whether the map has a vocabulary of its own (trained on it or imported), not none or
     /// only the generic one.
     pub fn has_own_vocabulary(&self) -> bool {
-        matches!(
-            self.vocabulary_source(),
-            Some(VocabularySource::Trained | VocabularySource::Imported)
-        )
+        let vindex = self.vocabulary_index.read();
+        vindex.is_ok_and(|v| v.as_ref().is_some_and(|v| v.source != VocabularySource::Generic))
     }
 
     /// The active vocabulary, if the map has one.

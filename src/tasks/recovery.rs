@@ -1,13 +1,13 @@
 //! Recovery: what the server does at start, and when writes commit again after a storage fault,
 //! so that no work is left half-done for good.
 //!
-//! At start (before the listener is bound, so before `/readyz` answers): jobs a previous
+//! At start (before `/readyz` answers 200; until then every route answers `503 starting`): jobs a previous
 //! process left queued or running are re-queued or failed with a reason ([`resume_decision`]),
 //! a map without any vocabulary adopts the generic one (unless the server runs without it),
 //! every keyframe gets a BoW vector under its map's active vocabulary, and a map without a
-//! vocabulary of its own that is due for automatic training gets one queued. While writes are refused
-//! ([`StorageHealth`]), a probe write runs every [`PROBE_INTERVAL`]; once it commits, the job
-//! ends the store refused are written, and indexing and automatic training catch up.
+//! vocabulary of its own that is due for automatic training gets one queued. While writes are
+//! refused ([`StorageHealth`]), a probe write runs every [`PROBE_INTERVAL`]; once it commits, the
+//! job ends the store refused are written, and indexing and automatic training catch up.
 
 use std::time::Duration;
 
@@ -37,8 +37,9 @@ pub enum Resume {
 }
 
 /// The rule: a map's *first* training (the map has no vocabulary of its own: none, so it
-/// answers 409 to retrieval until one exists, or only the generic one) is re-queued, and so is a merge that kept its request (the
-/// operator asked for it and none of it was written); everything else fails with a reason the
+/// answers 409 to retrieval until one exists, or only the generic one) is re-queued, and so is
+/// a merge that kept its request (the operator asked for it and none of it was written);
+/// everything else fails with a reason the
 /// operator can act on. A later training is not re-run behind the operator's back (the map
 /// keeps the vocabulary that was active), and an import's upload was never kept.
 pub fn resume_decision(job: &JobInfo, map_has_own_vocabulary: bool) -> Resume {
@@ -154,7 +155,8 @@ async fn catch_up(tasks: &TaskQueue) -> Result<(usize, usize), IndexingError> {
     let (mut indexed, mut started) = (0, 0);
     for m in tasks.store().list_maps().await? {
         let map_index = tasks.indexes().map(m.id);
-        if tasks.adopts_generic_vocabulary() {
+        // The in-memory index mirrors the store here; `adopt_generic` checks the store again.
+        if tasks.adopts_generic_vocabulary() && map_index.vocabulary().is_none() {
             vocabulary::adopt_generic(tasks.store(), &map_index, m.id).await?;
         }
         indexed += vocabulary::index_missing(tasks.store(), &map_index, m.id).await?;

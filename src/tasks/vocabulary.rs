@@ -234,10 +234,24 @@ async fn reindex(
     // vocabulary while the map still answers from the old index (or from none: 409).
     let map_index = ctx.indexes.map(ctx.map);
     let _indexing = map_index.lock_indexing().await;
-    indexed += index_pending(store, ctx.map, new, None, None).await?;
+    indexed += switch_to(store, &map_index, ctx.map, (id, source), &vocabulary).await?;
+    Ok(indexed)
+}
+
+/// The swap itself, under the map's indexing lock (the caller holds it): index the keyframes
+/// still missing under `id`, build the in-memory index, activate `id` in the store and install
+/// the index. Returns how many keyframes it indexed.
+async fn switch_to(
+    store: &dyn MapStore,
+    map_index: &MapIndex,
+    map: MapId,
+    (id, source): (VocabularyId, VocabularySource),
+    vocabulary: &Arc<Vocabulary>,
+) -> Result<usize, IndexingError> {
+    let indexed = index_pending(store, map, (id, vocabulary), None, None).await?;
     let built =
-        MapIndex::build_vocabulary_index(store, ctx.map, (id, source), vocabulary.clone()).await?;
-    store.activate_vocabulary(ctx.map, id).await?;
+        MapIndex::build_vocabulary_index(store, map, (id, source), vocabulary.clone()).await?;
+    store.activate_vocabulary(map, id).await?;
     map_index.install(built)?;
     Ok(indexed)
 }
@@ -268,13 +282,7 @@ pub async fn adopt_generic(
             generic::TEXT,
         )
         .await?;
-    let new = (info.id, &vocabulary);
-    let indexed = index_pending(store, map, new, None, None).await?;
-    let built =
-        MapIndex::build_vocabulary_index(store, map, (info.id, info.source), vocabulary.clone())
-            .await?;
-    store.activate_vocabulary(map, info.id).await?;
-    map_index.install(built)?;
+    let indexed = switch_to(store, map_index, map, (info.id, info.source), &vocabulary).await?;
     if indexed > 0 {
         tracing::info!(%map, indexed, "generic vocabulary adopted; keyframes indexed under it");
     }

@@ -128,7 +128,6 @@ impl Relocalizer {
     ) -> Result<RelocOutcome, RelocError> {
         let start = Instant::now();
         let c = &self.config;
-        validate_query(query)?;
         // 1. Bag of words and direct index of the query.
         let t = Instant::now();
         let (bow, query_fv) = vocab.transform_with_features(query.descriptors, c.levels_up);
